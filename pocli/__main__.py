@@ -1,0 +1,5 @@
+"""``python -m pocli``."""
+
+from pocli.cli import main
+
+raise SystemExit(main())

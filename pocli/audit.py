@@ -1,0 +1,221 @@
+"""The audit: reader -> Recording -> Network.bind -> observe -> diagnose -> AuditResult."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from pocli.errors import NetworkFileError, UsageError
+from pocli.findings import Finding, diagnose
+from pocli.io import ReadOptions, read
+from pocli.network import BoundNetwork, Network, sidecar_for
+from pocli.observer import Figures, Observation, Tolerances, observe
+from pocli.recording import Recording
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+__all__ = ["SCHEMA_VERSION", "AuditResult", "audit", "audit_file", "resolve_network"]
+
+SCHEMA_VERSION = 1
+
+_VERDICT_ORDER = {"passive": 0, "marginal": 1, "active": 2}
+
+
+@dataclass
+class AuditResult:
+    """Everything an audit found; reports and the gate read this, never the file."""
+
+    source: str
+    recording: Recording
+    network: Network
+    bound: BoundNetwork
+    observation: Observation
+    findings: list[Finding]
+    tolerances: Tolerances
+    metadata: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def blocks(self) -> list[Figures]:
+        return self.observation.blocks
+
+    @property
+    def ports(self) -> list[Figures]:
+        return self.observation.ports
+
+    @property
+    def links(self) -> list[Figures]:
+        return self.observation.links
+
+    @property
+    def verdict(self) -> str:
+        """The worst verdict of any block or link."""
+        figs = self.blocks + self.links
+        return max((f.verdict for f in figs), key=_VERDICT_ORDER.__getitem__, default="passive")
+
+    @property
+    def samples(self) -> int:
+        return int(self.bound.t_ns.shape[0])
+
+    @property
+    def duration_s(self) -> float:
+        t = self.bound.t_ns
+        return float((t[-1] - t[0]) * 1e-9) if t.size else 0.0
+
+    @property
+    def sample_rate_hz(self) -> float:
+        step = float(np.median(np.diff(self.bound.t_ns))) * 1e-9 if self.samples > 1 else 0.0
+        return 1.0 / step if step > 0 else 0.0
+
+    def block(self, name: str) -> Figures:
+        for f in self.blocks + self.links:
+            if f.name == name:
+                return f
+        raise KeyError(name)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON document of docs/schema.md (schema_version 1)."""
+        from pocli import __version__
+
+        obs = self.observation
+        return {
+            "schema_version": SCHEMA_VERSION,
+            "pocli_version": __version__,
+            "source": self.source,
+            "format": self.recording.metadata.get("format", ""),
+            "network_source": self.network.source,
+            "verdict": self.verdict,
+            "duration_s": self.duration_s,
+            "samples": self.samples,
+            "sample_rate_hz": self.sample_rate_hz,
+            "clock": self.bound.clock,
+            "time": {
+                "unit": self.recording.metadata.get("time_unit", ""),
+                "unit_source": self.recording.metadata.get("time_unit_source", ""),
+            },
+            "tolerances": {
+                "tol_abs_J": self.tolerances.tol_abs_J,
+                "tol_rel": self.tolerances.tol_rel,
+                "tol_residual_rel": self.tolerances.tol_residual_rel,
+            },
+            "blocks": [f.to_dict() for f in obs.blocks],
+            "links": [f.to_dict() for f in obs.links],
+            "ports": [f.to_dict() for f in obs.ports],
+            "open_ports": list(obs.open_ports),
+            "tellegen_residual_J": obs.residual_J,
+            "tellegen_residual_final_J": obs.residual_final_J,
+            "tellegen_residual_rel": obs.residual_rel,
+            "total_flow_J": obs.total_flow_J,
+            "findings": [f.to_dict() for f in self.findings],
+        }
+
+    def to_json(self, indent: int | None = 2) -> str:
+        return json.dumps(self.to_dict(), indent=indent, allow_nan=False)
+
+    def to_frame(self) -> pd.DataFrame:
+        """One row per block, link and port with its figures (pandas)."""
+        import pandas as pd
+
+        rows = []
+        for role, figs in (("block", self.blocks), ("link", self.links), ("port", self.ports)):
+            for f in figs:
+                rows.append(
+                    {
+                        "role": role,
+                        "name": f.name,
+                        "kind": f.kind,
+                        "verdict": f.verdict,
+                        "energy_final_J": f.energy_final_J,
+                        "energy_min_J": f.energy_min_J,
+                        "energy_min_time_s": f.energy_min_time_s,
+                        "generated_max_J": f.generated_max_J,
+                        "flow_J": f.flow_J,
+                        "active_intervals": len(f.active_intervals),
+                    }
+                )
+        return pd.DataFrame(rows).set_index("name")
+
+    def energy_frame(self) -> pd.DataFrame:
+        """The observers' E(n) over time, one column per port, block and link (pandas)."""
+        import pandas as pd
+
+        obs = self.observation
+        cols: dict[str, Any] = {}
+        cols.update({f"port:{k}": v for k, v in obs.port_energy.items()})
+        cols.update({f"block:{k}": v for k, v in obs.block_energy.items()})
+        cols.update({f"link:{k}": v for k, v in obs.link_energy.items()})
+        cols["tellegen_residual"] = obs.residual
+        return pd.DataFrame(cols, index=pd.Index(obs.clock.t_s, name="time_s"))
+
+
+def audit(recording: Recording, network: Network, tolerances: Tolerances | None = None) -> AuditResult:
+    """Audit a recording against a network: per-port and per-block observers, Tellegen check, findings.
+
+    >>> import pocli
+    >>> rec = pocli.read("sample_logs/wall-sine.csv")            # doctest: +SKIP
+    >>> net = pocli.Network.from_toml("sample_logs/wall-sine.pocli.toml")  # doctest: +SKIP
+    >>> pocli.audit(rec, net).to_frame()                         # doctest: +SKIP
+    """
+    tol = tolerances or _tolerances_from(network)
+    bound = network.bind(recording)
+    obs = observe(bound, tol)
+    found = diagnose(bound, obs, [*recording.issues, *bound.issues], tol)
+    return AuditResult(recording.source, recording, network, bound, obs, found, tol, dict(recording.metadata))
+
+
+def _tolerances_from(network: Network, **override: float | None) -> Tolerances:
+    values: dict[str, float] = {k: float(v) for k, v in network.settings.items()}
+    values.update({k: float(v) for k, v in override.items() if v is not None})
+    return Tolerances(**values)
+
+
+def resolve_network(path: Path, network: str | Path | None, ports: list[str] | None) -> Network:
+    """The network for ``path``: ``--network``, else ``--port`` specs, else the sidecar file."""
+    if network is not None and ports:
+        raise UsageError("give either --network or --port, not both")
+    if network is not None:
+        return Network.from_toml(network)
+    if ports:
+        return Network.from_port_specs(ports)
+    side = sidecar_for(path)
+    if side is None:
+        stem = path.name[: -len(path.suffix)] if path.suffix else path.name
+        raise NetworkFileError(
+            f"{str(path)!r} has no network description: pass --network NET.toml or --port NAME=FORCE,VELOCITY, "
+            f"or put {stem}.pocli.toml beside it"
+        )
+    return Network.from_toml(side)
+
+
+def audit_file(
+    path: str | Path,
+    network: str | Path | Network | None = None,
+    ports: list[str] | None = None,
+    *,
+    time_column: str | None = None,
+    time_unit: str | None = None,
+    tol_abs_J: float | None = None,
+    tol_rel: float | None = None,
+    tol_residual_rel: float | None = None,
+) -> AuditResult:
+    """Read ``path`` and audit it (what ``pocli audit FILE`` does).
+
+    The network is ``network`` (a file or a :class:`Network`), else the quick
+    ``ports`` specs, else the sidecar ``FILE.pocli.toml`` beside the run.
+    """
+    p = Path(path)
+    net = network if isinstance(network, Network) else resolve_network(p, network, ports)
+    rec_opts = net.recording_options
+    options = ReadOptions(
+        time_column=time_column or rec_opts.get("time_column"),
+        time_unit=time_unit or rec_opts.get("time_unit"),
+        units=dict(rec_opts.get("units", {})),
+        wanted=tuple(net.signal_names()),
+    )
+    recording = read(p, options)
+    tol = _tolerances_from(net, tol_abs_J=tol_abs_J, tol_rel=tol_rel, tol_residual_rel=tol_residual_rel)
+    return audit(recording, net, tol)

@@ -1,0 +1,393 @@
+"""Findings: verdicts turned into named diagnoses with their evidence.
+
+Each finding has a ``code`` (documented in docs/schema.md), the block it is
+about, one readable sentence, and an ``evidence`` dict of the numbers behind it.
+The detectors read the observer's energies and the bound port signals; they
+never re-read a file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from pocli.network import BoundNetwork, BoundPort
+from pocli.observer import Figures, Observation, Tolerances
+from pocli.recording import DataIssue
+
+__all__ = ["SEVERITIES", "Finding", "diagnose"]
+
+FloatArray = npt.NDArray[np.float64]
+SEVERITIES = ("high", "warning", "info")
+
+# A fit explains the data when its R^2 exceeds this.
+R2_GOOD = 0.9
+# Fits of long runs use an evenly strided subset of this many samples.
+FIT_SAMPLES = 50_000
+# A force is "constant" when its spread is below this fraction of its mean.
+CONSTANT_SPREAD = 0.02
+
+
+@dataclass
+class Finding:
+    """One diagnosis. ``start_s``/``end_s`` locate it in the run when it has a place."""
+
+    code: str
+    block: str
+    severity: str
+    message: str
+    evidence: dict[str, Any] = field(default_factory=dict)
+    start_s: float | None = None
+    end_s: float | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "code": self.code,
+            "block": self.block,
+            "severity": self.severity,
+            "message": self.message,
+            "evidence": self.evidence,
+            "start_s": self.start_s,
+            "end_s": self.end_s,
+        }
+
+
+def _r2(y: FloatArray, yhat: FloatArray, centered: bool = True) -> float:
+    ref = y - y.mean() if centered else y
+    ss = float(np.dot(ref, ref))
+    if ss <= 0.0:
+        return 0.0
+    res = y - yhat
+    return 1.0 - float(np.dot(res, res)) / ss
+
+
+def _block_port(bound: BoundNetwork, fig: Figures) -> BoundPort | None:
+    """The one port of a one-port block (the detectors below read one port)."""
+    if len(fig.ports) != 1:
+        return None
+    return bound.port(fig.ports[0])
+
+
+def _coulomb(bound: BoundNetwork, obs: Observation, fig: Figures, tol: Tolerances) -> Finding | None:
+    """Eq. (27): ``F_c = A sgn(v)`` applied to the device gives power ``-A|v|`` into the block."""
+    bp = _block_port(bound, fig)
+    if bp is None:
+        return None
+    v = bp.velocity
+    speed = np.abs(v)
+    g = bp.force * bp.port.sign  # the force such that g * v is the power into the block
+    moving = speed > 0.05 * speed.max(axis=0)
+    # Both directions of motion must be present, or a constant force looks the same.
+    ups = np.count_nonzero(moving & (v > 0), axis=0)
+    downs = np.count_nonzero(moving & (v < 0), axis=0)
+    if np.any(np.minimum(ups, downs) < 0.1 * np.maximum(ups, downs)) or np.any(ups + downs < 10):
+        return None
+    # Eq. (27): g = -A sgn(v) whatever the speed (a viscous term would scale with |v|).
+    sgn = np.where(moving, np.sign(v), 0.0)
+    amp = -np.einsum("ij,ij->j", g, sgn) / (ups + downs)
+    if np.any(amp <= 0):
+        return None
+    r2 = _r2(g[moving], (-amp * sgn)[moving], centered=False)
+    if r2 < R2_GOOD or fig.generated_max_J <= fig.tol_J:
+        return None
+    dt = obs.clock.dt_s
+    path = np.einsum("ij,i->j", speed, dt)
+    predicted = float(np.dot(amp, path))
+    amp_list = [float(a) for a in amp]
+    amp_text = ", ".join(f"{a:.4g}" for a in amp_list)
+    return Finding(
+        "friction_compensation_signature",
+        fig.name,
+        "high",
+        f"block {fig.name!r} behaves as Coulomb friction compensation (eq. 27): its power is "
+        f"-A|v| with A = {amp_text} N (R^2 {r2:.3f}), so it generates A*path length: "
+        f"{predicted:.4g} J predicted, {-fig.energy_final_J:.4g} J observed; it is active by construction, "
+        "so its energy must be dissipated elsewhere (device damping or a PC)",
+        {
+            "A_N": amp_list,
+            "r2": r2,
+            "path_length": [float(x) for x in path],
+            "predicted_generated_J": predicted,
+            "energy_final_J": fig.energy_final_J,
+        },
+    )
+
+
+def _constant_force(bound: BoundNetwork, obs: Observation, fig: Figures, tol: Tolerances) -> Finding | None:
+    """A constant force (gravity compensation) is passive over closed paths, active on the way (Sec. VI)."""
+    bp = _block_port(bound, fig)
+    if bp is None:
+        return None
+    f = bp.force
+    mean = f.mean(axis=0)
+    scale = float(np.max(np.abs(mean)))
+    if scale <= 0.0:
+        return None
+    spread = float(np.max(f.std(axis=0)))
+    if spread > CONSTANT_SPREAD * scale or fig.generated_max_J <= fig.tol_J:
+        return None
+    disp = np.einsum("ij,i->j", bp.velocity, obs.clock.dt_s)
+    travel = np.einsum("ij,i->j", np.abs(bp.velocity), obs.clock.dt_s)
+    closed = bool(np.all(np.abs(disp) <= 0.05 * np.maximum(travel, 1e-300)))
+    mean_text = ", ".join(f"{m:.4g}" for m in mean)
+    shape = "the path returns to its start, so it nets ~zero" if closed else "the path does not return to its start"
+    return Finding(
+        "constant_force_signature",
+        fig.name,
+        "info" if closed else "warning",
+        f"block {fig.name!r} applies a nearly constant force ({mean_text} N, spread {spread:.3g} N), as gravity "
+        f"compensation does: its energy follows the displacement along the force, passive over a closed "
+        f"trajectory but active while moving along it ({fig.generated_max_J:.4g} J generated on the way); "
+        f"{shape} (final {fig.energy_final_J:.4g} J)",
+        {
+            "force_mean_N": [float(m) for m in mean],
+            "force_spread_N": spread,
+            "displacement": [float(d) for d in disp],
+            "closed_trajectory": closed,
+            "generated_max_J": fig.generated_max_J,
+            "energy_final_J": fig.energy_final_J,
+        },
+        fig.generated_max_start_s,
+        fig.generated_max_end_s,
+    )
+
+
+def _position(bp: BoundPort, dt: FloatArray) -> FloatArray:
+    if bp.position is not None:
+        return bp.position[:, 0]
+    return np.cumsum(bp.velocity[:, 0] * dt)
+
+
+def _fit(columns: list[FloatArray], y: FloatArray) -> tuple[FloatArray, float]:
+    """Least squares ``y ~ sum c_i columns_i`` by the normal equations; returns (c, centered R^2)."""
+    a = np.column_stack(columns)
+    gram = np.dot(a.T, a)
+    rhs = np.dot(a.T, y)
+    try:
+        coef = np.linalg.solve(gram, rhs)
+    except np.linalg.LinAlgError:
+        return np.zeros(len(columns)), 0.0
+    return coef, _r2(y, np.dot(a, coef))
+
+
+def _lag_r2(g: FloatArray, x: FloatArray, idx: npt.NDArray[np.intp], lag: int) -> tuple[float, float]:
+    """R^2 and slope of ``g(k) ~ k x(k - lag) + c`` over the samples ``idx`` (those >= lag)."""
+    sel = idx[idx >= lag]
+    if sel.size < 10:
+        return 0.0, 0.0
+    xs = x[sel - lag]
+    gs = g[sel]
+    xm, gm = xs.mean(), gs.mean()
+    dx, dg = xs - xm, gs - gm
+    sxx, sgg, sxg = float(np.dot(dx, dx)), float(np.dot(dg, dg)), float(np.dot(dx, dg))
+    if sxx <= 0 or sgg <= 0:
+        return 0.0, 0.0
+    return sxg * sxg / (sxx * sgg), sxg / sxx
+
+
+def _best_lag(g: FloatArray, x: FloatArray, idx: npt.NDArray[np.intp], max_lag: int) -> tuple[int, float, float]:
+    """The lag in [0, max_lag] samples at which the force best follows the position: coarse grid, then refined."""
+    coarse = np.unique(np.linspace(0, max_lag, 21).astype(int))
+    fits = {int(lag): _lag_r2(g, x, idx, int(lag)) for lag in coarse}
+    best = max(fits, key=lambda k: fits[k][0])
+    step = max(1, int(coarse[1] - coarse[0])) if coarse.size > 1 else 1
+    for lag in range(max(0, best - step + 1), min(max_lag, best + step - 1) + 1):
+        if lag not in fits:
+            fits[lag] = _lag_r2(g, x, idx, lag)
+    best = max(fits, key=lambda k: fits[k][0])
+    return best, fits[best][0], fits[best][1]
+
+
+def _spring_like(bound: BoundNetwork, obs: Observation, fig: Figures, tol: Tolerances) -> Finding | None:
+    """A spring-damper-like 1-D block: flipped sign, negative damping, or a lag (delayed environment)."""
+    bp = _block_port(bound, fig)
+    if bp is None or bp.dim != 1 or fig.verdict != "active":
+        return None
+    dt = obs.clock.dt_s
+    g = bp.force[:, 0] * bp.port.sign  # force such that p = g v is the power into the block
+    v = bp.velocity[:, 0]
+    x = _position(bp, dt)
+    top = float(np.max(np.abs(g)))
+    if top <= 0:
+        return None
+    mask = np.abs(g) > 1e-3 * top  # where the block acts ("in contact" for a wall)
+    if np.count_nonzero(mask) < 20:
+        return None
+    gs, xs, vs = g[mask], x[mask], v[mask]
+    coef, r2 = _fit([xs, vs, np.ones_like(xs)], gs)
+    k, b = float(coef[0]), float(coef[1])
+    spring_part = float(np.var(k * xs)) / max(float(np.var(gs)), 1e-300)
+    damp_part = float(np.var(b * vs)) / max(float(np.var(gs)), 1e-300)
+    e = obs.block_energy[fig.name]
+    evidence: dict[str, Any] = {"k_N_per_m": k, "b_Ns_per_m": b, "r2": r2}
+    if r2 >= R2_GOOD and k < 0 and spring_part > 0.5:
+        flipped_min = float(-np.max(e))
+        evidence["energy_min_if_flipped_J"] = flipped_min
+        return Finding(
+            "likely_flipped_sign",
+            fig.name,
+            "high",
+            f"block {fig.name!r} acts like a spring of negative stiffness k = {k:.4g} N/m (R^2 {r2:.3f}): its "
+            f"energy mirrors -1/2 k x^2, which is what a flipped force sign or a wrong port direction looks "
+            f"like; with the sign flipped its minimum energy would be {flipped_min:.4g} J",
+            evidence,
+            fig.energy_min_time_s,
+            fig.energy_min_time_s,
+        )
+    if r2 >= R2_GOOD and b < 0 and damp_part > 0.05:
+        generated = float(-b * np.dot(v[mask] ** 2, dt[mask]))
+        evidence["predicted_generated_J"] = generated
+        return Finding(
+            "negative_damping",
+            fig.name,
+            "high",
+            f"block {fig.name!r} acts like a spring-damper with negative damping b = {b:.4g} Ns/m (R^2 "
+            f"{r2:.3f}): it generates |b| * integral v^2 dt = {generated:.4g} J while it acts",
+            evidence,
+            fig.generated_max_start_s,
+            fig.generated_max_end_s,
+        )
+    # A positive spring that still generates energy: look for the force lagging the position.
+    step = float(np.median(dt))
+    max_lag = int(min(0.1 / step, 300)) if step > 0 else 0
+    if max_lag < 2:
+        return None
+    if k <= 0 or r2 < 0.3:
+        return None
+    idx = np.flatnonzero(mask)
+    idx = idx[:: max(1, idx.size // FIT_SAMPLES)]  # a fit needs no more; keeps long runs fast
+    best = _best_lag(g, x, idx, max_lag)
+    r2_0 = _lag_r2(g, x, idx, 0)[0]
+    if best[0] > 0 and best[1] >= R2_GOOD and best[2] > 0 and best[1] - r2_0 > 0.02:
+        lag_s = best[0] * step
+        evidence.update({"lag_s": lag_s, "r2_at_lag": best[1], "r2_at_zero_lag": r2_0, "k_at_lag_N_per_m": best[2]})
+        return Finding(
+            "delayed_environment",
+            fig.name,
+            "high",
+            f"block {fig.name!r} is spring-like (k = {best[2]:.4g} N/m) but its force follows the position "
+            f"{lag_s * 1e3:.3g} ms late (R^2 {best[1]:.3f} at that lag, {r2_0:.3f} without): a delayed or "
+            "slowly updated environment, which is active (a sampled spring needs device damping > K*T/2)",
+            evidence,
+            fig.generated_max_start_s,
+            fig.generated_max_end_s,
+        )
+    return None
+
+
+def _connection_signs(bound: BoundNetwork, obs: Observation, tol: Tolerances) -> list[Finding]:
+    """Two ends of a connection computed from the same signals must cancel (eqs. 10-12)."""
+    out = []
+    for c in bound.network.connections:
+        a, b = bound.port(c.a), bound.port(c.b)
+        if a.port.force != b.port.force or a.port.velocity != b.port.velocity:
+            continue
+        s = obs.port_energy[c.a] + obs.port_energy[c.b]
+        worst = float(np.max(np.abs(s)))
+        scale = float(np.max(np.abs(obs.port_energy[c.a])))
+        if worst > max(tol.tol_abs_J, tol.tol_residual_rel * obs.total_flow_J) and worst > 1e-6 * scale:
+            out.append(
+                Finding(
+                    "connection_sign",
+                    c.name,
+                    "high",
+                    f"the connection {c.a} ~ {c.b} uses the same force and velocity at both ends but both count "
+                    f"the power with the same sign (their energies add to {worst:.4g} J instead of cancelling); "
+                    f'one end should be direction = "{"out" if a.port.direction == "into" else "into"}"',
+                    {"directions": [a.port.direction, b.port.direction], "sum_max_abs_J": worst},
+                )
+            )
+    return out
+
+
+def _issue_finding(issue: DataIssue) -> Finding:
+    severity = "info" if issue.code in ("time_unit_inferred", "held_samples", "clock_trimmed") else "warning"
+    start = issue.times_s[0] if issue.times_s else None
+    return Finding(
+        issue.code,
+        "",
+        severity,
+        (f"{issue.signal!r}: " if issue.signal else "") + issue.message,
+        {"count": issue.count, "rows": list(issue.rows), "times_s": list(issue.times_s)},
+        start,
+        start,
+    )
+
+
+def diagnose(bound: BoundNetwork, obs: Observation, issues: list[DataIssue], tol: Tolerances) -> list[Finding]:
+    """Every finding of an audit, most severe first."""
+    found: list[Finding] = []
+    for fig in obs.blocks:
+        signature = (
+            _coulomb(bound, obs, fig, tol)
+            or _constant_force(bound, obs, fig, tol)
+            or _spring_like(bound, obs, fig, tol)
+        )
+        if fig.verdict in ("active", "marginal"):
+            n = len(fig.active_intervals)
+            found.append(
+                Finding(
+                    "active_block" if fig.verdict == "active" else "marginal_block",
+                    fig.name,
+                    "high" if fig.verdict == "active" else "warning",
+                    f"block {fig.name!r} ({fig.kind}) generated energy: its PO fell to {fig.energy_min_J:.4g} J at "
+                    f"{fig.energy_min_time_s:.4g} s, and it generated {fig.generated_max_J:.4g} J between "
+                    f"{fig.generated_max_start_s:.4g} s and {fig.generated_max_end_s:.4g} s "
+                    f"({n} active interval{'s' if n != 1 else ''}; tolerance {fig.tol_J:.3g} J)",
+                    {
+                        "energy_min_J": fig.energy_min_J,
+                        "energy_min_time_s": fig.energy_min_time_s,
+                        "generated_max_J": fig.generated_max_J,
+                        "active_intervals": n,
+                        "tol_J": fig.tol_J,
+                    },
+                    fig.generated_max_start_s,
+                    fig.generated_max_end_s,
+                )
+            )
+        if signature is not None:
+            found.append(signature)
+    for fig in obs.links:
+        if fig.verdict == "active":
+            found.append(
+                Finding(
+                    "link_active",
+                    fig.name,
+                    "high",
+                    f"the connection {fig.name} created {fig.generated_max_J:.4g} J: its two ends are logged from "
+                    "different signals and the difference (sample-and-hold, delay, quantization) is an energy leak",
+                    {"energy_min_J": fig.energy_min_J, "generated_max_J": fig.generated_max_J},
+                    fig.generated_max_start_s,
+                    fig.generated_max_end_s,
+                )
+            )
+    found.extend(_connection_signs(bound, obs, tol))
+    if obs.residual_rel > tol.tol_residual_rel:
+        found.append(
+            Finding(
+                "tellegen_residual",
+                "",
+                "high",
+                f"the block energies do not add up to the energy through the open ports (eqs. 10-12): residual "
+                f"{obs.residual_J:.4g} J, {obs.residual_rel:.3g} of the total flow; a missing block, a flipped "
+                "sign or a clock skew",
+                {"residual_J": obs.residual_J, "residual_rel": obs.residual_rel, "tol_rel": tol.tol_residual_rel},
+            )
+        )
+    if len(bound.network.blocks) > 1 and not bound.network.connections:
+        found.append(
+            Finding(
+                "no_connections",
+                "",
+                "info",
+                "the network declares no connections, so every port is open and the Tellegen check is trivially "
+                "zero; add [[connection]] tables to check the bookkeeping",
+            )
+        )
+    found.extend(_issue_finding(i) for i in issues)
+    order = {s: i for i, s in enumerate(SEVERITIES)}
+    found.sort(key=lambda f: order[f.severity])
+    return found

@@ -1,0 +1,109 @@
+"""Readers: one module per file format, chosen by suffix from one registry.
+
+Each reader turns a file into a :class:`~pocli.recording.Recording` and knows
+nothing about energy. Readers are imported lazily, so ``pocli --help`` does not
+pay for mcap or rosbags.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pocli.errors import RecordingError
+from pocli.recording import Recording
+
+__all__ = ["FORMATS", "ReadOptions", "detect_format", "is_recording", "read"]
+
+
+@dataclass(frozen=True)
+class ReadOptions:
+    """What the caller knows about the file that the file may not say.
+
+    Parameters
+    ----------
+    time_column
+        CSV: the column holding time (default: inferred from its name).
+    time_unit
+        CSV: ``s``, ``ms``, ``us`` or ``ns`` (default: from the column name's
+        suffix, else from its values; the choice is reported).
+    units
+        Declared unit per column or message path, e.g. ``{"x": "mm"}``; wins
+        over a suffix in the column name.
+    wanted
+        The signals the caller needs (column names, message paths); ``None``
+        reads everything. Readers of large logs decode only these.
+    time_source
+        Message logs: ``header`` (header.stamp) or ``log`` (log time);
+        ``None`` = header when the message has one.
+    """
+
+    time_column: str | None = None
+    time_unit: str | None = None
+    units: dict[str, str] = field(default_factory=dict)
+    wanted: tuple[str, ...] | None = None
+    time_source: str | None = None
+
+
+ReaderFn = Callable[[Path, ReadOptions], Recording]
+
+# format name -> (module, function, suffixes). A ROS 2 bag is a directory with
+# a metadata.yaml, detected in detect_format.
+FORMATS: dict[str, tuple[str, str, tuple[str, ...]]] = {
+    "csv": ("pocli.io.csv", "read_csv", (".csv", ".tsv", ".txt")),
+    "mcap": ("pocli.io.mcap", "read_mcap", (".mcap",)),
+    "rosbag1": ("pocli.io.rosbag", "read_rosbag1", (".bag",)),
+    "rosbag2": ("pocli.io.rosbag", "read_rosbag2", (".db3",)),
+}
+
+
+def detect_format(path: Path) -> str:
+    """The format name of ``path`` from its suffix (or, for a directory, its layout)."""
+    if path.is_dir():
+        if (path / "metadata.yaml").is_file():
+            return "rosbag2"
+        raise RecordingError(
+            f"{str(path)!r} is a directory without metadata.yaml, so it is not a ROS 2 bag; "
+            "give a file, or audit the directory's files with `pocli audit DIR`"
+        )
+    suffix = path.suffix.lower()
+    for name, (_, _, suffixes) in FORMATS.items():
+        if suffix in suffixes:
+            return name
+    known = ", ".join(s for _, _, sfx in FORMATS.values() for s in sfx)
+    raise RecordingError(
+        f"{str(path)!r} has the suffix {suffix or '(none)'!r}, which pocli does not read; known suffixes: {known}"
+    )
+
+
+def is_recording(path: Path) -> bool:
+    """Whether ``path`` looks like a run pocli can read (used to scan directories)."""
+    if path.name.endswith(".pocli.toml"):
+        return False
+    try:
+        detect_format(path)
+    except RecordingError:
+        return False
+    return True
+
+
+def read(path: str | Path, options: ReadOptions | None = None) -> Recording:
+    """Read a recorded run into a :class:`Recording`.
+
+    >>> rec = read("sample_logs/wall-sine.csv")  # doctest: +SKIP
+    """
+    p = Path(path)
+    if not p.exists():
+        raise RecordingError(f"{str(p)!r} does not exist; check the path")
+    fmt = detect_format(p)
+    module_name, fn_name, _ = FORMATS[fmt]
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as err:
+        raise RecordingError(
+            f"{str(p)!r} is a {fmt} file, but the pocli reader for it is not available ({err})"
+        ) from err
+    reader: ReaderFn = getattr(module, fn_name)
+    return reader(p, options or ReadOptions())

@@ -1,0 +1,629 @@
+"""Network description: signals, ports, blocks and connections (DESIGN.md §1).
+
+A network file (TOML, reference in docs/network.md) says which recorded signals
+form the (force, velocity) pair of each port, which way positive power flows
+(``into`` or ``out`` of the block: pocli never guesses), which ports belong to
+which block, and which ports of two blocks are the same physical port.
+
+:meth:`Network.bind` puts every signal a port needs onto one clock (causal
+zero-order hold of slower signals, never interpolating into the future) and
+returns a :class:`BoundNetwork` of plain arrays for the observer.
+"""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from dataclasses import dataclass, field
+from difflib import get_close_matches
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from pocli.errors import NetworkFileError, UsageError
+from pocli.recording import DataIssue, Recording, Signal
+from pocli.units import parse_unit
+
+__all__ = [
+    "BLOCK_KINDS",
+    "Block",
+    "BoundNetwork",
+    "BoundPort",
+    "Connection",
+    "DerivedSignal",
+    "Network",
+    "Port",
+    "parse_port_spec",
+    "sidecar_for",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+BLOCK_KINDS = (
+    "virtual_environment",
+    "friction_compensation",
+    "gravity_compensation",
+    "controller",
+    "delay",
+    "device",
+    "operator",
+    "passivity_controller",
+    "link",
+    "other",
+)
+
+_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
+
+
+@dataclass(frozen=True)
+class DerivedSignal:
+    """A signal computed from recorded ones before binding.
+
+    ``stack``: several 1-D signals become one d-axis signal. ``velocity``: the
+    backward difference ``v(k) = (x(k) - x(k-1)) / dt_k`` of a position, as a
+    real-time controller computes it (``v(0) = 0``). ``scale``: a signal times a
+    constant (a sign flip or a unit the file does not state).
+    """
+
+    name: str
+    op: str
+    sources: tuple[str, ...]
+    scale: float = 1.0
+    unit: str = ""
+
+
+@dataclass(frozen=True)
+class Port:
+    """A (force, velocity) pair; ``direction`` is ``into`` or ``out`` of its block.
+
+    ``force`` and ``velocity`` are signal names; a tuple of names stacks 1-D
+    signals into axes. ``position`` is optional (plots, spring fits).
+    """
+
+    block: str
+    name: str
+    force: tuple[str, ...]
+    velocity: tuple[str, ...]
+    direction: str
+    position: tuple[str, ...] = ()
+
+    @property
+    def key(self) -> str:
+        return f"{self.block}.{self.name}"
+
+    @property
+    def sign(self) -> float:
+        return 1.0 if self.direction == "into" else -1.0
+
+
+@dataclass(frozen=True)
+class Block:
+    """A network element with its ports (eq. 4 sums their powers)."""
+
+    name: str
+    kind: str
+    ports: tuple[Port, ...]
+
+
+@dataclass(frozen=True)
+class Connection:
+    """Two ports of two blocks that are the same physical port."""
+
+    a: str
+    b: str
+
+    @property
+    def name(self) -> str:
+        return f"{self.a}~{self.b}"
+
+
+@dataclass
+class Network:
+    """A network description, before it meets a recording."""
+
+    blocks: list[Block]
+    connections: list[Connection] = field(default_factory=list)
+    derived: dict[str, DerivedSignal] = field(default_factory=dict)
+    clock: str | None = None
+    settings: dict[str, Any] = field(default_factory=dict)
+    recording_options: dict[str, Any] = field(default_factory=dict)
+    source: str = "<inline>"
+
+    # ---- construction -------------------------------------------------
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> Network:
+        """Load a network file (docs/network.md)."""
+        p = Path(path)
+        try:
+            text = p.read_text(encoding="utf-8")
+        except FileNotFoundError as err:
+            raise NetworkFileError(f"network file {str(p)!r} does not exist") from err
+        except OSError as err:
+            raise NetworkFileError(f"network file {str(p)!r} cannot be read: {err.strerror}") from err
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as err:
+            raise NetworkFileError(f"network file {str(p)!r} is not valid TOML: {err}") from err
+        return cls.from_dict(data, source=str(p))
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str = "<inline>") -> Network:
+        """Build a network from the parsed TOML tables."""
+        where = f"network file {source!r}"
+        known = {"block", "connection", "signals", "audit", "recording"}
+        for key in data:
+            if key not in known:
+                hint = get_close_matches(key, sorted(known), n=1)
+                also = f" (did you mean {hint[0]!r}?)" if hint else ""
+                raise NetworkFileError(f"{where}: unknown table [{key}]{also}; known: {', '.join(sorted(known))}")
+        derived = {name: _derived(where, name, spec) for name, spec in _table(where, data, "signals").items()}
+        blocks_raw = data.get("block", [])
+        if not isinstance(blocks_raw, list) or not blocks_raw:
+            raise NetworkFileError(f"{where}: no [[block]] tables; describe at least one block with a port")
+        blocks = [_block(where, i, b) for i, b in enumerate(blocks_raw)]
+        names = [b.name for b in blocks]
+        for n in names:
+            if names.count(n) > 1:
+                raise NetworkFileError(f"{where}: the block name {n!r} is used twice; names must be unique")
+        ports = {p.key for b in blocks for p in b.ports}
+        connections = []
+        for i, c in enumerate(data.get("connection", [])):
+            between = c.get("between") if isinstance(c, dict) else None
+            if not (isinstance(between, list) and len(between) == 2 and all(isinstance(x, str) for x in between)):
+                raise NetworkFileError(f'{where}: [[connection]] #{i + 1} needs between = ["block.port", "block.port"]')
+            for end in between:
+                if end not in ports:
+                    raise NetworkFileError(
+                        f"{where}: [[connection]] #{i + 1} names the port {end!r}, which no block has"
+                        f"{_near(end, ports)}"
+                    )
+            if between[0].split(".")[0] == between[1].split(".")[0]:
+                raise NetworkFileError(
+                    f"{where}: [[connection]] #{i + 1} joins two ports of the block "
+                    f"{between[0].split('.')[0]!r}; a connection joins ports of two blocks"
+                )
+            connections.append(Connection(between[0], between[1]))
+        used = [e for c in connections for e in (c.a, c.b)]
+        for e in used:
+            if used.count(e) > 1:
+                raise NetworkFileError(f"{where}: the port {e!r} is in more than one [[connection]]")
+        audit = _table(where, data, "audit")
+        settings = dict(audit)
+        clock = settings.pop("clock", None)
+        for key, value in settings.items():
+            if key not in ("tol_abs_J", "tol_rel", "tol_residual_rel"):
+                raise NetworkFileError(
+                    f"{where}: unknown key {key!r} in [audit]; known: clock, tol_abs_J, tol_rel, tol_residual_rel"
+                )
+            if not isinstance(value, (int, float)) or value < 0:
+                raise NetworkFileError(f"{where}: [audit] {key} must be a number >= 0")
+        recording = _table(where, data, "recording")
+        for key in recording:
+            if key not in ("time_column", "time_unit", "units"):
+                raise NetworkFileError(
+                    f"{where}: unknown key {key!r} in [recording]; known: time_column, time_unit, units"
+                )
+        return cls(blocks, connections, derived, clock, settings, recording, source)
+
+    @classmethod
+    def from_port_specs(cls, specs: list[str]) -> Network:
+        """The quick form of ``--port NAME=FORCE,VELOCITY`` (one block per spec)."""
+        blocks = [parse_port_spec(s) for s in specs]
+        names = [b.name for b in blocks]
+        for n in names:
+            if names.count(n) > 1:
+                raise UsageError(f"--port: the block name {n!r} is given twice; names must be unique")
+        return cls(blocks, source="--port")
+
+    # ---- queries --------------------------------------------------------
+
+    @property
+    def ports(self) -> list[Port]:
+        return [p for b in self.blocks for p in b.ports]
+
+    def port(self, key: str) -> Port:
+        for p in self.ports:
+            if p.key == key:
+                return p
+        raise KeyError(key)
+
+    def block(self, name: str) -> Block:
+        for b in self.blocks:
+            if b.name == name:
+                return b
+        raise KeyError(name)
+
+    def signal_names(self) -> list[str]:
+        """Names of the recorded signals the network needs (derived ones resolved)."""
+        out: list[str] = []
+
+        def need(name: str) -> None:
+            if name in self.derived:
+                for s in self.derived[name].sources:
+                    need(s)
+            elif name not in out:
+                out.append(name)
+
+        for p in self.ports:
+            for n in (*p.force, *p.velocity, *p.position):
+                need(n)
+        if self.clock:
+            need(self.clock)
+        return out
+
+    # ---- binding --------------------------------------------------------
+
+    def bind(self, recording: Recording) -> BoundNetwork:
+        """Resolve every port's signals in ``recording`` onto one clock."""
+        where = f"network {self.source!r}"
+        cache: dict[str, Signal] = {}
+
+        def get(name: str, trail: tuple[str, ...] = ()) -> Signal:
+            if name in cache:
+                return cache[name]
+            if name in trail:
+                raise NetworkFileError(f"{where}: the derived signal {name!r} refers to itself")
+            if name in self.derived:
+                sig = _compute_derived(
+                    where, self.derived[name], [get(s, (*trail, name)) for s in self.derived[name].sources]
+                )
+            elif name in recording.signals:
+                sig = recording.signals[name]
+            else:
+                candidates = list(recording.signals) + list(self.derived)
+                raise NetworkFileError(
+                    f"{where}: the signal {name!r} is not in {recording.source!r}{_near(name, candidates)}; "
+                    f"signals there: {', '.join(sorted(recording.signals)[:20])}"
+                )
+            cache[name] = sig
+            return sig
+
+        def stacked(names: tuple[str, ...], what: str) -> Signal:
+            if len(names) == 1:
+                return get(names[0])
+            key = "[" + ";".join(names) + "]"
+            if key not in cache:
+                cache[key] = _compute_derived(where, DerivedSignal(key, "stack", names), [get(n) for n in names])
+            return cache[key]
+
+        resolved: list[tuple[Port, Signal, Signal, Signal | None]] = []
+        for p in self.ports:
+            f = stacked(p.force, "force")
+            v = stacked(p.velocity, "velocity")
+            x = stacked(p.position, "position") if p.position else None
+            if f.dim != v.dim:
+                raise NetworkFileError(
+                    f"{where}: port {p.key!r} pairs a {f.dim}-axis force ({f.name!r}) with a "
+                    f"{v.dim}-axis velocity ({v.name!r}); give both the same axes"
+                )
+            if x is not None and x.dim != v.dim:
+                raise NetworkFileError(
+                    f"{where}: port {p.key!r} has a {x.dim}-axis position for a {v.dim}-axis velocity"
+                )
+            resolved.append((p, f, v, x))
+        used: dict[str, Signal] = {}
+        for _, f, v, x in resolved:
+            for s in (f, v, x):
+                if s is not None:
+                    used[s.name] = s
+        if self.clock:
+            used[self.clock] = get(self.clock)
+        for s in used.values():
+            if len(s) < 2:
+                raise NetworkFileError(
+                    f"{where}: the signal {s.name!r} has {len(s)} valid sample(s); a port needs at least 2"
+                )
+        clock_sig = used[self.clock] if self.clock else max(used.values(), key=len)
+        start = max(int(s.t_ns[0]) for s in used.values())
+        stop = min(int(s.t_ns[-1]) + _median_step(s) for s in used.values())
+        t = clock_sig.t_ns[(clock_sig.t_ns >= start) & (clock_sig.t_ns <= stop)]
+        if t.size < 2:
+            raise NetworkFileError(
+                f"{where}: the signals of the ports do not overlap in time in {recording.source!r}; "
+                "they form no force-velocity pair"
+            )
+        issues: list[DataIssue] = []
+        aligned: dict[str, FloatArray] = {}
+        t0 = int(recording.t0_ns or 0)
+        for name, s in used.items():
+            values, held = _hold(s, t)
+            aligned[name] = values
+            if held > 0:
+                issues.append(
+                    DataIssue(
+                        "held_samples",
+                        f"signal {name!r} has no sample at {held} of {t.size} clock ticks of "
+                        f"{clock_sig.name!r} ({100.0 * held / t.size:.3g}%); pocli held its previous value "
+                        "(zero-order hold, as a sampled system does)",
+                        name,
+                        int(held),
+                    )
+                )
+        trimmed = len(clock_sig) - t.size
+        if trimmed:
+            issues.append(
+                DataIssue(
+                    "clock_trimmed",
+                    f"{trimmed} samples of {clock_sig.name!r} lie outside the span where every port signal "
+                    "has a value; the audit covers "
+                    f"{(t[0] - t0) * 1e-9:.6g} s to {(t[-1] - t0) * 1e-9:.6g} s",
+                    clock_sig.name,
+                    int(trimmed),
+                )
+            )
+        bports = [
+            BoundPort(
+                port=p,
+                force=_as2d(aligned[f.name]),
+                velocity=_as2d(aligned[v.name]),
+                position=_as2d(aligned[x.name]) if x is not None else None,
+                force_unit=f.unit,
+                velocity_unit=v.unit,
+                axes=v.axes or f.axes or tuple(str(i) for i in range(v.dim)) if v.dim > 1 else (),
+            )
+            for p, f, v, x in resolved
+        ]
+        for bp in bports:
+            _check_units(where, bp)
+        return BoundNetwork(self, np.ascontiguousarray(t), t0, clock_sig.name, bports, issues)
+
+
+@dataclass
+class BoundPort:
+    """A port with its force, velocity (and position) as (n, d) arrays on the common clock."""
+
+    port: Port
+    force: FloatArray
+    velocity: FloatArray
+    position: FloatArray | None
+    force_unit: str = ""
+    velocity_unit: str = ""
+    axes: tuple[str, ...] = ()
+
+    @property
+    def dim(self) -> int:
+        return int(self.velocity.shape[1])
+
+
+@dataclass
+class BoundNetwork:
+    """A network whose ports are arrays on one clock ``t_ns`` (what the observer reads)."""
+
+    network: Network
+    t_ns: npt.NDArray[np.int64]
+    t0_ns: int
+    clock: str
+    ports: list[BoundPort]
+    issues: list[DataIssue]
+
+    @property
+    def t_s(self) -> FloatArray:
+        return np.asarray((self.t_ns - self.t0_ns) * 1e-9, dtype=np.float64)
+
+    def dt_s(self) -> FloatArray:
+        """Per-sample steps ``dt_k = t_k - t_{k-1}`` with ``dt_0`` = the median step (DESIGN §2)."""
+        d = np.empty(self.t_ns.shape[0], dtype=np.float64)
+        np.subtract(self.t_ns[1:], self.t_ns[:-1], out=d[1:], casting="unsafe")
+        d[0] = np.median(d[1:])
+        d *= 1e-9
+        return d
+
+    def port(self, key: str) -> BoundPort:
+        for bp in self.ports:
+            if bp.port.key == key:
+                return bp
+        raise KeyError(key)
+
+
+# ---- helpers ------------------------------------------------------------
+
+
+def _table(where: str, data: dict[str, Any], key: str) -> dict[str, Any]:
+    value = data.get(key, {})
+    if not isinstance(value, dict):
+        raise NetworkFileError(f"{where}: [{key}] must be a table")
+    return value
+
+
+def _names(where: str, what: str, value: Any) -> tuple[str, ...]:
+    if isinstance(value, str) and value:
+        return (value,)
+    if isinstance(value, list) and value and all(isinstance(v, str) and v for v in value):
+        return tuple(value)
+    raise NetworkFileError(f"{where}: {what} must be a signal name or a list of signal names")
+
+
+def _derived(where: str, name: str, spec: Any) -> DerivedSignal:
+    ctx = f"{where}: [signals.{name}]"
+    if not isinstance(spec, dict):
+        raise NetworkFileError(f'{ctx} must be a table such as {{ derive = "velocity", from = "x" }}')
+    unit = spec.get("unit", "")
+    if unit:
+        try:
+            parse_unit(str(unit))
+        except UsageError as err:
+            raise NetworkFileError(f"{ctx}: {err}") from err
+    scale = spec.get("scale", 1.0)
+    if not isinstance(scale, (int, float)):
+        raise NetworkFileError(f"{ctx}: scale must be a number")
+    if "columns" in spec:
+        return DerivedSignal(name, "stack", _names(ctx, "columns", spec["columns"]), float(scale), str(unit))
+    if "from" not in spec:
+        raise NetworkFileError(f'{ctx} needs from = "signal" (or columns = [...] to stack axes)')
+    derive = spec.get("derive", "scale")
+    if derive not in ("velocity", "scale"):
+        raise NetworkFileError(f'{ctx}: derive = {derive!r} is not one of "velocity", "scale"')
+    return DerivedSignal(name, str(derive), _names(ctx, "from", spec["from"]), float(scale), str(unit))
+
+
+def _block(where: str, i: int, raw: Any) -> Block:
+    if not isinstance(raw, dict):
+        raise NetworkFileError(f"{where}: [[block]] #{i + 1} must be a table")
+    name = raw.get("name")
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise NetworkFileError(
+            f'{where}: [[block]] #{i + 1} needs name = "..." (letters, digits, _ and -, not starting with a digit)'
+        )
+    kind = raw.get("kind", "other")
+    if kind not in BLOCK_KINDS:
+        raise NetworkFileError(
+            f"{where}: block {name!r} has kind {kind!r}{_near(str(kind), BLOCK_KINDS)}; kinds: {', '.join(BLOCK_KINDS)}"
+        )
+    unknown = set(raw) - {"name", "kind", "port"}
+    if unknown:
+        raise NetworkFileError(f"{where}: block {name!r} has unknown key(s) {', '.join(sorted(unknown))}")
+    ports_raw = raw.get("port", [])
+    if not isinstance(ports_raw, list) or not ports_raw:
+        raise NetworkFileError(f"{where}: block {name!r} has no [[block.port]]; give it at least one port")
+    ports = []
+    for j, pr in enumerate(ports_raw):
+        ctx = f"{where}: block {name!r}, port #{j + 1}"
+        if not isinstance(pr, dict):
+            raise NetworkFileError(f"{ctx} must be a table")
+        unknown = set(pr) - {"name", "force", "velocity", "direction", "position"}
+        if unknown:
+            raise NetworkFileError(f"{ctx} has unknown key(s) {', '.join(sorted(unknown))}")
+        pname = pr.get("name", f"p{j + 1}")
+        if not isinstance(pname, str) or not _NAME.match(pname):
+            raise NetworkFileError(f"{ctx}: name must be letters, digits, _ and -")
+        for req in ("force", "velocity", "direction"):
+            if req not in pr:
+                extra = ' ("into" or "out" of the block: pocli does not guess)' if req == "direction" else ""
+                raise NetworkFileError(f"{ctx} needs {req} = ...{extra}")
+        direction = pr["direction"]
+        if direction not in ("into", "out"):
+            raise NetworkFileError(
+                f'{ctx}: direction = {direction!r}; use "into" when force*velocity > 0 means power into '
+                'the block, "out" when the force is what the block applies (power out)'
+            )
+        position = _names(ctx, "position", pr["position"]) if "position" in pr else ()
+        ports.append(
+            Port(
+                name,
+                pname,
+                _names(ctx, "force", pr["force"]),
+                _names(ctx, "velocity", pr["velocity"]),
+                direction,
+                position,
+            )
+        )
+    pnames = [p.name for p in ports]
+    for n in pnames:
+        if pnames.count(n) > 1:
+            raise NetworkFileError(f"{where}: block {name!r} has two ports named {n!r}")
+    return Block(name, kind, tuple(ports))
+
+
+def parse_port_spec(spec: str) -> Block:
+    """``NAME[:out]=FORCE,VELOCITY`` -> a one-port block (direction ``into`` unless ``:out``).
+
+    Axes are separated by ``;``: ``ve=fx;fy;fz,vx;vy;vz``.
+    """
+    form = (
+        "use NAME=FORCE,VELOCITY (axes joined by ';', e.g. ve=fx;fy;fz,vx;vy;vz; "
+        "NAME:out=... for a force the block applies)"
+    )
+    if "=" not in spec:
+        raise UsageError(f"--port {spec!r}: {form}")
+    head, _, body = spec.partition("=")
+    name, _, direction = head.partition(":")
+    direction = direction or "into"
+    if not _NAME.match(name):
+        raise UsageError(f"--port {spec!r}: the block name {name!r} must be letters, digits, _ and -")
+    if direction not in ("into", "out"):
+        raise UsageError(f"--port {spec!r}: the direction must be :into or :out, not :{direction}")
+    parts = body.split(",")
+    if len(parts) != 2 or not all(parts):
+        raise UsageError(f"--port {spec!r}: {form}")
+    force = tuple(s.strip() for s in parts[0].split(";"))
+    velocity = tuple(s.strip() for s in parts[1].split(";"))
+    if not all(force) or not all(velocity):
+        raise UsageError(f"--port {spec!r}: an axis name is empty; {form}")
+    if len(force) != len(velocity):
+        raise UsageError(f"--port {spec!r}: {len(force)} force axes but {len(velocity)} velocity axes")
+    return Block(name, "other", (Port(name, "p1", force, velocity, direction),))
+
+
+def sidecar_for(path: Path) -> Path | None:
+    """The network file beside a run: ``run.pocli.toml`` or ``run.csv.pocli.toml``."""
+    base = path.name.rstrip("/")
+    stem = base[: -len(path.suffix)] if path.suffix else base
+    for cand in (path.with_name(stem + ".pocli.toml"), path.with_name(base + ".pocli.toml")):
+        if cand.is_file():
+            return cand
+    return None
+
+
+def _near(name: str, options: Any) -> str:
+    close = get_close_matches(name, list(options), n=3)
+    return f" (did you mean {', '.join(repr(c) for c in close)}?)" if close else ""
+
+
+def _median_step(s: Signal) -> int:
+    return int(np.median(np.diff(s.t_ns))) if len(s) > 1 else 0
+
+
+def _hold(s: Signal, t: npt.NDArray[np.int64]) -> tuple[FloatArray, int]:
+    """Values of ``s`` at times ``t`` by causal zero-order hold, and how many were held."""
+    if s.t_ns.shape == t.shape and np.array_equal(s.t_ns, t):
+        return s.values, 0
+    idx = np.searchsorted(s.t_ns, t, side="right") - 1
+    exact = s.t_ns[np.maximum(idx, 0)] == t
+    held = int(t.size - np.count_nonzero(exact))
+    return np.ascontiguousarray(s.values[np.maximum(idx, 0)]), held
+
+
+def _as2d(a: FloatArray) -> FloatArray:
+    return a.reshape(-1, 1) if a.ndim == 1 else a
+
+
+def _compute_derived(where: str, d: DerivedSignal, sources: list[Signal]) -> Signal:
+    unit = parse_unit(d.unit).si if d.unit else ""
+    factor = parse_unit(d.unit).factor if d.unit else 1.0
+    if d.op == "stack":
+        base = sources[0]
+        for s in sources:
+            if s.dim != 1:
+                raise NetworkFileError(
+                    f"{where}: {d.name!r} stacks {s.name!r}, which has {s.dim} axes; stack 1-D signals"
+                )
+        if all(s.t_ns.shape == base.t_ns.shape and np.array_equal(s.t_ns, base.t_ns) for s in sources):
+            t = base.t_ns
+            cols = [s.values for s in sources]
+        else:
+            t = max(sources, key=len).t_ns
+            t = t[t >= max(int(s.t_ns[0]) for s in sources)]
+            cols = [_hold(s, t)[0] for s in sources]
+        values = np.column_stack(cols) * (d.scale * factor)
+        units = {s.unit for s in sources}
+        return Signal(
+            d.name, t, values, unit or (units.pop() if len(units) == 1 else ""), axes=tuple(s.name for s in sources)
+        )
+    src = sources[0]
+    if d.op == "velocity":
+        if src.unit and src.unit not in ("m", "rad"):
+            raise NetworkFileError(
+                f"{where}: {d.name!r} derives a velocity from {src.name!r}, which is in {src.unit}, not a position"
+            )
+        x = src.values * (d.scale * factor)
+        v = np.zeros_like(x)
+        dt = np.diff(src.t_ns).astype(np.float64) * 1e-9
+        v[1:] = np.diff(x, axis=0) / (dt if x.ndim == 1 else dt[:, None])
+        vunit = {"m": "m/s", "rad": "rad/s"}.get(src.unit, "")
+        return Signal(d.name, src.t_ns, v, vunit, axes=src.axes)
+    return Signal(d.name, src.t_ns, src.values * (d.scale * factor), unit or src.unit, axes=src.axes)
+
+
+_POWER_PAIRS = {("N", "m/s"), ("N*m", "rad/s")}
+
+
+def _check_units(where: str, bp: BoundPort) -> None:
+    fu, vu = bp.force_unit, bp.velocity_unit
+    if fu and vu and (fu, vu) not in _POWER_PAIRS:
+        raise NetworkFileError(
+            f"{where}: port {bp.port.key!r} pairs a force in {fu} with a velocity in {vu}; "
+            "force*velocity is a power only for N with m/s or N*m with rad/s"
+        )

@@ -1,0 +1,447 @@
+"""Passivity observer kernels and the network bookkeeping (DESIGN.md §2).
+
+Numpy in, numpy out, no I/O. Sign convention (paper, Sec. II): power ``p > 0``
+flows *into* the block.
+
+References: B. Hannaford and J.-H. Ryu, "Time-Domain Passivity Control of Haptic
+Interfaces", IEEE T-RA 18(1), 2002. Equation numbers are the paper's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import numpy.typing as npt
+
+from pocli._jit import compiled
+from pocli.network import BoundNetwork, BoundPort
+
+__all__ = [
+    "Clock",
+    "Figures",
+    "Interval",
+    "Observation",
+    "Tolerances",
+    "active_intervals",
+    "energy",
+    "figures",
+    "generated_max",
+    "observe",
+    "port_power",
+    "verdict",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """What counts as generated energy rather than noise.
+
+    A block's tolerance is ``tol_J = max(tol_abs_J, tol_rel * flow_J)`` where
+    ``flow_J = sum |p| dt`` is the total energy that went through it either way.
+    Verdicts (docs/method.md): ``passive`` when ``energy_min_J >= -floor``
+    (``floor`` = 1e-9 of the flow: float round-off), ``marginal`` when it dips
+    below that by no more than ``tol_J``, ``active`` beyond. Active intervals are
+    falls of E by more than ``tol_J``. The Tellegen residual is flagged above
+    ``tol_residual_rel`` of the network's total flow.
+    """
+
+    tol_abs_J: float = 1e-6
+    tol_rel: float = 1e-3
+    tol_residual_rel: float = 1e-6
+    float_rel: float = 1e-9
+
+    def tol_J(self, flow_J: float) -> float:
+        return max(self.tol_abs_J, self.tol_rel * flow_J)
+
+
+@dataclass(frozen=True)
+class Clock:
+    """Sample times and per-sample steps (``dt_0`` = the median step)."""
+
+    t_s: FloatArray
+    dt_s: FloatArray
+    uniform_dt: float | None
+
+    @classmethod
+    def from_bound(cls, bound: BoundNetwork) -> Clock:
+        dt = bound.dt_s()
+        uniform = float(dt[0]) if bool(np.all(dt == dt[0])) else None
+        return cls(bound.t_s, dt, uniform)
+
+    @classmethod
+    def from_seconds(cls, t_s: npt.ArrayLike) -> Clock:
+        t = np.asarray(t_s, dtype=np.float64)
+        dt = np.empty_like(t)
+        dt[1:] = np.diff(t)
+        dt[0] = np.median(dt[1:]) if t.size > 1 else 0.0
+        uniform = float(dt[0]) if bool(np.all(dt == dt[0])) else None
+        return cls(t, dt, uniform)
+
+
+def port_power(force: FloatArray, velocity: FloatArray, sign: float = 1.0) -> FloatArray:
+    """Power into the block through one port, ``p(k) = sign * sum_i f_i(k) v_i(k)``.
+
+    ``force`` and ``velocity`` are ``(n,)`` or ``(n, d)``; ``sign`` is +1 for a
+    port declared ``into`` the block and -1 for ``out`` (DESIGN.md §1).
+    """
+    if force.ndim == 1:
+        p = force * velocity
+    else:
+        p = np.einsum("ij,ij->i", force, velocity)
+    if sign != 1.0:
+        p *= sign
+    return p
+
+
+def energy(power: FloatArray, clock: Clock) -> FloatArray:
+    """Passivity observer, eq. (3) with per-sample steps: ``E(n) = sum_{k<=n} p(k) dt_k``.
+
+    On a uniform clock this is exactly the paper's ``dT * sum_{k<=n} p(k)``.
+    Works on ``(n,)`` and, axis by axis, on ``(n, d)``.
+    """
+    if clock.uniform_dt is not None:
+        e = np.cumsum(power, axis=0)
+        e *= clock.uniform_dt
+        return e
+    dt = clock.dt_s if power.ndim == 1 else clock.dt_s[:, None]
+    e = power * dt
+    np.cumsum(e, axis=0, out=e)
+    return e
+
+
+def generated_max(e: FloatArray) -> tuple[float, int, int]:
+    """Largest energy generated over any interval: ``max_{t1 < t2} E(t1) - E(t2)``.
+
+    ``E`` before the first sample is 0 (Definition 1 with E(0) = 0), so the
+    interval may start at the beginning of the run (start index -1). O(n).
+    Returns ``(generated_J, start_index, end_index)``; ``(0.0, -1, -1)`` when E
+    never falls.
+    """
+    if e.size == 0:
+        return 0.0, -1, -1
+    peak = np.maximum.accumulate(e)
+    np.maximum(peak, 0.0, out=peak)
+    drop = peak - e
+    end = int(np.argmax(drop))
+    gen = float(drop[end])
+    if gen <= 0.0:
+        return 0.0, -1, -1
+    head = e[: end + 1]
+    start = int(np.argmax(head))
+    if head[start] < 0.0:
+        start = -1
+    return gen, start, end
+
+
+@dataclass(frozen=True)
+class Interval:
+    """A stretch where E fell by more than the tolerance: the block generated ``generated_J``."""
+
+    start_s: float
+    end_s: float
+    generated_J: float
+
+    def to_dict(self) -> dict[str, float]:
+        return {"start_s": self.start_s, "end_s": self.end_s, "generated_J": self.generated_J}
+
+
+def _extrema(e: FloatArray) -> npt.NDArray[np.intp]:
+    """Indices into ``[0, *e]`` of its turning points (plus both ends), plateaus skipped."""
+    ext = np.concatenate(([0.0], e))
+    d = np.diff(ext)
+    nz = np.flatnonzero(d)
+    if nz.size == 0:
+        return np.array([0, ext.size - 1], dtype=np.intp)
+    s = np.sign(d[nz])
+    turn = nz[np.flatnonzero(s[1:] != s[:-1])] + 1
+    # turn is sorted and lies strictly inside (0, ext.size - 1).
+    return np.concatenate(([0], turn, [ext.size - 1])).astype(np.intp)
+
+
+# Turning points above which the zig-zag runs compiled (when numba is installed).
+JIT_MIN_POINTS = 100_000
+
+
+def _zigzag(
+    pts: npt.NDArray[np.intp],
+    vals: FloatArray,
+    tol: float,
+    starts: npt.NDArray[np.intp],
+    ends: npt.NDArray[np.intp],
+    drops: FloatArray,
+) -> int:
+    """Zig-zag with hysteresis over turning points; writes falls > tol, returns their count."""
+    m = 0
+    hi_i = pts[0]
+    hi_v = vals[0]
+    lo_i = pts[0]
+    lo_v = vals[0]
+    falling = False
+    for j in range(1, pts.shape[0]):
+        i = pts[j]
+        v = vals[j]
+        if not falling:
+            if v > hi_v:
+                hi_i = i
+                hi_v = v
+            elif hi_v - v > tol:
+                falling = True
+                lo_i = i
+                lo_v = v
+        elif v < lo_v:
+            lo_i = i
+            lo_v = v
+        elif v - lo_v > tol:
+            starts[m] = hi_i - 1
+            ends[m] = lo_i - 1
+            drops[m] = hi_v - lo_v
+            m += 1
+            falling = False
+            hi_i = i
+            hi_v = v
+    if falling:
+        starts[m] = hi_i - 1
+        ends[m] = lo_i - 1
+        drops[m] = hi_v - lo_v
+        m += 1
+    return m
+
+
+def active_intervals(e: FloatArray, tol_J: float, *, jit: bool = True) -> list[tuple[int, int, float]]:
+    """Falls of E by more than ``tol_J``: a zig-zag with hysteresis over its turning points.
+
+    A fall ends at a trough once E has risen back by more than ``tol_J`` (or at
+    the end of the run). Returns ``(start, end, generated_J)`` with indices into
+    ``e`` (start -1 = before the first sample, where E = 0). The loop is
+    compiled with numba, when it is installed, for more than ``JIT_MIN_POINTS``
+    turning points (``jit=False``: always the Python reference).
+    """
+    ext = np.concatenate(([0.0], e))
+    pts = _extrema(e)
+    vals = np.ascontiguousarray(ext[pts])
+    k = pts.shape[0] // 2 + 1
+    starts = np.empty(k, dtype=np.intp)
+    ends = np.empty(k, dtype=np.intp)
+    drops = np.empty(k, dtype=np.float64)
+    # Loading numba costs about a second: worth it only for long runs.
+    fn = compiled(_zigzag) if jit and pts.shape[0] > JIT_MIN_POINTS else _zigzag
+    m = fn(pts, vals, float(tol_J), starts, ends, drops)
+    return [(int(starts[i]), int(ends[i]), float(drops[i])) for i in range(m)]
+
+
+def verdict(energy_min_J: float, flow_J: float, tol: Tolerances) -> str:
+    """``passive``, ``marginal`` or ``active`` from the observer's minimum (Definition 1)."""
+    floor = tol.float_rel * flow_J
+    if energy_min_J >= -floor:
+        return "passive"
+    if energy_min_J >= -tol.tol_J(flow_J):
+        return "marginal"
+    return "active"
+
+
+@dataclass
+class Figures:
+    """What every audit reports for a port, a block or a link (docs/schema.md)."""
+
+    name: str
+    kind: str
+    verdict: str
+    energy_final_J: float
+    energy_min_J: float
+    energy_min_time_s: float
+    generated_max_J: float
+    generated_max_start_s: float
+    generated_max_end_s: float
+    flow_J: float
+    tol_J: float
+    active_intervals: list[Interval]
+    ports: list[str] = field(default_factory=list)
+    axes: list[Figures] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, object]:
+        d: dict[str, object] = {
+            "name": self.name,
+            "kind": self.kind,
+            "verdict": self.verdict,
+            "energy_final_J": self.energy_final_J,
+            "energy_min_J": self.energy_min_J,
+            "energy_min_time_s": self.energy_min_time_s,
+            "generated_max_J": self.generated_max_J,
+            "generated_max_start_s": self.generated_max_start_s,
+            "generated_max_end_s": self.generated_max_end_s,
+            "flow_J": self.flow_J,
+            "tol_J": self.tol_J,
+            "active_intervals": [iv.to_dict() for iv in self.active_intervals],
+        }
+        if self.ports:
+            d["ports"] = list(self.ports)
+        if self.axes:
+            d["axes"] = [a.to_dict() for a in self.axes]
+        return d
+
+
+def figures(name: str, kind: str, e: FloatArray, flow_J: float, t_s: FloatArray, tol: Tolerances) -> Figures:
+    """All figures of one observer E(n) (DESIGN.md §2)."""
+    i_min = int(np.argmin(e))
+    e_min = float(e[i_min])
+    t_start = float(t_s[0])
+    gen, g0, g1 = generated_max(e)
+    tol_J = tol.tol_J(flow_J)
+    intervals = [
+        Interval(float(t_s[a]) if a >= 0 else t_start, float(t_s[b]), float(g))
+        for a, b, g in active_intervals(e, tol_J)
+    ]
+    return Figures(
+        name=name,
+        kind=kind,
+        verdict=verdict(e_min, flow_J, tol),
+        energy_final_J=float(e[-1]),
+        energy_min_J=e_min,
+        energy_min_time_s=float(t_s[i_min]),
+        generated_max_J=gen,
+        generated_max_start_s=float(t_s[g0]) if g0 >= 0 else t_start,
+        generated_max_end_s=float(t_s[g1]) if g1 >= 0 else t_start,
+        flow_J=flow_J,
+        tol_J=tol_J,
+        active_intervals=intervals,
+    )
+
+
+def _flow(power: FloatArray, clock: Clock) -> float:
+    if clock.uniform_dt is not None:
+        return float(np.abs(power).sum() * clock.uniform_dt)
+    return float(np.dot(np.abs(power), clock.dt_s))
+
+
+@dataclass
+class Observation:
+    """Energies of every port, block and implicit link on the network's clock.
+
+    ``port_energy[key]``, ``block_energy[name]``, ``link_energy[name]`` are E(n)
+    arrays; ``residual`` is eq. (10) minus eq. (12): the sum of block and link
+    energies minus the energy through the open ports, which Tellegen's theorem
+    makes zero when the bookkeeping is right.
+    """
+
+    clock: Clock
+    ports: list[Figures]
+    blocks: list[Figures]
+    links: list[Figures]
+    port_energy: dict[str, FloatArray]
+    block_energy: dict[str, FloatArray]
+    link_energy: dict[str, FloatArray]
+    open_ports: list[str]
+    residual: FloatArray
+    residual_J: float
+    residual_final_J: float
+    residual_rel: float
+    total_flow_J: float
+
+
+def _same_signals(a: BoundPort, b: BoundPort) -> bool:
+    return a.port.force == b.port.force and a.port.velocity == b.port.velocity
+
+
+def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
+    """Run the passivity observer over every port and block of ``bound``.
+
+    Block energy is eq. (4): the sum of its ports' energies with their signs.
+    A connection whose two ends are computed from different signals is an
+    implicit two-port *link* block with ``E_link = -(E_a + E_b)``: the energy the
+    connection itself absorbed (positive) or created (negative: sample-and-hold,
+    delay, quantization). The Tellegen residual (eqs. 10-12) is computed
+    literally, as ``sum(blocks) + sum(links) - sum(open ports)``.
+    """
+    tol = tol or Tolerances()
+    clock = Clock.from_bound(bound)
+    t_s = clock.t_s
+    powers: dict[str, FloatArray] = {}
+    port_e: dict[str, FloatArray] = {}
+    port_figs: list[Figures] = []
+    flows: dict[str, float] = {}
+    for bp in bound.ports:
+        key = bp.port.key
+        f = bp.force[:, 0] if bp.dim == 1 else bp.force
+        v = bp.velocity[:, 0] if bp.dim == 1 else bp.velocity
+        p = port_power(f, v, bp.port.sign)
+        powers[key] = p
+        e = energy(p, clock)
+        port_e[key] = e
+        flows[key] = _flow(p, clock)
+        fig = figures(key, "port", e, flows[key], t_s, tol)
+        if bp.dim > 1:
+            pa = bp.force * bp.velocity
+            if bp.port.sign != 1.0:
+                pa *= bp.port.sign
+            ea = energy(pa, clock)
+            labels = bp.axes or tuple(str(i) for i in range(bp.dim))
+            fig.axes = [
+                figures(f"{key}[{labels[i]}]", "axis", ea[:, i], _flow(pa[:, i], clock), t_s, tol)
+                for i in range(bp.dim)
+            ]
+        port_figs.append(fig)
+
+    block_e: dict[str, FloatArray] = {}
+    block_figs: list[Figures] = []
+    for block in bound.network.blocks:
+        keys = [p.key for p in block.ports]
+        if len(keys) == 1:
+            e = port_e[keys[0]]
+            flow = flows[keys[0]]
+        else:
+            p = np.sum([powers[k] for k in keys], axis=0)
+            e = np.sum([port_e[k] for k in keys], axis=0)
+            flow = _flow(p, clock)
+        block_e[block.name] = e
+        if len(keys) == 1:  # the block's observer is its port's: reuse the figures
+            port_fig = next(f for f in port_figs if f.name == keys[0])
+            fig = replace(port_fig, name=block.name, kind=block.kind, axes=[])
+        else:
+            fig = figures(block.name, block.kind, e, flow, t_s, tol)
+        fig.ports = keys
+        block_figs.append(fig)
+
+    link_e: dict[str, FloatArray] = {}
+    link_figs: list[Figures] = []
+    connected: set[str] = set()
+    for c in bound.network.connections:
+        connected.update((c.a, c.b))
+        a, b = bound.port(c.a), bound.port(c.b)
+        if _same_signals(a, b):
+            continue
+        e = -(port_e[c.a] + port_e[c.b])
+        p = -(powers[c.a] + powers[c.b])
+        link_e[c.name] = e
+        fig = figures(c.name, "link", e, _flow(p, clock), t_s, tol)
+        fig.ports = [c.a, c.b]
+        link_figs.append(fig)
+
+    open_ports = [bp.port.key for bp in bound.ports if bp.port.key not in connected]
+    total = np.zeros_like(t_s)
+    for e in block_e.values():
+        total += e
+    for e in link_e.values():
+        total += e
+    for key in open_ports:
+        total -= port_e[key]
+    i_res = int(np.argmax(np.abs(total))) if total.size else 0
+    residual_J = float(abs(total[i_res])) if total.size else 0.0
+    total_flow = float(sum(flows.values()))
+    return Observation(
+        clock=clock,
+        ports=port_figs,
+        blocks=block_figs,
+        links=link_figs,
+        port_energy=port_e,
+        block_energy=block_e,
+        link_energy=link_e,
+        open_ports=open_ports,
+        residual=total,
+        residual_J=residual_J,
+        residual_final_J=float(total[-1]) if total.size else 0.0,
+        residual_rel=residual_J / total_flow if total_flow > 0 else 0.0,
+        total_flow_J=total_flow,
+    )

@@ -1,0 +1,211 @@
+"""The in-memory form of a recorded run that every reader produces.
+
+A :class:`Recording` is a set of named :class:`Signal` objects, each with its own
+clock (int64 nanoseconds, strictly increasing) and float64 values in SI units,
+plus the data-quality :class:`DataIssue` list the reader found while cleaning.
+No reader knows about energy; nothing downstream re-reads a file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = ["DataIssue", "Recording", "Signal", "clean_clock"]
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class Signal:
+    """One sampled quantity.
+
+    Parameters
+    ----------
+    name
+        The name the network file refers to (a CSV column, a message path).
+    t_ns
+        Sample times, int64 nanoseconds, strictly increasing.
+    values
+        float64, shape ``(n,)`` or ``(n, d)`` for a d-axis quantity, in SI units.
+    unit
+        SI unit of ``values`` after conversion (``"m"``, ``"m/s"``, ``"N"``,
+        ``"N*m"``, ``"rad"``, ``"rad/s"``); ``""`` when the source declared none.
+    source_unit
+        The unit the source stored, before conversion (``"mm"``); ``""`` if none.
+    axes
+        Axis labels for a d-axis signal (``("x", "y", "z")``, joint names).
+    """
+
+    name: str
+    t_ns: IntArray
+    values: FloatArray
+    unit: str = ""
+    source_unit: str = ""
+    axes: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.t_ns.dtype != np.int64:
+            raise TypeError(f"signal {self.name!r}: t_ns must be int64, got {self.t_ns.dtype}")
+        if self.values.dtype != np.float64:
+            raise TypeError(f"signal {self.name!r}: values must be float64, got {self.values.dtype}")
+        if self.values.shape[0] != self.t_ns.shape[0]:
+            raise ValueError(f"signal {self.name!r}: {self.t_ns.shape[0]} times but {self.values.shape[0]} values")
+
+    @property
+    def dim(self) -> int:
+        """Number of axes (1 for a scalar signal)."""
+        return 1 if self.values.ndim == 1 else int(self.values.shape[1])
+
+    def __len__(self) -> int:
+        return int(self.t_ns.shape[0])
+
+
+@dataclass(frozen=True)
+class DataIssue:
+    """A data-quality problem a reader found and how it dealt with it.
+
+    ``code`` is one of ``timestamps_unsorted``, ``timestamps_duplicate``,
+    ``non_finite_values``, ``time_gap``, ``time_unit_inferred`` (reader modules
+    may add their own, documented in docs/schema.md). ``rows`` are 0-based data
+    row (or message) indices and ``times_s`` the matching times, at most a few
+    of each (the first ones); ``count`` is the full count.
+    """
+
+    code: str
+    message: str
+    signal: str = ""
+    count: int = 0
+    rows: tuple[int, ...] = ()
+    times_s: tuple[float, ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "code": self.code,
+            "message": self.message,
+            "signal": self.signal,
+            "count": self.count,
+            "rows": list(self.rows),
+            "times_s": list(self.times_s),
+        }
+
+
+@dataclass
+class Recording:
+    """A recorded run: named signals, where they came from, and what was wrong.
+
+    ``t0_ns`` is the time that reports call 0 s (the earliest sample of any
+    signal unless the reader sets it).
+    """
+
+    source: str
+    signals: dict[str, Signal]
+    issues: list[DataIssue] = field(default_factory=list)
+    metadata: dict[str, str] = field(default_factory=dict)
+    t0_ns: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.t0_ns is None:
+            starts = [int(s.t_ns[0]) for s in self.signals.values() if len(s)]
+            self.t0_ns = min(starts) if starts else 0
+
+    def __getitem__(self, name: str) -> Signal:
+        return self.signals[name]
+
+    def __contains__(self, name: object) -> bool:
+        return name in self.signals
+
+    @property
+    def names(self) -> list[str]:
+        return list(self.signals)
+
+    @property
+    def duration_s(self) -> float:
+        ends = [int(s.t_ns[-1]) for s in self.signals.values() if len(s)]
+        if not ends:
+            return 0.0
+        return (max(ends) - int(self.t0_ns or 0)) * 1e-9
+
+
+# How many locations an issue lists before it only counts.
+MAX_LOCATIONS = 5
+# A gap larger than this many median steps is reported.
+GAP_FACTOR = 5.0
+
+
+def _locations(idx: npt.NDArray[np.intp], t_s: FloatArray) -> tuple[tuple[int, ...], tuple[float, ...]]:
+    first = idx[:MAX_LOCATIONS]
+    return tuple(int(i) for i in first), tuple(float(t_s[i]) for i in first)
+
+
+def clean_clock(t_ns: IntArray, name: str, t0_ns: int) -> tuple[npt.NDArray[np.intp], list[DataIssue]]:
+    """Order a clock and find its problems, dropping nothing silently.
+
+    Returns the row indices to keep, in time order (a stable sort, so rows with
+    equal times keep their file order and the first of each duplicate is kept),
+    and one :class:`DataIssue` per kind of problem: rows out of order (sorted),
+    duplicate timestamps (later copies dropped), and gaps larger than
+    ``GAP_FACTOR`` times the median step (kept, reported).
+    """
+    issues: list[DataIssue] = []
+    n = t_ns.shape[0]
+    rows = np.arange(n)
+    if n < 2:
+        return rows, issues
+    t_s = np.asarray((t_ns - t0_ns) * 1e-9, dtype=np.float64)
+    back = np.flatnonzero(np.diff(t_ns) < 0) + 1
+    if back.size:
+        r, ts = _locations(back, t_s)
+        issues.append(
+            DataIssue(
+                "timestamps_unsorted",
+                f"{back.size} rows have a timestamp earlier than the row before; pocli sorted the rows by time",
+                name,
+                int(back.size),
+                r,
+                ts,
+            )
+        )
+        rows = np.argsort(t_ns, kind="stable")
+    ts_sorted = t_ns[rows]
+    dup = np.flatnonzero(np.diff(ts_sorted) == 0) + 1
+    if dup.size:
+        r, ts = _locations(rows[dup], t_s)
+        issues.append(
+            DataIssue(
+                "timestamps_duplicate",
+                f"{dup.size} rows repeat the timestamp of the row before; pocli kept the first and dropped the repeats",
+                name,
+                int(dup.size),
+                r,
+                ts,
+            )
+        )
+        keep = np.ones(rows.shape[0], dtype=bool)
+        keep[dup] = False
+        rows = rows[keep]
+        ts_sorted = ts_sorted[keep]
+    if ts_sorted.shape[0] >= 2:
+        steps = np.diff(ts_sorted)
+        median = float(np.median(steps))
+        gaps = np.flatnonzero(steps > GAP_FACTOR * median) + 1
+        if gaps.size:
+            r, ts = _locations(rows[gaps], t_s)
+            longest = float(steps.max()) * 1e-9
+            issues.append(
+                DataIssue(
+                    "time_gap",
+                    f"{gaps.size} gaps longer than {GAP_FACTOR:g}x the median step "
+                    f"({median * 1e-9:.6g} s), the longest {longest:.6g} s; "
+                    "energy over a gap assumes the sample after it held throughout",
+                    name,
+                    int(gaps.size),
+                    r,
+                    ts,
+                )
+            )
+    return rows, issues
