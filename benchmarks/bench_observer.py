@@ -47,10 +47,10 @@ def bench_kernel(n: int, repeat: int) -> dict[str, float]:
     clock = Clock.from_seconds(t)
     products = np.einsum("ij,ij->i", f, v)
     base = best_of(lambda: np.cumsum(products), repeat)
-    ours = best_of(lambda: energy(port_power(f, v), clock), repeat)
+    ours = best_of(lambda: energy(port_power(f, v), clock, overwrite=True), repeat)
     uniform = Clock.from_seconds(np.arange(n) * 1e-3)
     uniform = Clock(uniform.t_s, np.full(n, 1e-3), 1e-3)  # what an int-ns 1 kHz clock gives
-    ours_u = best_of(lambda: energy(port_power(f, v), uniform), repeat)
+    ours_u = best_of(lambda: energy(port_power(f, v), uniform, overwrite=True), repeat)
     return {
         "n": n,
         "cumsum_s": base,

@@ -90,7 +90,9 @@ def _coulomb(bound: BoundNetwork, obs: Observation, fig: Figures, tol: Tolerance
     amp = -np.einsum("ij,ij->j", g, sgn) / (ups + downs)
     if np.any(amp <= 0):
         return None
-    r2 = _r2(g[moving], (-amp * sgn)[moving], centered=False)
+    stride = max(1, v.shape[0] // FIT_SAMPLES)  # R^2 from an evenly strided subset of long runs
+    sub = moving[::stride]
+    r2 = _r2(g[::stride][sub], (-amp * sgn[::stride])[sub], centered=False)
     if r2 < R2_GOOD or fig.generated_max_J <= fig.tol_J:
         return None
     dt = obs.clock.dt_s
@@ -216,7 +218,9 @@ def _spring_like(bound: BoundNetwork, obs: Observation, fig: Figures, tol: Toler
     mask = np.abs(g) > 1e-3 * top  # where the block acts ("in contact" for a wall)
     if np.count_nonzero(mask) < 20:
         return None
-    gs, xs, vs = g[mask], x[mask], v[mask]
+    idx = np.flatnonzero(mask)
+    idx = idx[:: max(1, idx.size // FIT_SAMPLES)]  # a fit needs no more; keeps long runs fast
+    gs, xs, vs = g[idx], x[idx], v[idx]
     coef, r2 = _fit([xs, vs, np.ones_like(xs)], gs)
     k, b = float(coef[0]), float(coef[1])
     spring_part = float(np.var(k * xs)) / max(float(np.var(gs)), 1e-300)
@@ -257,8 +261,6 @@ def _spring_like(bound: BoundNetwork, obs: Observation, fig: Figures, tol: Toler
         return None
     if k <= 0 or r2 < 0.3:
         return None
-    idx = np.flatnonzero(mask)
-    idx = idx[:: max(1, idx.size // FIT_SAMPLES)]  # a fit needs no more; keeps long runs fast
     best = _best_lag(g, x, idx, max_lag)
     r2_0 = _lag_r2(g, x, idx, 0)[0]
     if best[0] > 0 and best[1] >= R2_GOOD and best[2] > 0 and best[1] - r2_0 > 0.02:

@@ -9,6 +9,7 @@ Interfaces", IEEE T-RA 18(1), 2002. Equation numbers are the paper's.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -96,18 +97,19 @@ def port_power(force: FloatArray, velocity: FloatArray, sign: float = 1.0) -> Fl
     return p
 
 
-def energy(power: FloatArray, clock: Clock) -> FloatArray:
+def energy(power: FloatArray, clock: Clock, *, overwrite: bool = False) -> FloatArray:
     """Passivity observer, eq. (3) with per-sample steps: ``E(n) = sum_{k<=n} p(k) dt_k``.
 
     On a uniform clock this is exactly the paper's ``dT * sum_{k<=n} p(k)``.
-    Works on ``(n,)`` and, axis by axis, on ``(n, d)``.
+    Works on ``(n,)`` and, axis by axis, on ``(n, d)``. With ``overwrite`` the
+    result is computed in ``power``'s memory (no new array).
     """
+    e = power if overwrite else power.copy()
     if clock.uniform_dt is not None:
-        e = np.cumsum(power, axis=0)
+        np.cumsum(e, axis=0, out=e)
         e *= clock.uniform_dt
         return e
-    dt = clock.dt_s if power.ndim == 1 else clock.dt_s[:, None]
-    e = power * dt
+    e *= clock.dt_s if power.ndim == 1 else clock.dt_s[:, None]
     np.cumsum(e, axis=0, out=e)
     return e
 
@@ -157,8 +159,10 @@ def _extrema(e: FloatArray) -> npt.NDArray[np.intp]:
         return np.array([0, ext.size - 1], dtype=np.intp)
     s = np.sign(d[nz])
     turn = nz[np.flatnonzero(s[1:] != s[:-1])] + 1
-    # turn is sorted and lies strictly inside (0, ext.size - 1).
-    return np.concatenate(([0], turn, [ext.size - 1])).astype(np.intp)
+    # turn is sorted and lies strictly inside (0, ext.size - 1); nz[-1] + 1 starts a final plateau, so the
+    # first sample of the last extreme is kept, as over every sample.
+    tail = [nz[-1] + 1] if nz[-1] + 1 < ext.size - 1 else []
+    return np.concatenate(([0], turn, tail, [ext.size - 1])).astype(np.intp)
 
 
 # Turning points above which the zig-zag runs compiled (when numba is installed).
@@ -166,23 +170,21 @@ JIT_MIN_POINTS = 100_000
 
 
 def _zigzag(
-    pts: npt.NDArray[np.intp],
-    vals: FloatArray,
-    tol: float,
-    starts: npt.NDArray[np.intp],
-    ends: npt.NDArray[np.intp],
-    drops: FloatArray,
+    vals: FloatArray, tol: float, starts: npt.NDArray[np.intp], ends: npt.NDArray[np.intp], drops: FloatArray
 ) -> int:
-    """Zig-zag with hysteresis over turning points; writes falls > tol, returns their count."""
+    """Zig-zag with hysteresis over ``vals``; writes the falls > tol (indices into vals), returns their count.
+
+    Points inside a monotone run do not change what it finds, so it may run over
+    the turning points only or over every sample (tested to agree).
+    """
     m = 0
-    hi_i = pts[0]
+    hi_i = 0
     hi_v = vals[0]
-    lo_i = pts[0]
+    lo_i = 0
     lo_v = vals[0]
     falling = False
-    for j in range(1, pts.shape[0]):
-        i = pts[j]
-        v = vals[j]
+    for i in range(1, vals.shape[0]):
+        v = vals[i]
         if not falling:
             if v > hi_v:
                 hi_i = i
@@ -195,41 +197,53 @@ def _zigzag(
             lo_i = i
             lo_v = v
         elif v - lo_v > tol:
-            starts[m] = hi_i - 1
-            ends[m] = lo_i - 1
+            starts[m] = hi_i
+            ends[m] = lo_i
             drops[m] = hi_v - lo_v
             m += 1
             falling = False
             hi_i = i
             hi_v = v
     if falling:
-        starts[m] = hi_i - 1
-        ends[m] = lo_i - 1
+        starts[m] = hi_i
+        ends[m] = lo_i
         drops[m] = hi_v - lo_v
         m += 1
     return m
 
 
 def active_intervals(e: FloatArray, tol_J: float, *, jit: bool = True) -> list[tuple[int, int, float]]:
-    """Falls of E by more than ``tol_J``: a zig-zag with hysteresis over its turning points.
+    """Falls of E by more than ``tol_J``: a zig-zag with hysteresis.
 
     A fall ends at a trough once E has risen back by more than ``tol_J`` (or at
     the end of the run). Returns ``(start, end, generated_J)`` with indices into
-    ``e`` (start -1 = before the first sample, where E = 0). The loop is
-    compiled with numba, when it is installed, for more than ``JIT_MIN_POINTS``
-    turning points (``jit=False``: always the Python reference).
+    ``e`` (start -1 = before the first sample, where E = 0). Long runs (more than
+    ``JIT_MIN_POINTS`` samples) use the numba-compiled loop over every sample when
+    numba is installed; otherwise the Python loop runs over the turning points
+    (``jit=False``: always the latter, the reference).
     """
     ext = np.concatenate(([0.0], e))
-    pts = _extrema(e)
-    vals = np.ascontiguousarray(ext[pts])
-    k = pts.shape[0] // 2 + 1
+    if jit and ext.shape[0] > JIT_MIN_POINTS:
+        fn = compiled(_zigzag)
+        if fn is not _zigzag:
+            return _run_zigzag(fn, ext, None, tol_J)
+    return _run_zigzag(_zigzag, ext, _extrema(e), tol_J)
+
+
+def _run_zigzag(
+    fn: Callable[..., int], ext: FloatArray, pts: npt.NDArray[np.intp] | None, tol_J: float
+) -> list[tuple[int, int, float]]:
+    vals = ext if pts is None else np.ascontiguousarray(ext[pts])
+    k = vals.shape[0] // 2 + 1
     starts = np.empty(k, dtype=np.intp)
     ends = np.empty(k, dtype=np.intp)
     drops = np.empty(k, dtype=np.float64)
-    # Loading numba costs about a second: worth it only for long runs.
-    fn = compiled(_zigzag) if jit and pts.shape[0] > JIT_MIN_POINTS else _zigzag
-    m = fn(pts, vals, float(tol_J), starts, ends, drops)
-    return [(int(starts[i]), int(ends[i]), float(drops[i])) for i in range(m)]
+    m = fn(vals, float(tol_J), starts, ends, drops)
+    a, b = starts[:m], ends[:m]
+    if pts is not None:
+        a, b = pts[a], pts[b]
+    # Indices into ext are one ahead of indices into e.
+    return [(int(a[i]) - 1, int(b[i]) - 1, float(drops[i])) for i in range(m)]
 
 
 def verdict(energy_min_J: float, flow_J: float, tol: Tolerances) -> str:
@@ -310,10 +324,11 @@ def figures(name: str, kind: str, e: FloatArray, flow_J: float, t_s: FloatArray,
     )
 
 
-def _flow(power: FloatArray, clock: Clock) -> float:
-    if clock.uniform_dt is not None:
-        return float(np.abs(power).sum() * clock.uniform_dt)
-    return float(np.dot(np.abs(power), clock.dt_s))
+def _flow(e: FloatArray) -> float:
+    """``sum |p| dt`` of an observer, from its increments (E(0) = p(0) dt_0)."""
+    if e.size == 0:
+        return 0.0
+    return float(abs(e[0]) + np.abs(np.diff(e)).sum())
 
 
 @dataclass
@@ -358,7 +373,6 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
     tol = tol or Tolerances()
     clock = Clock.from_bound(bound)
     t_s = clock.t_s
-    powers: dict[str, FloatArray] = {}
     port_e: dict[str, FloatArray] = {}
     port_figs: list[Figures] = []
     flows: dict[str, float] = {}
@@ -366,21 +380,18 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
         key = bp.port.key
         f = bp.force[:, 0] if bp.dim == 1 else bp.force
         v = bp.velocity[:, 0] if bp.dim == 1 else bp.velocity
-        p = port_power(f, v, bp.port.sign)
-        powers[key] = p
-        e = energy(p, clock)
+        e = energy(port_power(f, v, bp.port.sign), clock, overwrite=True)
         port_e[key] = e
-        flows[key] = _flow(p, clock)
+        flows[key] = _flow(e)
         fig = figures(key, "port", e, flows[key], t_s, tol)
         if bp.dim > 1:
             pa = bp.force * bp.velocity
             if bp.port.sign != 1.0:
                 pa *= bp.port.sign
-            ea = energy(pa, clock)
+            ea = energy(pa, clock, overwrite=True)
             labels = bp.axes or tuple(str(i) for i in range(bp.dim))
             fig.axes = [
-                figures(f"{key}[{labels[i]}]", "axis", ea[:, i], _flow(pa[:, i], clock), t_s, tol)
-                for i in range(bp.dim)
+                figures(f"{key}[{labels[i]}]", "axis", ea[:, i], _flow(ea[:, i]), t_s, tol) for i in range(bp.dim)
             ]
         port_figs.append(fig)
 
@@ -392,9 +403,10 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
             e = port_e[keys[0]]
             flow = flows[keys[0]]
         else:
-            p = np.sum([powers[k] for k in keys], axis=0)
-            e = np.sum([port_e[k] for k in keys], axis=0)
-            flow = _flow(p, clock)
+            e = port_e[keys[0]].copy()
+            for k in keys[1:]:
+                e += port_e[k]
+            flow = _flow(e)
         block_e[block.name] = e
         if len(keys) == 1:  # the block's observer is its port's: reuse the figures
             port_fig = next(f for f in port_figs if f.name == keys[0])
@@ -413,9 +425,8 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
         if _same_signals(a, b):
             continue
         e = -(port_e[c.a] + port_e[c.b])
-        p = -(powers[c.a] + powers[c.b])
         link_e[c.name] = e
-        fig = figures(c.name, "link", e, _flow(p, clock), t_s, tol)
+        fig = figures(c.name, "link", e, _flow(e), t_s, tol)
         fig.ports = [c.a, c.b]
         link_figs.append(fig)
 

@@ -383,18 +383,19 @@ def test_reordering_blocks_changes_nothing(order: list[str]) -> None:
     assert got.observation.residual_J == pytest.approx(ref.observation.residual_J, abs=1e-12)
 
 
-@settings(max_examples=100, deadline=None)
-@given(arrays(np.float64, st.integers(1, 300), elements=st.floats(-10, 10)), st.floats(0.0, 5.0))
-def test_compiled_zigzag_equals_the_python_reference(steps: np.ndarray, tol: float) -> None:
+@settings(max_examples=150, deadline=None)
+@given(
+    arrays(np.float64, st.integers(1, 300), elements=st.sampled_from([-2.0, -0.5, 0.0, 0.25, 1.0, 3.0])),
+    st.floats(0.0, 5.0),
+)
+def test_zigzag_over_every_sample_equals_over_turning_points_and_compiled_equals_python(
+    steps: np.ndarray, tol: float
+) -> None:
     from pocli._jit import compiled
-    from pocli.observer import _extrema, _zigzag
+    from pocli.observer import _extrema, _run_zigzag, _zigzag
 
     e = np.cumsum(steps)
-    pts = _extrema(e)
-    vals = np.concatenate(([0.0], e))[pts]
-    outs = []
-    for fn in (compiled(_zigzag), _zigzag):
-        bufs = (np.empty(pts.size, dtype=np.intp), np.empty(pts.size, dtype=np.intp), np.empty(pts.size))
-        m = fn(pts, vals, tol, *bufs)
-        outs.append([b[:m].tolist() for b in bufs])
-    assert outs[0] == outs[1]
+    ext = np.concatenate(([0.0], e))
+    reference = _run_zigzag(_zigzag, ext, _extrema(e), tol)
+    assert _run_zigzag(_zigzag, ext, None, tol) == reference  # plateaus and monotone runs change nothing
+    assert _run_zigzag(compiled(_zigzag), ext, None, tol) == reference
