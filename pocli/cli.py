@@ -136,15 +136,134 @@ def _cmd_audit(args: argparse.Namespace) -> int:
         from pocli.audit import SCHEMA_VERSION
 
         doc: dict[str, Any] = docs[0] if len(paths) == 1 else {"schema_version": SCHEMA_VERSION, "runs": docs}
-        text = json.dumps(doc, indent=2, allow_nan=False)
-        if args.json == "-":
-            print(text)
-        else:
-            try:
-                Path(args.json).write_text(text + "\n", encoding="utf-8")
-            except OSError as err:
-                raise UsageError(f"--json {args.json!r} cannot be written: {err.strerror}") from err
+        _write_text(args.json, json.dumps(doc, indent=2, allow_nan=False))
     return status
+
+
+REPLAY_EPILOG = """\
+examples:
+  pocli replay sample_logs/wall-sine-nopc.csv --block wall --variant series --variant series:f_max=5
+  pocli replay run.csv --block ve --variants variants.toml --json replay.json --series
+  pocli replay run.csv --block ve,pc --variant series:beta=35,f_max=20,name=limited
+
+The PC sits at the one open port of the chosen block (or of the sub-network of
+several blocks, --block a,b). A variant is CAUSALITY[:key=value,...] with
+causality series, parallel or hybrid and keys beta, f_max, f_max_mode, alpha_max,
+v_min, v_max, g_max, f_min, z_ref, axes, reset, f_free, t_free, window_s, name
+(docs/controller.md). Replay is open-loop: the recorded motion does not respond to
+the PC force. Exit status: 0 when the replay ran, 2 on bad input or usage.
+"""
+
+
+def _add_replay(sub: Any) -> None:
+    p = sub.add_parser(
+        "replay",
+        help="replay passivity-controller variants on a recorded run, side by side",
+        description="Replay candidate passivity controllers (series/parallel/hybrid, thresholds, limits, "
+        "resetting, windows) at the open port of a block and compare what each would have done.",
+        epilog=REPLAY_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("file", metavar="FILE", help="the run")
+    p.add_argument(
+        "--block",
+        "-b",
+        action="append",
+        required=True,
+        metavar="NAME[,NAME]",
+        help="the block (or blocks of a sub-network) whose open port gets the PC",
+    )
+    p.add_argument("--variant", action="append", default=[], metavar="SPEC", help="a PC variant (repeatable)")
+    p.add_argument("--variants", metavar="V.toml", help="[[variant]] tables")
+    p.add_argument("--network", "-n", metavar="NET.toml", help="network description (default: the sidecar)")
+    p.add_argument("--port", action="append", metavar="NAME=FORCE,VELOCITY", help="quick one-port block")
+    p.add_argument("--json", metavar="OUT.json", help="write the replay as JSON (docs/schema.md); '-' for stdout")
+    p.add_argument("--series", action="store_true", help="include per-variant time series in the JSON")
+    p.add_argument("--quiet", "-q", action="store_true", help="print nothing but errors")
+    p.set_defaults(handler=_cmd_replay)
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from pocli.controller import PCVariant
+    from pocli.replay import load_variants, replay_file
+    from pocli.report.terminal import replay_summary
+
+    variants = [PCVariant.from_spec(s) for s in args.variant]
+    if args.variants:
+        variants.extend(load_variants(args.variants))
+    blocks = [b.strip() for item in args.block for b in item.split(",") if b.strip()]
+    result = replay_file(args.file, blocks, variants, args.network, args.port)
+    if args.json:
+        _write_text(args.json, result.to_json(series=args.series))
+    if not args.quiet and args.json != "-":
+        print(replay_summary(result))
+    return EXIT_OK
+
+
+def _write_text(target: str, text: str) -> None:
+    if target == "-":
+        print(text)
+        return
+    try:
+        Path(target).write_text(text + "\n", encoding="utf-8")
+    except OSError as err:
+        raise UsageError(f"{target!r} cannot be written: {err.strerror}") from err
+
+
+SIMULATE_EPILOG = """\
+examples:
+  pocli simulate excalibur-contact --no-pc --out contact.csv     (then: pocli audit contact.csv)
+  pocli simulate haptic-delay --plot haptic-delay.png
+  pocli simulate excalibur-contact --pc series:beta=35,f_max=20 --duration 2 --out limited.csv
+
+Scenarios (docs/simulation.md): {scenarios}.
+--out writes the log and its sidecar network file FILE-stem.pocli.toml, so that
+`pocli audit FILE` needs no other argument. Exit status: 0 when it ran, 2 on bad
+input or usage.
+"""
+
+
+def _add_simulate(sub: Any) -> None:
+    p = sub.add_parser(
+        "simulate",
+        help="closed-loop reproductions of the paper's experiments",
+        description="Simulate one of the paper's experiments in closed loop (operator, device, controller, "
+        "virtual environment, PC) and write the log, a figure, or both.",
+        epilog=SIMULATE_EPILOG.format(
+            scenarios="wall-sine, haptic-delay, excalibur-contact, excalibur-limit, excalibur-delay"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("scenario", metavar="SCENARIO", help="a scenario name (or a scenario TOML file)")
+    pc = p.add_mutually_exclusive_group()
+    pc.add_argument("--pc", metavar="VARIANT", help="the PC variant (default: the scenario's own)")
+    pc.add_argument("--no-pc", action="store_true", help="run without a passivity controller")
+    p.add_argument("--duration", type=_positive, metavar="S", help="simulated seconds (default: the scenario's)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the operator's tremor (default 0)")
+    p.add_argument("--out", "-o", metavar="FILE", help="write the log here (with FILE-stem.pocli.toml beside it)")
+    p.add_argument("--format", choices=("csv",), default="csv", help="log format (default csv)")
+    p.add_argument("--plot", metavar="OUT.png", help="draw the paper's four panels (position, force, energy, PC force)")
+    p.add_argument("--json", metavar="OUT.json", help="write the run's summary figures as JSON; '-' for stdout")
+    p.set_defaults(handler=_cmd_simulate)
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from pocli.simulate import SCENARIO_DEFAULT, simulate
+
+    pc = None if args.no_pc else (args.pc or SCENARIO_DEFAULT)
+    result = simulate(args.scenario, pc=pc, duration_s=args.duration, seed=args.seed)
+    summary = result.summary()
+    if args.out:
+        path = result.to_csv(args.out)
+        print(f"wrote {path} and {path.stem}.pocli.toml")
+    if args.plot:
+        print(f"wrote {result.plot(args.plot)}")
+    if args.json:
+        _write_text(args.json, json.dumps(summary, indent=2, allow_nan=False))
+    if args.json != "-":
+        for key, value in summary.items():
+            print(f"  {key}: {value}")
+    return EXIT_OK
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -161,6 +280,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"pocli {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     _add_audit(sub)
+    _add_replay(sub)
+    _add_simulate(sub)
     return parser
 
 

@@ -280,6 +280,113 @@ def _spring_like(bound: BoundNetwork, obs: Observation, fig: Figures, tol: Toler
     return None
 
 
+def _deployed_pc(bound: BoundNetwork, obs: Observation, tol: Tolerances) -> list[Finding]:
+    """A PC that ran on the device (a ``passivity_controller`` block with ``controls``): did it do its job?
+
+    Its own power must never be negative (a damper, eq. 13), and the controlled
+    energy ``E_pc + sum E_controlled`` must stay above its threshold
+    ``-beta * sum |v|^2 dt`` (eqs. 18-19, 24). Where it does not, the deployed
+    force is compared with a reference series PC recomputed from the log (a wrong
+    sign, a missing previous-sample term or a dt error show up as a scale or a
+    sign between the two).
+    """
+    out: list[Finding] = []
+    dt = obs.clock.dt_s
+    for block in bound.network.blocks:
+        if block.kind != "passivity_controller" or not block.controls or len(block.ports) != 1:
+            continue
+        bp = bound.port(block.ports[0].key)
+        e_pc = obs.block_energy[block.name]
+        steps = np.diff(np.concatenate(([0.0], e_pc)))
+        scale = max(float(np.max(np.abs(steps))), 1e-300)
+        negative = np.flatnonzero(steps < -1e-9 * scale)
+        t_s = obs.clock.t_s
+        if negative.size:
+            out.append(
+                Finding(
+                    "pc_generates",
+                    block.name,
+                    "high",
+                    f"the deployed PC {block.name!r} put energy out at {negative.size} samples (first at "
+                    f"{t_s[negative[0]]:.4g} s, {-float(steps[negative].sum()):.4g} J in all): a damper only absorbs, "
+                    "so its force has the wrong sign or its port the wrong direction",
+                    {"samples": int(negative.size), "generated_J": -float(steps[negative].sum())},
+                    float(t_s[negative[0]]),
+                    float(t_s[negative[-1]]),
+                )
+            )
+        controlled = e_pc.copy()
+        for name in block.controls:
+            controlled += obs.block_energy[name]
+        speed2 = np.einsum("ij,ij->i", bp.velocity, bp.velocity)
+        threshold = -block.beta * np.cumsum(speed2 * dt)
+        margin = controlled - threshold
+        flow = float(abs(margin[0]) + np.abs(np.diff(margin)).sum())
+        tol_J = tol.tol_J(flow)
+        worst = int(np.argmin(margin))
+        if margin[worst] >= -tol_J:
+            continue
+        below = margin < -tol_J
+        edges = np.flatnonzero(np.diff(np.concatenate(([0], below.view(np.int8), [0]))))
+        spans = [(float(t_s[a]), float(t_s[b - 1])) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+        evidence: dict[str, Any] = {
+            "margin_min_J": float(margin[worst]),
+            "margin_min_time_s": float(t_s[worst]),
+            "beta_Ns_per_m": block.beta,
+            "violations": [{"start_s": a, "end_s": b} for a, b in spans[:20]],
+            "violation_count": len(spans),
+        }
+        evidence.update(_compare_reference(bound, obs, block.controls, bp, block.beta, dt))
+        cause = ""
+        ratio = evidence.get("force_ratio_to_reference")
+        if isinstance(ratio, float):
+            if ratio < 0:
+                cause = "; its force opposes the reference PC's: a wrong sign"
+            elif abs(ratio - 1.0) > 0.1:
+                cause = (
+                    f"; its force is {ratio:.3g} times the reference PC's: a dt or unit error, or a PO that misses "
+                    "the previous sample's PC term"
+                )
+        out.append(
+            Finding(
+                "deployed_pc_violation",
+                block.name,
+                "high",
+                f"the deployed PC {block.name!r} did not keep {', '.join(block.controls)} passive: the controlled "
+                f"energy fell {-float(margin[worst]):.4g} J below its threshold at {t_s[worst]:.4g} s "
+                f"({len(spans)} stretch{'es' if len(spans) != 1 else ''} below, tolerance {tol_J:.3g} J){cause}",
+                evidence,
+                spans[0][0],
+                spans[-1][1],
+            )
+        )
+    return out
+
+
+def _compare_reference(
+    bound: BoundNetwork, obs: Observation, controls: tuple[str, ...], pc_port: BoundPort, beta: float, dt: FloatArray
+) -> dict[str, Any]:
+    """The deployed PC force against a series PC recomputed from the controlled blocks' power."""
+    from pocli.controller import PCVariant, run
+
+    ctrl = [bound.port(p.key) for b in bound.network.blocks if b.name in controls for p in b.ports]
+    if len(ctrl) != 1 or ctrl[0].dim != pc_port.dim:
+        return {}
+    cp = ctrl[0]
+    f2 = cp.force * cp.port.sign
+    v = cp.velocity
+    if cp.dim == 1:
+        f2, v = f2[:, 0], v[:, 0]
+    ref = run(PCVariant(causality="series", beta=beta), f2, v, dt).fpc
+    ref2 = ref.reshape(len(dt), -1)
+    dep = pc_port.force * pc_port.port.sign
+    den = float(np.einsum("ij,ij->", ref2, ref2))
+    if den <= 0:
+        return {"reference_pc_force_peak_N": 0.0}
+    ratio = float(np.einsum("ij,ij->", dep, ref2)) / den
+    return {"reference_pc_force_peak_N": float(np.max(np.abs(ref2))), "force_ratio_to_reference": ratio}
+
+
 def _connection_signs(bound: BoundNetwork, obs: Observation, tol: Tolerances) -> list[Finding]:
     """Two ends of a connection computed from the same signals must cancel (eqs. 10-12)."""
     out = []
@@ -367,6 +474,7 @@ def diagnose(bound: BoundNetwork, obs: Observation, issues: list[DataIssue], tol
                 )
             )
     found.extend(_connection_signs(bound, obs, tol))
+    found.extend(_deployed_pc(bound, obs, tol))
     if obs.residual_rel > tol.tol_residual_rel:
         found.append(
             Finding(

@@ -100,11 +100,18 @@ class Port:
 
 @dataclass(frozen=True)
 class Block:
-    """A network element with its ports (eq. 4 sums their powers)."""
+    """A network element with its ports (eq. 4 sums their powers).
+
+    A block of kind ``passivity_controller`` that ran on the device may name the
+    blocks it ``controls`` and the threshold ``beta`` it used (eq. 24); the audit
+    then checks that it kept them passive.
+    """
 
     name: str
     kind: str
     ports: tuple[Port, ...]
+    controls: tuple[str, ...] = ()
+    beta: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -168,6 +175,12 @@ class Network:
         for n in names:
             if names.count(n) > 1:
                 raise NetworkFileError(f"{where}: the block name {n!r} is used twice; names must be unique")
+        for b in blocks:
+            for c in b.controls:
+                if c not in names or c == b.name:
+                    raise NetworkFileError(
+                        f"{where}: block {b.name!r} controls {c!r}, which is not another block{_near(c, names)}"
+                    )
         ports = {p.key for b in blocks for p in b.ports}
         connections = []
         for i, c in enumerate(data.get("connection", [])):
@@ -329,7 +342,7 @@ class Network:
         aligned: dict[str, FloatArray] = {}
         t0 = int(recording.t0_ns or 0)
         for name, s in used.items():
-            values, held = _hold(s, t)
+            values, held, age_mean, age_max = _hold(s, t)
             aligned[name] = values
             if held > 0:
                 issues.append(
@@ -337,7 +350,8 @@ class Network:
                         "held_samples",
                         f"signal {name!r} has no sample at {held} of {t.size} clock ticks of "
                         f"{clock_sig.name!r} ({100.0 * held / t.size:.3g}%); pocli held its previous value "
-                        "(zero-order hold, as a sampled system does)",
+                        f"(zero-order hold, as a sampled system does): the value used is {age_mean * 1e3:.3g} ms "
+                        f"old on average, {age_max * 1e3:.3g} ms at most",
                         name,
                         int(held),
                     )
@@ -472,9 +486,23 @@ def _block(where: str, i: int, raw: Any) -> Block:
         raise NetworkFileError(
             f"{where}: block {name!r} has kind {kind!r}{_near(str(kind), BLOCK_KINDS)}; kinds: {', '.join(BLOCK_KINDS)}"
         )
-    unknown = set(raw) - {"name", "kind", "port"}
+    unknown = set(raw) - {"name", "kind", "port", "controls", "beta"}
     if unknown:
         raise NetworkFileError(f"{where}: block {name!r} has unknown key(s) {', '.join(sorted(unknown))}")
+    controls: tuple[str, ...] = ()
+    beta = 0.0
+    if "controls" in raw or "beta" in raw:
+        if kind != "passivity_controller":
+            raise NetworkFileError(
+                f'{where}: block {name!r}: controls and beta belong to a block of kind "passivity_controller"'
+            )
+        if "controls" not in raw:
+            raise NetworkFileError(f'{where}: block {name!r} needs controls = ["block", ...] with its beta')
+        controls = _names(f"{where}: block {name!r}", "controls", raw["controls"])
+        beta = raw.get("beta", 0.0)
+        if isinstance(beta, bool) or not isinstance(beta, (int, float)) or beta < 0:
+            raise NetworkFileError(f"{where}: block {name!r}: beta must be a number >= 0 (N*s/m)")
+        beta = float(beta)
     ports_raw = raw.get("port", [])
     if not isinstance(ports_raw, list) or not ports_raw:
         raise NetworkFileError(f"{where}: block {name!r} has no [[block.port]]; give it at least one port")
@@ -514,7 +542,7 @@ def _block(where: str, i: int, raw: Any) -> Block:
     for n in pnames:
         if pnames.count(n) > 1:
             raise NetworkFileError(f"{where}: block {name!r} has two ports named {n!r}")
-    return Block(name, kind, tuple(ports))
+    return Block(name, kind, tuple(ports), controls, beta)
 
 
 def parse_port_spec(spec: str) -> Block:
@@ -566,14 +594,19 @@ def _median_step(s: Signal) -> int:
     return int(np.median(np.diff(s.t_ns))) if len(s) > 1 else 0
 
 
-def _hold(s: Signal, t: npt.NDArray[np.int64]) -> tuple[FloatArray, int]:
-    """Values of ``s`` at times ``t`` by causal zero-order hold, and how many were held."""
+def _hold(s: Signal, t: npt.NDArray[np.int64]) -> tuple[FloatArray, int, float, float]:
+    """Values of ``s`` at times ``t`` by causal zero-order hold.
+
+    Returns the values, how many ticks were held (no sample of ``s`` at that
+    tick), and the mean and largest age of the value used (s): the skew a
+    consumer of the held signal sees.
+    """
     if s.t_ns.shape == t.shape and np.array_equal(s.t_ns, t):
-        return s.values, 0
-    idx = np.searchsorted(s.t_ns, t, side="right") - 1
-    exact = s.t_ns[np.maximum(idx, 0)] == t
-    held = int(t.size - np.count_nonzero(exact))
-    return np.ascontiguousarray(s.values[np.maximum(idx, 0)]), held
+        return s.values, 0, 0.0, 0.0
+    idx = np.maximum(np.searchsorted(s.t_ns, t, side="right") - 1, 0)
+    age = t - s.t_ns[idx]
+    held = int(np.count_nonzero(age))
+    return np.ascontiguousarray(s.values[idx]), held, float(age.mean()) * 1e-9, float(age.max()) * 1e-9
 
 
 def _as2d(a: FloatArray) -> FloatArray:

@@ -95,6 +95,8 @@ def test_zero_order_hold_is_causal_and_reported() -> None:
     assert_array_equal(got, np.repeat(f_slow, 15))
     held = [i for i in bound.issues if i.code == "held_samples"]
     assert held and held[0].count == 60 - 4
+    # Each force sample is used for 15 ticks, 0..14 ms after it was taken.
+    assert "7 ms old on average, 14 ms at most" in held[0].message
 
 
 def test_clock_starts_when_every_signal_has_a_value() -> None:

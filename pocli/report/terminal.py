@@ -2,12 +2,22 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from pocli.audit import AuditResult
 from pocli.observer import Figures
 
-__all__ = ["audit_summary"]
+if TYPE_CHECKING:
+    from pocli.replay import ReplayResult
+
+__all__ = ["audit_summary", "replay_summary"]
 
 _COLUMNS = ("name", "kind", "verdict", "E_final [J]", "E_min [J]", "at [s]", "generated_max [J]", "intervals")
+
+
+def _g(x: float, digits: int = 6) -> str:
+    """A number with ``digits`` significant digits, without the "-0" of a negative zero."""
+    return f"{x + 0.0:.{digits}g}"
 
 
 def _row(f: Figures) -> tuple[str, ...]:
@@ -15,10 +25,10 @@ def _row(f: Figures) -> tuple[str, ...]:
         f.name,
         f.kind,
         f.verdict.upper() if f.verdict == "active" else f.verdict,
-        f"{f.energy_final_J:.6g}",
-        f"{f.energy_min_J:.6g}",
-        f"{f.energy_min_time_s:.4g}",
-        f"{f.generated_max_J:.6g}",
+        _g(f.energy_final_J),
+        _g(f.energy_min_J),
+        _g(f.energy_min_time_s, 4),
+        _g(f.generated_max_J),
         str(len(f.active_intervals)),
     )
 
@@ -66,4 +76,61 @@ def audit_summary(result: AuditResult, max_findings: int = 8) -> str:
         lines.append(f"Findings{extra}:")
         for f in shown:
             lines.append(f"  [{f.severity}] {f.code}: {f.message}")
+    return "\n".join(lines)
+
+
+def replay_summary(result: ReplayResult) -> str:
+    """The table `pocli replay` prints: one row per variant, the best marked."""
+    from pocli.replay import BEST_RULE
+
+    b = result.before
+    best = result.best
+    lines = [
+        f"pocli replay: {result.audit.source}, PC at port {result.port} of {', '.join(result.blocks)} "
+        f"({result.audit.duration_s:.6g} s, {result.audit.samples} samples)",
+        "open-loop: the recorded motion does not respond to the PC force; the figures say what each variant "
+        "would have done on this trajectory",
+        f"without PC: {b.verdict.upper() if b.verdict == 'active' else b.verdict}, PO min {b.energy_min_J:.6g} J "
+        f"at {b.energy_min_time_s:.4g} s, generated_max {b.generated_max_J:.6g} J",
+        "",
+    ]
+    head = (
+        "",
+        "variant",
+        "verdict after",
+        "PC peak [N]",
+        "PC rms [N]",
+        "PC power [W]",
+        "dissipated [J]",
+        "acting [%]",
+        "saturated [s]",
+        "left [J]",
+        "E_min after [J]",
+    )
+    rows = [head]
+    for v in result.variants:
+        rows.append(
+            (
+                "*" if best is not None and v.name == best.name else "",
+                v.name,
+                v.verdict_after.upper() if v.verdict_after == "active" else v.verdict_after,
+                f"{v.pc_force_peak_N:.4g}",
+                f"{v.pc_force_rms_N:.4g}",
+                f"{v.pc_power_peak_W:.4g}",
+                f"{v.pc_energy_dissipated_J:.4g}",
+                f"{100 * v.active_fraction:.3g}",
+                f"{v.saturation_time_s:.4g}",
+                f"{v.undissipated_J:.4g}",
+                f"{v.after.energy_min_J:.4g}",
+            )
+        )
+    widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
+    for r in rows:
+        cells = [c.ljust(w) if i < 3 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True))]
+        lines.append("  ".join(cells).rstrip())
+    lines.append("")
+    if best is None:
+        lines.append("no variant keeps the port passive on this trajectory")
+    else:
+        lines.append(f"best (*): {best.name} - {BEST_RULE}")
     return "\n".join(lines)

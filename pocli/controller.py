@@ -1,0 +1,1195 @@
+"""Passivity controller (PC) kernels: series, parallel and hybrid (DESIGN.md §3).
+
+A PC is an adaptive damper placed at the open-ended port of a block or
+sub-network that, at each sample, dissipates the energy the passivity observer
+(PO) says the network generated (Hannaford & Ryu, "Time-Domain Passivity
+Control of Haptic Interfaces", IEEE T-RA 18(1), 2002; equation numbers below
+are the paper's). Method notes, including where the printed paper is wrong:
+``docs/controller.md``.
+
+A variant is a :class:`PCVariant`; it is run either one sample at a time
+(:meth:`PCVariant.initial_state`, :meth:`PCVariant.step`, for a closed-loop
+simulator) or over whole arrays (:func:`run`, for the offline replay). Both go
+through the same kernel, so they agree sample for sample. The batch kernel is
+compiled with numba when it is installed (``engine="auto"``); otherwise, or with
+``engine="python"``, the same source runs as plain Python.
+
+Sign convention (paper, Sec. II): ``f2 · v > 0`` means power flows into the
+observed network. Energies are in joules with the per-sample step ``dt_n``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from pocli.errors import UsageError
+
+__all__ = [
+    "CAUSALITIES",
+    "PCOutput",
+    "PCState",
+    "PCTrace",
+    "PCVariant",
+    "kernel_is_compiled",
+    "run",
+]
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+Int8Array = npt.NDArray[np.int8]
+Engine = Literal["auto", "numba", "python"]
+
+CAUSALITIES = ("series", "parallel", "hybrid")
+_LIMIT_MODES = ("norm", "per_axis")
+_AXES = ("total", "per_axis")
+_RESETS = ("none", "free_motion")
+
+# Mode codes in PCTrace.mode.
+MODE_IDLE = 0
+MODE_SERIES = 1
+MODE_PARALLEL = 2
+
+# Field order of the spec string and of to_dict(); name is handled apart.
+_FLOAT_FIELDS = (
+    "beta",
+    "f_max",
+    "alpha_max",
+    "v_min",
+    "v_max",
+    "g_max",
+    "f_min",
+    "z_ref",
+    "f_free",
+    "t_free",
+    "window_s",
+)
+_CHOICE_FIELDS = {
+    "causality": CAUSALITIES,
+    "f_max_mode": _LIMIT_MODES,
+    "axes": _AXES,
+    "reset": _RESETS,
+}
+_OPTIONAL = frozenset({"f_max", "alpha_max", "v_max", "g_max", "z_ref", "f_free", "t_free", "window_s"})
+
+
+def _fmt(x: float) -> str:
+    """Shortest exact text for a float in a spec string (35.0 -> "35")."""
+    if x.is_integer() and abs(x) < 1e15:
+        return str(int(x))
+    return repr(x)
+
+
+@dataclass(frozen=True)
+class PCVariant:
+    """Settings of one passivity controller variant.
+
+    Parameters
+    ----------
+    causality
+        ``"series"`` (impedance causality, velocity in, force out: a damper in
+        series, eqs. 14, 16), ``"parallel"`` (admittance causality, force in,
+        velocity out: a damper in parallel, eqs. 15, 20) or ``"hybrid"``
+        (Sec. VII: at each sample the better-conditioned of the two, see
+        ``z_ref``).
+    beta
+        Dissipation the load at the port is trusted to provide, in N·s/m (or
+        N·m·s/rad), the threshold of eq. (24): the PC keeps the controlled
+        energy above ``-beta * sum |v|^2 dt`` (series) or
+        ``-(1/beta) * sum |f|^2 dt`` (parallel). 0 = no threshold.
+    f_max
+        Limit on the series PC force ``|fpc|`` (N); None = no limit.
+    f_max_mode
+        ``"norm"``: limit the vector norm of ``fpc`` (and of ``vpc`` for
+        ``v_max``); ``"per_axis"``: limit each component.
+    alpha_max
+        Upper bound on the series damping ``alpha`` (N·s/m); None = none.
+    v_min
+        Velocity deadband of the series PC (m/s): it does not act while
+        ``|v| <= v_min``.
+    v_max
+        Limit on the parallel PC velocity ``|vpc| = |f2| / alpha`` (m/s), the
+        dual of ``f_max``; None = none.
+    g_max
+        Upper bound on the parallel conductance ``1/alpha`` (m/(N·s)), the dual
+        of ``alpha_max``; None = none.
+    f_min
+        Force deadband of the parallel PC (N): it does not act while
+        ``|f2| <= f_min``.
+    z_ref
+        Hybrid only: the impedance (N·s/m) at which it switches. The series
+        element is used when ``z_ref * |v| >= |f2|``, else the parallel one.
+        Defaults to ``beta`` when ``beta > 0``.
+    axes
+        ``"total"``: one PO on the total power ``f2 · v`` and a vector damper
+        ``fpc = alpha * v``; ``"per_axis"``: one PO and PC per axis.
+    reset
+        ``"none"`` or ``"free_motion"`` (Sec. VI): the PO and the threshold sum
+        restart from 0 at every sample where ``|f2|`` has stayed below
+        ``f_free`` (N) for at least ``t_free`` (s).
+    f_free, t_free
+        Free-motion detector of ``reset="free_motion"``.
+    window_s
+        PO over the last ``window_s`` seconds only (None = the whole run).
+    name
+        Label in reports; defaults to the canonical spec string.
+
+    Raises
+    ------
+    UsageError
+        If a value is out of range or an option does not apply to the
+        causality; the message names the option and the fix.
+    """
+
+    causality: str = "series"
+    beta: float = 0.0
+    f_max: float | None = None
+    f_max_mode: str = "norm"
+    alpha_max: float | None = None
+    v_min: float = 0.0
+    v_max: float | None = None
+    g_max: float | None = None
+    f_min: float = 0.0
+    z_ref: float | None = None
+    axes: str = "total"
+    reset: str = "none"
+    f_free: float | None = None
+    t_free: float | None = None
+    window_s: float | None = None
+    name: str = field(default="", compare=False)
+
+    def __post_init__(self) -> None:
+        self._validate()
+        if not self.name:
+            object.__setattr__(self, "name", self.to_spec())
+
+    # ----------------------------------------------------------- validation
+    def _label(self) -> str:
+        return self.name or self.to_spec()
+
+    def _fail(self, what: str) -> UsageError:
+        return UsageError(f"variant {self._label()!r}: {what}")
+
+    def _validate(self) -> None:
+        for key, choices in _CHOICE_FIELDS.items():
+            value = getattr(self, key)
+            if value not in choices:
+                raise self._fail(f"{key} must be one of {', '.join(choices)}, not {value!r}")
+        for key in _FLOAT_FIELDS:
+            value = getattr(self, key)
+            if value is None:
+                if key not in _OPTIONAL:
+                    raise self._fail(f"{key} must be a number")
+                continue
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise self._fail(f"{key} must be a number, not {value!r}")
+            if not math.isfinite(value):
+                raise self._fail(f"{key} must be finite (leave it out for no limit)")
+        if not isinstance(self.name, str):
+            raise self._fail("name must be a string")
+        for key in ("beta", "v_min", "f_min", "t_free"):
+            value = getattr(self, key)
+            if value is not None and value < 0:
+                raise self._fail(f"{key} must be >= 0")
+        for key in ("f_max", "alpha_max", "v_max", "g_max", "z_ref", "f_free", "window_s"):
+            value = getattr(self, key)
+            if value is not None and value <= 0:
+                raise self._fail(f"{key} must be > 0 (leave it out for no limit)")
+        if self.causality == "series":
+            self._reject_parallel_options()
+        if self.causality == "parallel":
+            self._reject_series_options()
+        if self.causality != "hybrid" and self.z_ref is not None:
+            raise self._fail("z_ref applies to the hybrid PC only; remove it or use hybrid")
+        if self.causality == "hybrid" and self.z_ref is None and self.beta <= 0:
+            raise self._fail(
+                "hybrid needs z_ref (the impedance in N*s/m where it switches from "
+                "series to parallel) or beta > 0 to default it"
+            )
+        if self.reset == "free_motion":
+            if self.f_free is None or self.t_free is None:
+                raise self._fail("reset=free_motion needs f_free (N) and t_free (s)")
+        elif self.f_free is not None or self.t_free is not None:
+            raise self._fail("f_free and t_free apply to reset=free_motion only; set it or remove them")
+
+    def _reject_parallel_options(self) -> None:
+        for key, dual in (("v_max", "f_max"), ("g_max", "alpha_max")):
+            if getattr(self, key) is not None:
+                raise self._fail(f"{key} limits the parallel PC; use {dual} for a series PC")
+        if self.f_min:
+            raise self._fail("f_min is the parallel PC deadband; use v_min for a series PC")
+
+    def _reject_series_options(self) -> None:
+        for key, dual in (("f_max", "v_max"), ("alpha_max", "g_max")):
+            if getattr(self, key) is not None:
+                raise self._fail(f"{key} limits the series PC; use {dual} for a parallel PC")
+        if self.v_min:
+            raise self._fail("v_min is the series PC deadband; use f_min for a parallel PC")
+
+    # -------------------------------------------------------- serialisation
+    def to_spec(self) -> str:
+        """The CLI form, ``"series:beta=35,f_max=20"``, listing non-defaults."""
+        default = _DEFAULTS
+        items: list[str] = []
+        for f in fields(self):
+            if f.name in ("causality", "name"):
+                continue
+            value = getattr(self, f.name)
+            if value == getattr(default, f.name):
+                continue
+            items.append(f"{f.name}={_fmt(float(value)) if isinstance(value, int | float) else value}")
+        return self.causality + (":" + ",".join(items) if items else "")
+
+    def to_dict(self) -> dict[str, Any]:
+        """A TOML ``[[variant]]`` table: every set field, None left out."""
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if value is not None:
+                out[f.name] = value
+        return out
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> PCVariant:
+        """Read a TOML ``[[variant]]`` table (keys are the field names).
+
+        Raises
+        ------
+        UsageError
+            On an unknown key or a bad value.
+        """
+        known = {f.name for f in fields(cls)}
+        label = d.get("name") or d.get("causality") or "variant"
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise UsageError(
+                f"variant {label!r}: unknown key {unknown[0]!r}; known keys are {', '.join(sorted(known))}"
+            )
+        kwargs: dict[str, Any] = {}
+        for key, value in d.items():
+            if key in _FLOAT_FIELDS and isinstance(value, int) and not isinstance(value, bool):
+                value = float(value)
+            kwargs[key] = value
+        return cls(**kwargs)
+
+    @classmethod
+    def from_spec(cls, spec: str) -> PCVariant:
+        """Parse the CLI form ``CAUSALITY[:key=value,...]``.
+
+        Example: ``"series:beta=35,f_max=20"``, ``"hybrid:z_ref=50,v_max=0.05"``,
+        ``"series:reset=free_motion,f_free=0.5,t_free=0.2,name=reset"``. The name
+        defaults to the spec string as written.
+
+        Raises
+        ------
+        UsageError
+            On a malformed item, an unknown key or a bad value.
+        """
+        text = spec.strip()
+        head, _, rest = text.partition(":")
+        causality = head.strip()
+        if causality not in CAUSALITIES:
+            raise UsageError(
+                f"variant {text!r}: it must start with one of {', '.join(CAUSALITIES)}, as in 'series:beta=35,f_max=20'"
+            )
+        kwargs: dict[str, Any] = {"causality": causality, "name": text}
+        known = {f.name for f in fields(cls)} - {"causality"}
+        for item in filter(None, (s.strip() for s in rest.split(","))):
+            key, eq, raw = (s.strip() for s in item.partition("="))
+            if not eq or not key or not raw:
+                raise UsageError(f"variant {text!r}: {item!r} must have the form key=value")
+            if key not in known:
+                raise UsageError(f"variant {text!r}: unknown key {key!r}; known keys are {', '.join(sorted(known))}")
+            if key in _FLOAT_FIELDS:
+                if raw.lower() == "none":
+                    kwargs[key] = None
+                    continue
+                try:
+                    kwargs[key] = float(raw)
+                except ValueError:
+                    raise UsageError(f"variant {text!r}: {key} must be a number, not {raw!r}") from None
+            else:
+                kwargs[key] = raw
+        return cls(**kwargs)
+
+    # --------------------------------------------------------------- running
+    @property
+    def _m_axes(self) -> bool:
+        return self.axes == "per_axis"
+
+    def initial_state(self, dim: int = 1) -> PCState:
+        """State before the first sample (PO and threshold sum at 0).
+
+        Parameters
+        ----------
+        dim
+            Number of axes of the port (1 for a scalar port).
+        """
+        if isinstance(dim, bool) or not isinstance(dim, int) or dim < 1:
+            raise UsageError(f"variant {self.name!r}: dim must be a positive integer, not {dim!r}")
+        m = dim if self._m_axes else 1
+        return PCState(
+            dim=dim,
+            control_J=np.zeros(m),
+            credit_J=np.zeros(m),
+            quiet_s=0.0,
+            time_s=0.0,
+            hist_t=np.zeros(0),
+            hist_c=np.zeros((0, m)),
+            hist_q=np.zeros((0, m)),
+            ref=-1,
+        )
+
+    def step(
+        self, state: PCState, f2: float | npt.ArrayLike, v: float | npt.ArrayLike, dt: float
+    ) -> tuple[PCState, PCOutput]:
+        """Advance the PC by one sample.
+
+        Parameters
+        ----------
+        state
+            From :meth:`initial_state` or the previous :meth:`step`.
+        f2
+            Force at the port from the network side (series: the VE output
+            ``f2(n)``; parallel: the input force ``f1(n) = f2(n)``), float or
+            length-``dim`` array.
+        v
+            Velocity at the port (series: the input ``v1(n) = v2(n)``;
+            parallel: the VE output ``v2(n)``), like ``f2``.
+        dt
+            Step ``dt_n`` in seconds (> 0).
+
+        Returns
+        -------
+        state, out
+            The new state (the old one is not modified) and this sample's
+            outputs. With float inputs the outputs are floats.
+        """
+        scalar = np.ndim(f2) == 0 and np.ndim(v) == 0
+        f2a = np.asarray(f2, dtype=np.float64).reshape(1, -1)
+        va = np.asarray(v, dtype=np.float64).reshape(1, -1)
+        if f2a.shape[1] != state.dim or va.shape[1] != state.dim:
+            raise UsageError(
+                f"variant {self.name!r}: f2 and v must have {state.dim} component(s) like the "
+                f"state, got {f2a.shape[1]} and {va.shape[1]}"
+            )
+        trace = run(self, f2a, va, np.array([float(dt)]), state=state, engine="python")
+        return trace.final_state, trace.sample(0, scalar=scalar)
+
+
+_DEFAULTS = PCVariant(name="-")
+
+
+@dataclass(frozen=True)
+class PCState:
+    """What the PC carries from one sample to the next (treat as opaque).
+
+    ``control_J`` is the energy into the controlled port since the start or the
+    last reset, ``sum (f1·v1) dt`` (one entry per PO), ``credit_J`` the
+    threshold sum of eq. (24) (>= 0; the threshold is its negative),
+    ``quiet_s`` the time ``|f2|`` has been under ``f_free``, ``time_s`` the
+    time of the last sample, and ``hist_*`` the cumulative values inside the
+    window (``window_s``) with ``ref`` the row the window starts after
+    (-1: the start of the run).
+    """
+
+    dim: int
+    control_J: FloatArray
+    credit_J: FloatArray
+    quiet_s: float
+    time_s: float
+    hist_t: FloatArray
+    hist_c: FloatArray
+    hist_q: FloatArray
+    ref: int
+
+
+@dataclass(frozen=True)
+class PCOutput:
+    """Outputs of one :meth:`PCVariant.step`; fields as in :class:`PCTrace`."""
+
+    fpc: Any
+    vpc: Any
+    f_out: Any
+    v_out: Any
+    alpha: Any
+    conductance: Any
+    energy_J: Any
+    threshold_J: Any
+    carried_J: Any
+    dissipated_J: Any
+    saturated: Any
+    mode: Any
+
+
+@dataclass(frozen=True)
+class PCTrace:
+    """A PC variant run over arrays (open-loop: the motion is as recorded).
+
+    Port quantities (``fpc``, ``vpc``, ``f_out``, ``v_out``) have the shape of
+    the input, ``(n,)`` or ``(n, d)``. PO quantities have shape ``(n,)`` for
+    ``axes="total"`` or a 1-D input and ``(n, d)`` for ``axes="per_axis"``.
+
+    Attributes
+    ----------
+    fpc
+        Series PC force ``f1 - f2 = alpha * v`` (eq. 14), 0 where idle.
+    vpc
+        Parallel PC velocity ``v1 - v2 = f2 / alpha`` (eqs. 15, 20), 0 where idle.
+    f_out, v_out
+        The controlled port ``f1``, ``v1`` (one of them equals the input).
+    alpha
+        Series damping (N·s/m), >= 0.
+    conductance
+        Parallel conductance ``1/alpha`` (m/(N·s)), >= 0.
+    energy_J
+        The PO ``E(n)`` as the PC sees it before acting at sample n: the energy
+        into the controlled port up to n-1 (so including the PC's own
+        dissipation, eq. 17) plus ``f2(n)·v(n) dt_n``; over the window if set.
+    threshold_J
+        ``Eth(n)`` of eq. (24), <= 0 (0 without a threshold).
+    carried_J
+        Energy still to be dissipated after sample n, ``max(Eth - E - d, 0)``,
+        left by a limit or a deadband; it stays in the PO and is dissipated
+        later (Sec. III).
+    dissipated_J
+        Energy the PC absorbed at sample n, ``d(n) = (f1·v1 - f2·v) dt_n`` >= 0.
+    saturated
+        True where ``alpha_max``, ``f_max``, ``g_max`` or ``v_max`` clamped.
+    mode
+        0 idle, 1 the series element acted, 2 the parallel element acted.
+    final_state
+        State after the last sample, to continue with :meth:`PCVariant.step`
+        or another :func:`run`.
+    """
+
+    variant: PCVariant
+    fpc: FloatArray
+    vpc: FloatArray
+    f_out: FloatArray
+    v_out: FloatArray
+    alpha: FloatArray
+    conductance: FloatArray
+    energy_J: FloatArray
+    threshold_J: FloatArray
+    carried_J: FloatArray
+    dissipated_J: FloatArray
+    saturated: BoolArray
+    mode: Int8Array
+    final_state: PCState
+
+    def __len__(self) -> int:
+        return int(self.fpc.shape[0])
+
+    @property
+    def controlled_energy_J(self) -> FloatArray:
+        """``E(n) + d(n)``: energy into the controlled port after sample n (eq. 19)."""
+        return self.energy_J + self.dissipated_J
+
+    def sample(self, n: int, *, scalar: bool = False) -> PCOutput:
+        """Outputs of sample ``n``; with ``scalar`` as Python numbers."""
+
+        def pick(a: npt.NDArray[Any]) -> Any:
+            x = a[n]
+            if scalar:
+                return x.reshape(-1)[0].item()
+            return x.copy() if isinstance(x, np.ndarray) else x.item()
+
+        return PCOutput(
+            fpc=pick(self.fpc),
+            vpc=pick(self.vpc),
+            f_out=pick(self.f_out),
+            v_out=pick(self.v_out),
+            alpha=pick(self.alpha),
+            conductance=pick(self.conductance),
+            energy_J=pick(self.energy_J),
+            threshold_J=pick(self.threshold_J),
+            carried_J=pick(self.carried_J),
+            dissipated_J=pick(self.dissipated_J),
+            saturated=pick(self.saturated),
+            mode=pick(self.mode),
+        )
+
+
+# --------------------------------------------------------------------- kernel
+# Why one long function: it is compiled by numba when numba is installed and
+# run as plain Python otherwise (the reference), and numba cannot call a plain
+# Python helper. It has a fast loop for one PO (axes="total") that keeps the
+# recursion in registers, and a general loop for one PO per axis.
+
+
+def _pc_kernel(
+    f2: FloatArray,
+    v: FloatArray,
+    dt: FloatArray,
+    ipar: npt.NDArray[np.int64],
+    fpar: FloatArray,
+    control: FloatArray,
+    credit: FloatArray,
+    scal: FloatArray,
+    hist_t: FloatArray,
+    hist_c: FloatArray,
+    hist_q: FloatArray,
+    h0: int,
+    ref0: int,
+    buf: FloatArray,
+    flags: Int8Array,
+) -> int:
+    """The PC recursion over n samples; numba-compilable, plain Python too.
+
+    Per PO and sample, series form (eqs. 14, 16, 17, 24 with per-sample dt)::
+
+        E(n)    = C(n-1) + f2(n)·v(n) dt_n        C(n) = sum_{k<=n} f1·v1 dt
+        Eth(n)  = -beta sum_{k<=n} |v(k)|^2 dt_k
+        D       = Eth(n) - E(n)                   deficit
+        cap     = min(alpha_max, f_max / |v|)
+        d(n)    = min(D, cap |v|^2 dt_n)  if D > 0 and |v| > v_min, else 0
+        alpha   = d(n) / (|v|^2 dt_n)     (= cap where clamped)
+        C(n)    = E(n) + d(n)
+
+    The parallel form is the dual (eqs. 15, 20, 24): ``g = 1/alpha`` in place
+    of alpha, ``|f2|^2`` in place of ``|v|^2``, ``g_max``, ``v_max``, ``f_min``
+    and ``Eth = -(1/beta) sum |f2|^2 dt``. Hybrid uses the series element where
+    ``z_ref^2 |v|^2 >= |f2|^2`` and the parallel one elsewhere, with the
+    threshold increment ``min(beta |v|^2, |f2|^2 / beta) dt``.
+
+    All float outputs of a sample go into one row of ``buf`` at the columns
+    given in ``ipar[5:]`` (-1: not produced by this causality), and the mode
+    plus 4 if saturated into ``flags``: one write stream instead of ten, which
+    is what makes the loop fast. Mutates ``control``,
+    ``credit`` and ``scal`` (quiet time, time) into the final state and
+    returns the final window reference row.
+    """
+    n = f2.shape[0]
+    d = f2.shape[1]
+    m = control.shape[0]
+    caus = ipar[0]
+    per_axis = ipar[1] != 0
+    lim_axis = ipar[2] != 0
+    do_reset_mode = ipar[3] != 0
+    windowed = ipar[4] != 0
+    beta = fpar[0]
+    f_max = fpar[1]
+    a_max = fpar[2]
+    v_min2 = fpar[3] * fpar[3]
+    v_max = fpar[4]
+    g_max = fpar[5]
+    f_min2 = fpar[6] * fpar[6]
+    z2 = fpar[7] * fpar[7]
+    f_free = fpar[8]
+    t_free = fpar[9]
+    window = fpar[10]
+    inv_beta = 1.0 / beta if beta > 0.0 else 0.0
+    ce = ipar[5]
+    ct = ipar[6]
+    cc = ipar[7]
+    cd = ipar[8]
+    ca = ipar[9]
+    cg = ipar[10]
+    cf = ipar[11]
+    cfo = ipar[12]
+    cv = ipar[13]
+    cvo = ipar[14]
+    w_series = ca >= 0
+    w_par = cg >= 0
+    inf = math.inf
+    big = 1.0e300
+    has_lim = f_max < inf or v_max < inf
+    quiet = scal[0]
+    time = scal[1]
+    ref = ref0
+
+    if not per_axis and not windowed and not do_reset_mode:
+        # The common case, kept apart from the window and reset logic: that
+        # code, even when skipped, halves the speed of the loop.
+        c = control[0]
+        q = credit[0]
+        for k in range(n):
+            h = dt[k]
+            time += h
+            if d == 1:
+                # Same values as the loop below (0 + x == x), without the loop.
+                fj = f2[k, 0]
+                vj = v[k, 0]
+                p = fj * vj
+                vsq = vj * vj
+                fsq = fj * fj
+                vabs = abs(vj)
+                fabs = abs(fj)
+            else:
+                p = 0.0
+                vsq = 0.0
+                fsq = 0.0
+                vabs = 0.0
+                fabs = 0.0
+                for j in range(d):
+                    fj = f2[k, j]
+                    vj = v[k, j]
+                    p += fj * vj
+                    vsq += vj * vj
+                    fsq += fj * fj
+                    vabs = max(vabs, abs(vj))
+                    fabs = max(fabs, abs(fj))
+            p = p * h
+            use_series = caus == 0 or (caus == 2 and z2 * vsq >= fsq)
+            if caus == 0:
+                qi = beta * vsq * h
+            elif caus == 1:
+                qi = inv_beta * fsq * h
+            else:
+                qi = min(beta * vsq, inv_beta * fsq) * h
+            cp = c + p
+            qn = q + qi
+            e = cp
+            eth = -qn
+            deficit = eth - e
+            # Branch-free on purpose: whether the PC acts is data-dependent, and
+            # mispredicted branches cost more than the arithmetic.
+            mag2 = vsq if use_series else fsq
+            dead2 = v_min2 if use_series else f_min2
+            den = mag2 * h
+            cap = a_max if use_series else g_max
+            if has_lim:
+                if lim_axis:
+                    mag = vabs if use_series else fabs
+                else:
+                    mag = math.sqrt(vsq) if use_series else math.sqrt(fsq)
+                lim = f_max if use_series else v_max
+                cap = min(cap, lim / mag if mag > 0.0 else inf)
+            capden = cap * den if den > 0.0 else 0.0
+            gain = min(deficit / den if den > 0.0 else inf, cap)
+            # A damper that would overflow (|v| or |f2| tiny) counts as the
+            # deadband. Tested without dividing: the division stays off the
+            # loop-carried chain c -> deficit -> dd -> c.
+            ok = (deficit > 0.0) & (mag2 > dead2) & (den > 0.0) & ((deficit <= big * den) | (cap <= big))
+            clamped = ok & (deficit > capden)
+            dd = (capden if clamped else deficit) if ok else 0.0
+            gain = gain if ok else 0.0
+            md = (MODE_SERIES if use_series else MODE_PARALLEL) if ok else MODE_IDLE
+            buf[k, ce] = e
+            buf[k, ct] = eth
+            buf[k, cd] = dd
+            flags[k, 0] = md + (4 if clamped else 0)
+            short = deficit - dd
+            buf[k, cc] = short if (short > 0.0) & (clamped | (md == MODE_IDLE)) else 0.0
+            if w_series:
+                ga = gain if md == MODE_SERIES else 0.0
+                buf[k, ca] = ga
+                for j in range(d):
+                    x = ga * v[k, j]
+                    x = min(max(x, -f_max), f_max)
+                    buf[k, cf + j] = x
+                    buf[k, cfo + j] = f2[k, j] + x
+            if w_par:
+                gp = gain if md == MODE_PARALLEL else 0.0
+                buf[k, cg] = gp
+                for j in range(d):
+                    x = gp * f2[k, j]
+                    x = min(max(x, -v_max), v_max)
+                    buf[k, cv + j] = x
+                    buf[k, cvo + j] = v[k, j] + x
+            c = cp + dd
+            q = qn
+        control[0] = c
+        credit[0] = q
+        scal[1] = time
+        return ref
+
+    if not per_axis:
+        # One PO on the total power; the recursion stays in locals.
+        c = control[0]
+        q = credit[0]
+        for k in range(n):
+            h = dt[k]
+            time += h
+            if d == 1:
+                # Same values as the loop below (0 + x == x), without the loop.
+                fj = f2[k, 0]
+                vj = v[k, 0]
+                p = fj * vj
+                vsq = vj * vj
+                fsq = fj * fj
+                vabs = abs(vj)
+                fabs = abs(fj)
+            else:
+                p = 0.0
+                vsq = 0.0
+                fsq = 0.0
+                vabs = 0.0
+                fabs = 0.0
+                for j in range(d):
+                    fj = f2[k, j]
+                    vj = v[k, j]
+                    p += fj * vj
+                    vsq += vj * vj
+                    fsq += fj * fj
+                    vabs = max(vabs, abs(vj))
+                    fabs = max(fabs, abs(fj))
+            p = p * h
+            reset_now = False
+            if do_reset_mode:
+                if math.sqrt(fsq) < f_free:
+                    quiet += h
+                else:
+                    quiet = 0.0
+                reset_now = quiet >= t_free
+            row = h0 + k
+            if windowed and not reset_now:
+                while ref + 1 < row and hist_t[ref + 1] <= time - window:
+                    ref += 1
+            use_series = caus == 0 or (caus == 2 and z2 * vsq >= fsq)
+            if caus == 0:
+                qi = beta * vsq * h
+            elif caus == 1:
+                qi = inv_beta * fsq * h
+            else:
+                qi = min(beta * vsq, inv_beta * fsq) * h
+            cp = c + p
+            qn = q + qi
+            if windowed and ref >= 0:
+                e = cp - hist_c[ref, 0]
+                eth = -(qn - hist_q[ref, 0])
+            else:
+                e = cp
+                eth = -qn
+            if reset_now:
+                e = 0.0
+                eth = 0.0
+            deficit = eth - e
+            # Branch-free on purpose: whether the PC acts is data-dependent, and
+            # mispredicted branches cost more than the arithmetic.
+            mag2 = vsq if use_series else fsq
+            dead2 = v_min2 if use_series else f_min2
+            den = mag2 * h
+            cap = a_max if use_series else g_max
+            if has_lim:
+                if lim_axis:
+                    mag = vabs if use_series else fabs
+                else:
+                    mag = math.sqrt(vsq) if use_series else math.sqrt(fsq)
+                lim = f_max if use_series else v_max
+                cap = min(cap, lim / mag if mag > 0.0 else inf)
+            capden = cap * den if den > 0.0 else 0.0
+            gain = min(deficit / den if den > 0.0 else inf, cap)
+            # A damper that would overflow (|v| or |f2| tiny) counts as the
+            # deadband. Tested without dividing: the division stays off the
+            # loop-carried chain c -> deficit -> dd -> c.
+            ok = (deficit > 0.0) & (mag2 > dead2) & (den > 0.0) & ((deficit <= big * den) | (cap <= big))
+            clamped = ok & (deficit > capden)
+            dd = (capden if clamped else deficit) if ok else 0.0
+            gain = gain if ok else 0.0
+            md = (MODE_SERIES if use_series else MODE_PARALLEL) if ok else MODE_IDLE
+            buf[k, ce] = e
+            buf[k, ct] = eth
+            buf[k, cd] = dd
+            flags[k, 0] = md + (4 if clamped else 0)
+            short = deficit - dd
+            buf[k, cc] = short if (short > 0.0) & (clamped | (md == MODE_IDLE)) else 0.0
+            if w_series:
+                ga = gain if md == MODE_SERIES else 0.0
+                buf[k, ca] = ga
+                for j in range(d):
+                    x = ga * v[k, j]
+                    x = min(max(x, -f_max), f_max)
+                    buf[k, cf + j] = x
+                    buf[k, cfo + j] = f2[k, j] + x
+            if w_par:
+                gp = gain if md == MODE_PARALLEL else 0.0
+                buf[k, cg] = gp
+                for j in range(d):
+                    x = gp * f2[k, j]
+                    x = min(max(x, -v_max), v_max)
+                    buf[k, cv + j] = x
+                    buf[k, cvo + j] = v[k, j] + x
+            if reset_now:
+                c = 0.0
+                q = 0.0
+            else:
+                c = cp + dd
+                q = qn
+            if windowed:
+                hist_t[row] = time
+                hist_c[row, 0] = c
+                hist_q[row, 0] = q
+                if reset_now:
+                    ref = row
+        control[0] = c
+        credit[0] = q
+        scal[0] = quiet
+        scal[1] = time
+        return ref
+
+    # One PO and PC per axis (m == d).
+    for k in range(n):
+        h = dt[k]
+        time += h
+        reset_now = False
+        if do_reset_mode:
+            fn = 0.0
+            for j in range(d):
+                fn += f2[k, j] * f2[k, j]
+            if math.sqrt(fn) < f_free:
+                quiet += h
+            else:
+                quiet = 0.0
+            reset_now = quiet >= t_free
+        row = h0 + k
+        if windowed and not reset_now:
+            while ref + 1 < row and hist_t[ref + 1] <= time - window:
+                ref += 1
+        for i in range(m):
+            fi = f2[k, i]
+            vi = v[k, i]
+            p = fi * vi * h
+            vsq = vi * vi
+            fsq = fi * fi
+            vabs = abs(vi)
+            fabs = abs(fi)
+            use_series = caus == 0 or (caus == 2 and z2 * vsq >= fsq)
+            if caus == 0:
+                qi = beta * vsq * h
+            elif caus == 1:
+                qi = inv_beta * fsq * h
+            else:
+                qi = min(beta * vsq, inv_beta * fsq) * h
+            cp = control[i] + p
+            qn = credit[i] + qi
+            if windowed and ref >= 0:
+                e = cp - hist_c[ref, i]
+                eth = -(qn - hist_q[ref, i])
+            else:
+                e = cp
+                eth = -qn
+            if reset_now:
+                e = 0.0
+                eth = 0.0
+            deficit = eth - e
+            # Branch-free on purpose: whether the PC acts is data-dependent, and
+            # mispredicted branches cost more than the arithmetic.
+            mag2 = vsq if use_series else fsq
+            dead2 = v_min2 if use_series else f_min2
+            den = mag2 * h
+            cap = a_max if use_series else g_max
+            if has_lim:
+                mag = vabs if use_series else fabs
+                lim = f_max if use_series else v_max
+                cap = min(cap, lim / mag if mag > 0.0 else inf)
+            capden = cap * den if den > 0.0 else 0.0
+            gain = min(deficit / den if den > 0.0 else inf, cap)
+            # A damper that would overflow (|v| or |f2| tiny) counts as the
+            # deadband. Tested without dividing: the division stays off the
+            # loop-carried chain c -> deficit -> dd -> c.
+            ok = (deficit > 0.0) & (mag2 > dead2) & (den > 0.0) & ((deficit <= big * den) | (cap <= big))
+            clamped = ok & (deficit > capden)
+            dd = (capden if clamped else deficit) if ok else 0.0
+            gain = gain if ok else 0.0
+            md = (MODE_SERIES if use_series else MODE_PARALLEL) if ok else MODE_IDLE
+            buf[k, ce + i] = e
+            buf[k, ct + i] = eth
+            buf[k, cd + i] = dd
+            flags[k, i] = md + (4 if clamped else 0)
+            # Where the PC did not act the gain is 0; stash cp and qn for below.
+            alpha_i = gain if md == MODE_SERIES else 0.0
+            cond_i = gain if md == MODE_PARALLEL else 0.0
+            if w_series:
+                buf[k, ca + i] = alpha_i
+                buf[k, cf + i] = alpha_i * vi
+            if w_par:
+                buf[k, cg + i] = cond_i
+                buf[k, cv + i] = cond_i * fi
+            buf[k, cc + i] = cp
+            control[i] = qn
+        # A norm limit couples the axes: scale the whole vector (and the
+        # energies the scaled axes dissipate) so that its norm fits.
+        if m > 1 and not lim_axis:
+            if w_series and f_max < inf:
+                nrm = 0.0
+                for i in range(m):
+                    nrm += buf[k, cf + i] * buf[k, cf + i]
+                nrm = math.sqrt(nrm)
+                if nrm > f_max:
+                    s = f_max / nrm
+                    for i in range(m):
+                        if (flags[k, i] & 3) == MODE_SERIES:
+                            buf[k, ca + i] = buf[k, ca + i] * s
+                            buf[k, cf + i] = buf[k, ca + i] * v[k, i]
+                            buf[k, cd + i] = buf[k, ca + i] * (v[k, i] * v[k, i] * h)
+                            flags[k, i] = flags[k, i] | 4
+            if w_par and v_max < inf:
+                nrm = 0.0
+                for i in range(m):
+                    nrm += buf[k, cv + i] * buf[k, cv + i]
+                nrm = math.sqrt(nrm)
+                if nrm > v_max:
+                    s = v_max / nrm
+                    for i in range(m):
+                        if (flags[k, i] & 3) == MODE_PARALLEL:
+                            buf[k, cg + i] = buf[k, cg + i] * s
+                            buf[k, cv + i] = buf[k, cg + i] * f2[k, i]
+                            buf[k, cd + i] = buf[k, cg + i] * (f2[k, i] * f2[k, i] * h)
+                            flags[k, i] = flags[k, i] | 4
+        for i in range(m):
+            cp = buf[k, cc + i]
+            qn = control[i]
+            dd = buf[k, cd + i]
+            short = (buf[k, ct + i] - buf[k, ce + i]) - dd
+            buf[k, cc + i] = short if (short > 0.0 and (flags[k, i] >= 4 or flags[k, i] == MODE_IDLE)) else 0.0
+            if w_series:
+                x = min(max(buf[k, cf + i], -f_max), f_max)
+                buf[k, cf + i] = x
+                buf[k, cfo + i] = f2[k, i] + x
+            if w_par:
+                x = min(max(buf[k, cv + i], -v_max), v_max)
+                buf[k, cv + i] = x
+                buf[k, cvo + i] = v[k, i] + x
+            if reset_now:
+                control[i] = 0.0
+                credit[i] = 0.0
+            else:
+                control[i] = cp + dd
+                credit[i] = qn
+            if windowed:
+                hist_c[row, i] = control[i]
+                hist_q[row, i] = credit[i]
+        if windowed:
+            hist_t[row] = time
+            if reset_now:
+                ref = row
+    scal[0] = quiet
+    scal[1] = time
+    return ref
+
+
+_COMPILED: list[Callable[..., int]] = []
+
+
+def _compiled_kernel() -> Callable[..., int] | None:
+    """The numba-compiled kernel (compiled or loaded from cache once), or None."""
+    if _COMPILED:
+        return _COMPILED[0]
+    try:
+        import numba
+    except ImportError:
+        return None
+    fn: Callable[..., int] = numba.njit(cache=True, nogil=True, error_model="numpy")(_pc_kernel)
+    _COMPILED.append(fn)
+    return fn
+
+
+def kernel_is_compiled() -> bool:
+    """True if numba is installed, so ``run(engine="auto")`` is compiled."""
+    return _compiled_kernel() is not None
+
+
+def _params(variant: PCVariant) -> tuple[npt.NDArray[np.int64], FloatArray]:
+    inf = math.inf
+
+    def lim(x: float | None) -> float:
+        return inf if x is None else float(x)
+
+    ipar = np.array(
+        [
+            CAUSALITIES.index(variant.causality),
+            int(variant.axes == "per_axis"),
+            int(variant.f_max_mode == "per_axis"),
+            int(variant.reset == "free_motion"),
+            int(variant.window_s is not None),
+        ],
+        dtype=np.int64,
+    )
+    z_ref = variant.z_ref if variant.z_ref is not None else variant.beta
+    fpar = np.array(
+        [
+            variant.beta,
+            lim(variant.f_max),
+            lim(variant.alpha_max),
+            variant.v_min,
+            lim(variant.v_max),
+            lim(variant.g_max),
+            variant.f_min,
+            z_ref,
+            lim(variant.f_free),
+            lim(variant.t_free),
+            lim(variant.window_s),
+        ],
+        dtype=np.float64,
+    )
+    return ipar, fpar
+
+
+def _as_port_array(name: str, x: npt.ArrayLike) -> FloatArray:
+    a = np.asarray(x, dtype=np.float64)
+    if a.ndim not in (1, 2):
+        raise UsageError(f"{name} must have shape (n,) or (n, d), got {a.shape}")
+    return a
+
+
+def run(
+    variant: PCVariant,
+    f2: npt.ArrayLike,
+    v: npt.ArrayLike,
+    dt: npt.ArrayLike,
+    *,
+    state: PCState | None = None,
+    engine: Engine = "auto",
+    check: bool = True,
+) -> PCTrace:
+    """Run a PC variant over arrays (the batch kernel of DESIGN.md §3).
+
+    Parameters
+    ----------
+    variant
+        The PC settings.
+    f2, v
+        Port force and velocity, shape ``(n,)`` or ``(n, d)``, with the sign
+        convention ``f2·v > 0`` = power into the network (see
+        :meth:`PCVariant.step` for which is input and which output).
+    dt
+        Per-sample step ``dt_n`` in seconds, shape ``(n,)``, all > 0.
+    state
+        Continue from this state (default: :meth:`PCVariant.initial_state`).
+    engine
+        ``"numba"``: the compiled kernel (numba must be installed);
+        ``"python"``: the same kernel as plain Python (slow; the reference);
+        ``"auto"``: numba if installed.
+    check
+        Check that the inputs are finite and ``dt > 0`` (one extra pass).
+
+    Returns
+    -------
+    PCTrace
+
+    Raises
+    ------
+    UsageError
+        On mismatched shapes, non-finite values, ``dt <= 0`` or a missing numba.
+    """
+    fa = _as_port_array("f2", f2)
+    va = _as_port_array("v", v)
+    dta = np.ascontiguousarray(dt, dtype=np.float64)
+    if fa.shape != va.shape:
+        raise UsageError(f"f2 and v must have the same shape, got {fa.shape} and {va.shape}")
+    n = fa.shape[0]
+    if dta.shape != (n,):
+        raise UsageError(f"dt must have shape ({n},) like f2 and v, got {dta.shape}")
+    if check:
+        if not (np.isfinite(fa).all() and np.isfinite(va).all()):
+            raise UsageError("f2 and v must be finite; clean the recording (NaN or inf found)")
+        if n and not (dta.min() > 0 and np.isfinite(dta).all()):
+            raise UsageError("dt must be > 0 and finite at every sample; check the clock")
+    one_d = fa.ndim == 1
+    f2d = np.ascontiguousarray(fa.reshape(n, 1) if one_d else fa)
+    v2d = np.ascontiguousarray(va.reshape(n, 1) if one_d else va)
+    d = f2d.shape[1]
+    if state is None:
+        state = variant.initial_state(d)
+    elif state.dim != d:
+        raise UsageError(f"variant {variant.name!r}: the state is for {state.dim} axes but f2 has {d}")
+    m = state.control_J.shape[0]
+    if engine == "python":
+        kernel: Callable[..., int] = _pc_kernel
+    elif engine in ("auto", "numba"):
+        compiled = _compiled_kernel()
+        if compiled is None and engine == "numba":
+            raise UsageError("engine 'numba' needs the numba package; pip install numba")
+        kernel = compiled if compiled is not None else _pc_kernel
+    else:
+        raise UsageError(f"engine must be auto, numba or python, not {engine!r}")
+
+    ipar, fpar = _params(variant)
+    windowed = variant.window_s is not None
+    h0 = state.hist_t.shape[0]
+    hn = h0 + n if windowed else 0
+    hist_t = np.empty(hn)
+    hist_c = np.empty((hn, m))
+    hist_q = np.empty((hn, m))
+    if windowed and h0:
+        hist_t[:h0] = state.hist_t
+        hist_c[:h0] = state.hist_c
+        hist_q[:h0] = state.hist_q
+    series = variant.causality != "parallel"
+    parallel = variant.causality != "series"
+    # Column layout of the one output buffer (see _pc_kernel).
+    cols: dict[str, int] = {}
+    width = 0
+    for key, on, size in (
+        ("energy", True, m), ("thr", True, m), ("carried", True, m), ("diss", True, m),
+        ("alpha", series, m), ("fpc", series, d), ("f_out", series, d),
+        ("cond", parallel, m), ("vpc", parallel, d), ("v_out", parallel, d),
+    ):  # fmt: skip
+        cols[key] = width if on else -1
+        width += size if on else 0
+    order = ("energy", "thr", "carried", "diss", "alpha", "cond", "fpc", "f_out", "vpc", "v_out")
+    ipar = np.concatenate([ipar, np.array([cols[key] for key in order], dtype=np.int64)])
+    buf = np.empty((n, width))
+    flags = np.empty((n, m), dtype=np.int8)
+    control = state.control_J.copy()
+    credit = state.credit_J.copy()
+    scal = np.array([state.quiet_s, state.time_s])
+    ref = kernel(
+        f2d, v2d, dta, ipar, fpar, control, credit, scal, hist_t, hist_c, hist_q, h0,
+        state.ref, buf, flags,
+    )  # fmt: skip
+    if windowed:
+        start = max(ref, 0)
+        new_state = PCState(
+            d, control, credit, float(scal[0]), float(scal[1]),
+            hist_t[start:].copy(), hist_c[start:].copy(), hist_q[start:].copy(),
+            0 if ref >= 0 else -1,
+        )  # fmt: skip
+    else:
+        new_state = PCState(
+            d, control, credit, float(scal[0]), float(scal[1]),
+            state.hist_t, state.hist_c, state.hist_q, -1,
+        )  # fmt: skip
+
+    def col(key: str, size: int) -> FloatArray:
+        c = cols[key]
+        view: FloatArray = buf[:, c : c + size]
+        return view
+
+    if series:
+        fpc, f_out, alpha = col("fpc", d), col("f_out", d), col("alpha", m)
+    else:
+        # The series element never acts: zeros (calloc'd, untouched) and f1 = f2.
+        fpc, alpha = np.zeros((n, d)), np.zeros((n, m))
+        f_out = f2d.view()
+        f_out.flags.writeable = False
+    if parallel:
+        vpc, v_out, cond = col("vpc", d), col("v_out", d), col("cond", m)
+    else:
+        vpc, cond = np.zeros((n, d)), np.zeros((n, m))
+        v_out = v2d.view()
+        v_out.flags.writeable = False
+    energy, thr, carried, diss = (col(key, m) for key in ("energy", "thr", "carried", "diss"))
+    mode: Int8Array = flags & 3
+    sat: BoolArray = flags >= 4
+    dissipated = diss[:, 0] if m == 1 else diss.sum(axis=1)
+
+    def port(a: FloatArray) -> FloatArray:
+        return a.reshape(n) if one_d else a
+
+    def po(a: npt.NDArray[Any]) -> npt.NDArray[Any]:
+        return a.reshape(n) if (m == 1 and (one_d or variant.axes == "total")) else a
+
+    return PCTrace(
+        variant=variant,
+        fpc=port(fpc),
+        vpc=port(vpc),
+        f_out=port(f_out),
+        v_out=port(v_out),
+        alpha=po(alpha),
+        conductance=po(cond),
+        energy_J=po(energy),
+        threshold_J=po(thr),
+        carried_J=po(carried),
+        dissipated_J=dissipated,
+        saturated=po(sat),
+        mode=po(mode),
+        final_state=new_state,
+    )

@@ -1,0 +1,31 @@
+"""Closed-loop simulation of the paper's experiments (Hannaford & Ryu 2002, Secs. IV-V).
+
+>>> from pocli.simulate import SCENARIOS, simulate
+>>> result = simulate("excalibur-contact", pc=None)       # doctest: +SKIP
+>>> result.to_csv("contact.csv")                           # doctest: +SKIP
+
+Models: :mod:`pocli.simulate.models`; scenarios and results:
+:mod:`pocli.simulate.scenarios`; method and parameters: docs/simulation.md.
+"""
+
+from __future__ import annotations
+
+from pocli.simulate.scenarios import (
+    SCENARIO_DEFAULT,
+    SCENARIOS,
+    Scenario,
+    SimResult,
+    load_scenario,
+    plot_comparison,
+    simulate,
+)
+
+__all__ = [
+    "SCENARIOS",
+    "SCENARIO_DEFAULT",
+    "Scenario",
+    "SimResult",
+    "load_scenario",
+    "plot_comparison",
+    "simulate",
+]
