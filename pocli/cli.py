@@ -33,6 +33,16 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_INPUT, f"pocli: error: {message}\n")
 
 
+def _at_least_one(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
+    return value
+
+
 def _positive(text: str) -> float:
     try:
         value = float(text)
@@ -81,6 +91,15 @@ def _add_audit(sub: Any) -> None:
     p.add_argument(
         "--tol-rel", type=_positive, metavar="FRAC", help="tolerance as a fraction of a block's flow (default 1e-3)"
     )
+    p.add_argument("--html", metavar="REPORT.html", help="write a self-contained HTML report (one FILE only)")
+    p.add_argument("--emit-mcap", metavar="OUT.mcap", help="write energies and findings as MCAP channels (one FILE)")
+    p.add_argument(
+        "--emit-mcap-every",
+        type=_at_least_one,
+        default=1,
+        metavar="N",
+        help="with --emit-mcap, write every Nth sample (default 1)",
+    )
     p.add_argument("--quiet", "-q", action="store_true", help="print nothing but errors")
     p.set_defaults(handler=_cmd_audit)
 
@@ -108,6 +127,9 @@ def _cmd_audit(args: argparse.Namespace) -> int:
     from pocli.report.terminal import audit_summary
 
     paths = _expand(args.files)
+    for option, value in (("--html", args.html), ("--emit-mcap", args.emit_mcap)):
+        if value and len(paths) > 1:
+            raise UsageError(f"{option} writes one run's output; give one FILE (got {len(paths)} runs)")
     status = EXIT_OK
     docs: list[dict[str, Any]] = []
     for path in paths:
@@ -128,6 +150,14 @@ def _cmd_audit(args: argparse.Namespace) -> int:
             status = EXIT_INPUT
             continue
         docs.append(result.to_dict())
+        if args.html:
+            from pocli.report.html import write_audit_html
+
+            write_audit_html(result, args.html)
+        if args.emit_mcap:
+            from pocli.report.emit_mcap import emit_mcap
+
+            emit_mcap(result, args.emit_mcap, every=args.emit_mcap_every)
         if not args.quiet and args.json != "-":
             if len(paths) > 1:
                 print()
@@ -179,6 +209,10 @@ def _add_replay(sub: Any) -> None:
     p.add_argument("--port", action="append", metavar="NAME=FORCE,VELOCITY", help="quick one-port block")
     p.add_argument("--json", metavar="OUT.json", help="write the replay as JSON (docs/schema.md); '-' for stdout")
     p.add_argument("--series", action="store_true", help="include per-variant time series in the JSON")
+    p.add_argument("--html", metavar="REPORT.html", help="write a self-contained HTML report of the replay")
+    p.add_argument(
+        "--emit-mcap", metavar="OUT.mcap", help="write energies and each variant's PC force as MCAP channels"
+    )
     p.add_argument("--quiet", "-q", action="store_true", help="print nothing but errors")
     p.set_defaults(handler=_cmd_replay)
 
@@ -195,6 +229,14 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     result = replay_file(args.file, blocks, variants, args.network, args.port)
     if args.json:
         _write_text(args.json, result.to_json(series=args.series))
+    if args.html:
+        from pocli.report.html import write_replay_html
+
+        write_replay_html(result, args.html)
+    if args.emit_mcap:
+        from pocli.report.emit_mcap import emit_mcap
+
+        emit_mcap(result.audit, args.emit_mcap, pc_forces={v.name: v.pc_force() for v in result.variants})
     if not args.quiet and args.json != "-":
         print(replay_summary(result))
     return EXIT_OK
@@ -266,6 +308,55 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+GATE_EPILOG = """\
+examples:
+  pocli gate sample_logs/excalibur-contact-pc.csv --budget budget.toml --junit gate.xml
+  pocli gate runs/ --budget budget.toml --baseline main.audit.json --markdown "$GITHUB_STEP_SUMMARY"
+  pocli gate run.audit.json run.replay.json --budget budget.toml
+
+FILE... are runs (audited with their sidecar networks), audit JSON from
+`pocli audit --json`, or replay JSON from `pocli replay --json` (for
+pc_force_peak_N). The budget file is described in docs/gate.md. Exit status: 0
+every budget holds, 1 a budget is exceeded or a figure regressed against the
+baseline, 2 bad input (a missing file, a budget naming a block no run has).
+"""
+
+
+def _add_gate(sub: Any) -> None:
+    p = sub.add_parser(
+        "gate",
+        help="fail a CI build when a block's energy budget is exceeded",
+        description="Check audited runs against energy budgets per block (and against a baseline) for CI.",
+        epilog=GATE_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("files", nargs="+", metavar="FILE", help="runs, directories of runs, audit or replay JSON")
+    p.add_argument("--budget", required=True, metavar="BUDGET.toml", help="the budget file (docs/gate.md)")
+    p.add_argument("--baseline", metavar="PREV.json", help="a previous audit JSON to compare against")
+    p.add_argument("--network", "-n", metavar="NET.toml", help="network for runs without a sidecar")
+    p.add_argument("--junit", metavar="OUT.xml", help="write a JUnit XML file (one test case per budget per run)")
+    p.add_argument("--markdown", metavar="OUT.md", help="write a Markdown summary (for CI step summaries)")
+    p.add_argument("--quiet", "-q", action="store_true", help="print nothing but errors")
+    p.set_defaults(handler=_cmd_gate)
+
+
+def _cmd_gate(args: argparse.Namespace) -> int:
+    from pocli.gate import gate_files
+
+    files: list[str | Path] = []
+    for name in args.files:
+        path = Path(name)
+        files.extend([path] if path.suffix == ".json" else _expand([name]))
+    result = gate_files(files, args.budget, args.baseline, network=args.network)
+    if args.junit:
+        _write_text(args.junit, result.to_junit())
+    if args.markdown:
+        _write_text(args.markdown, result.to_markdown())
+    if not args.quiet:
+        print(result.summary())
+    return result.exit_code
+
+
 def build_parser() -> argparse.ArgumentParser:
     from pocli import __version__
 
@@ -282,6 +373,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_audit(sub)
     _add_replay(sub)
     _add_simulate(sub)
+    _add_gate(sub)
     return parser
 
 

@@ -189,3 +189,29 @@ def test_every_json_field_and_finding_code_is_documented(write_run: WriteRun, tm
     assert any(f["code"] == "friction_compensation_signature" for f in doc["findings"])
     for key in keys:
         assert f"`{key}`" in schema, f"{key} is not in docs/schema.md"
+
+
+LOGS = Path(__file__).parent.parent / "sample_logs"
+
+
+def test_gate_exit_codes_on_sample_logs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    budget = tmp_path / "budget.toml"
+    # The friction compensator of the paper's Excalibur runs generates about 2.7 J without a PC.
+    budget.write_text('[[block]]\nname = "fc"\ngenerated_max_J = 1.0\n')
+    junit = tmp_path / "gate.xml"
+    assert main(["gate", str(LOGS / "excalibur-contact-pc.csv"), "--budget", str(budget), "-q"]) == 0
+    assert main(["gate", str(LOGS / "excalibur-contact-nopc.csv"), "--budget", str(budget), "--junit", str(junit)]) == 1
+    assert "<failure" in junit.read_text()
+    budget.write_text('[[block]]\nname = "friction"\ngenerated_max_J = 1.0\n')
+    assert main(["gate", str(LOGS / "excalibur-contact-pc.csv"), "--budget", str(budget)]) == 2
+    assert "friction" in _err(capsys)
+
+
+def test_audit_html_report_is_written_and_one_run_only(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "r.html"
+    assert main(["audit", str(LOGS / "wall-sine-nopc.csv"), "--html", str(out), "-q"]) == 0
+    text = out.read_text()
+    assert text.startswith("<!DOCTYPE html>") or text.lower().startswith("<!doctype html>")
+    assert "wall-sine-nopc.csv" in text
+    assert main(["audit", str(LOGS), "--html", str(out)]) == 2
+    assert "--html writes one run's output" in _err(capsys)

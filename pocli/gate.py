@@ -1,0 +1,791 @@
+"""Energy budgets for CI: ``pocli gate`` (docs/gate.md).
+
+A budget file (TOML) sets limits on the figures of an audit, per block (by name
+or kind, with globs) and per run; :func:`evaluate` checks audits against it,
+per run or over a whole fleet of runs (the worst run counts), and optionally
+against a baseline (a previous audit's JSON): a figure that got worse by more
+than the stated tolerance fails like a benchmark regression. The result
+(:class:`GateResult`) says whether everything held and writes a JUnit XML file
+and a Markdown summary for CI.
+
+Figures (docs/gate.md defines each):
+
+- ``generated_max_J`` (upper limit): the largest energy the block generated
+  over any interval, ``max_{t1<t2} E(t1) - E(t2)``;
+- ``energy_min_J`` (lower limit): the minimum of the block's PO;
+- ``active_fraction`` (upper limit): the fraction of the run's duration that
+  lies inside the block's active intervals;
+- ``tellegen_residual_rel`` (upper limit, per run): the Tellegen residual
+  relative to the total flow (eqs. 10-12);
+- ``pc_force_peak_N`` (upper limit): the PC force peak after a given replay
+  variant; read from the run document's ``replay.variants`` (the hook for
+  ``pocli replay``).
+
+Exit semantics: :attr:`GateResult.exit_code` is 0 when every check holds and 1
+when any fails; bad input (an unreadable budget, a budget naming a block no run
+has) raises :class:`GateError`, which the CLI turns into exit 2.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import json
+import math
+import tomllib
+import xml.etree.ElementTree as ET
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from difflib import get_close_matches
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from pocli.errors import PocliError
+
+if TYPE_CHECKING:
+    from pocli.audit import AuditResult
+
+__all__ = [
+    "AGGREGATES",
+    "FIGURES",
+    "BlockLimit",
+    "Budget",
+    "Check",
+    "GateError",
+    "GateResult",
+    "active_fraction",
+    "evaluate",
+    "gate_files",
+    "load_budget",
+    "load_results",
+]
+
+
+class GateError(PocliError, ValueError):
+    """A budget file, a baseline or the runs given to the gate are unusable (exit 2)."""
+
+
+# figure -> (which way is worse, unit). "upper": the figure must stay <= the limit; "lower": >= the limit.
+FIGURES: dict[str, tuple[str, str]] = {
+    "generated_max_J": ("upper", "J"),
+    "energy_min_J": ("lower", "J"),
+    "active_fraction": ("upper", ""),
+    "pc_force_peak_N": ("upper", "N"),
+    "tellegen_residual_rel": ("upper", ""),
+}
+BLOCK_FIGURES = ("generated_max_J", "energy_min_J", "active_fraction", "pc_force_peak_N")
+RUN_FIGURES = ("tellegen_residual_rel",)
+AGGREGATES = ("per_run", "fleet")
+
+# Default absolute tolerances of a baseline comparison, per figure (the relative one is tolerance_rel).
+DEFAULT_TOLERANCE_ABS: dict[str, float] = {
+    "generated_max_J": 1e-6,
+    "energy_min_J": 1e-6,
+    "active_fraction": 1e-3,
+    "pc_force_peak_N": 1e-3,
+    "tellegen_residual_rel": 1e-9,
+}
+DEFAULT_TOLERANCE_REL = 0.10
+
+
+@dataclass(frozen=True)
+class BlockLimit:
+    """One ``[[block]]`` table: which blocks (globs on name and kind) and their limits."""
+
+    index: int
+    name: str | None
+    kind: str | None
+    limits: dict[str, float]
+    variant: str | None = None
+
+    @property
+    def label(self) -> str:
+        sel = []
+        if self.name is not None:
+            sel.append(f"name = {self.name!r}")
+        if self.kind is not None:
+            sel.append(f"kind = {self.kind!r}")
+        return f"[[block]] #{self.index + 1} ({', '.join(sel)})"
+
+    def matches(self, fig: Mapping[str, Any]) -> bool:
+        name_ok = self.name is None or fnmatch.fnmatchcase(str(fig.get("name", "")), self.name)
+        kind_ok = self.kind is None or fnmatch.fnmatchcase(str(fig.get("kind", "")), self.kind)
+        return name_ok and kind_ok
+
+
+@dataclass(frozen=True)
+class Budget:
+    """A parsed budget file (docs/gate.md)."""
+
+    source: str
+    aggregate: str = "per_run"
+    blocks: list[BlockLimit] = field(default_factory=list)
+    run_limits: dict[str, float] = field(default_factory=dict)
+    tolerance_rel: float = DEFAULT_TOLERANCE_REL
+    tolerance_abs: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_TOLERANCE_ABS))
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], source: str = "<inline>") -> Budget:
+        """Check and build a budget from the parsed TOML tables."""
+        where = f"budget file {source!r}"
+        known = {"aggregate", "run", "block", "baseline"}
+        for key in data:
+            if key not in known:
+                raise GateError(f"{where}: unknown key {key!r}{_near(key, known)}; known: {', '.join(sorted(known))}")
+        aggregate = data.get("aggregate", "per_run")
+        if aggregate not in AGGREGATES:
+            raise GateError(f'{where}: aggregate = {aggregate!r}; use "per_run" or "fleet" (max over runs)')
+        run_raw = data.get("run", {})
+        if not isinstance(run_raw, dict):
+            raise GateError(f"{where}: [run] must be a table such as [run] tellegen_residual_rel = 1e-6")
+        run_limits = {}
+        for key, value in run_raw.items():
+            if key not in RUN_FIGURES:
+                raise GateError(
+                    f"{where}: unknown key {key!r} in [run]{_near(key, RUN_FIGURES + BLOCK_FIGURES)}; "
+                    f"known: {', '.join(RUN_FIGURES)} (block figures go in [[block]] tables)"
+                )
+            run_limits[key] = _limit(where, f"[run] {key}", key, value)
+        blocks_raw = data.get("block", [])
+        if not isinstance(blocks_raw, list):
+            raise GateError(f'{where}: block must be an array of tables: [[block]] name = "ve" ...')
+        blocks = [_block_limit(where, i, b) for i, b in enumerate(blocks_raw)]
+        if not blocks and not run_limits:
+            raise GateError(f"{where} sets no limit; add a [[block]] table or a [run] table (docs/gate.md)")
+        tol_rel = DEFAULT_TOLERANCE_REL
+        tol_abs = dict(DEFAULT_TOLERANCE_ABS)
+        base = data.get("baseline", {})
+        if not isinstance(base, dict):
+            raise GateError(f"{where}: [baseline] must be a table such as [baseline] tolerance_rel = 0.1")
+        for key, value in base.items():
+            if key == "tolerance_rel":
+                tol_rel = _nonneg(where, "[baseline] tolerance_rel", value)
+            elif key == "tolerance_abs":
+                if not isinstance(value, dict):
+                    raise GateError(f"{where}: [baseline.tolerance_abs] must be a table of figure = number")
+                for fig, tol in value.items():
+                    if fig not in FIGURES:
+                        raise GateError(
+                            f"{where}: unknown figure {fig!r} in [baseline.tolerance_abs]{_near(fig, FIGURES)}"
+                        )
+                    tol_abs[fig] = _nonneg(where, f"[baseline.tolerance_abs] {fig}", tol)
+            else:
+                raise GateError(f"{where}: unknown key {key!r} in [baseline]; known: tolerance_rel, tolerance_abs")
+        return cls(source, str(aggregate), blocks, run_limits, tol_rel, tol_abs)
+
+
+def _near(name: str, options: Any) -> str:
+    close = get_close_matches(name, list(options), n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _number(where: str, what: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(float(value)):
+        raise GateError(f"{where}: {what} must be a finite number, not {value!r}")
+    return float(value)
+
+
+def _nonneg(where: str, what: str, value: Any) -> float:
+    x = _number(where, what, value)
+    if x < 0:
+        raise GateError(f"{where}: {what} must be >= 0, not {value!r}")
+    return x
+
+
+def _limit(where: str, what: str, figure: str, value: Any) -> float:
+    x = _number(where, what, value)
+    if figure == "active_fraction" and not 0.0 <= x <= 1.0:
+        raise GateError(f"{where}: {what} is a fraction of the run's duration and must be in [0, 1], not {value!r}")
+    if figure in ("generated_max_J", "pc_force_peak_N", "tellegen_residual_rel") and x < 0:
+        raise GateError(f"{where}: {what} must be >= 0 (the figure never is negative), not {value!r}")
+    return x
+
+
+def _block_limit(where: str, i: int, raw: Any) -> BlockLimit:
+    ctx = f"{where}: [[block]] #{i + 1}"
+    if not isinstance(raw, dict):
+        raise GateError(f"{ctx} must be a table")
+    name = raw.get("name")
+    kind = raw.get("kind")
+    for key, value in (("name", name), ("kind", kind)):
+        if value is not None and (not isinstance(value, str) or not value):
+            raise GateError(f'{ctx}: {key} must be a non-empty string (globs allowed: "fc*")')
+    if name is None and kind is None:
+        raise GateError(f'{ctx} needs name = "..." or kind = "..." (globs allowed) to say which blocks it limits')
+    variant = raw.get("variant")
+    if variant is not None and (not isinstance(variant, str) or not variant):
+        raise GateError(f"{ctx}: variant must be the name of a replay variant")
+    limits: dict[str, float] = {}
+    for key, value in raw.items():
+        if key in ("name", "kind", "variant"):
+            continue
+        if key not in BLOCK_FIGURES:
+            hint = " (it is a per-run figure: put it in [run])" if key in RUN_FIGURES else _near(key, BLOCK_FIGURES)
+            raise GateError(f"{ctx}: unknown key {key!r}{hint}; known: name, kind, variant, {', '.join(BLOCK_FIGURES)}")
+        limits[key] = _limit(where, f"[[block]] #{i + 1} {key}", key, value)
+    if not limits:
+        raise GateError(f"{ctx} sets no limit; give one of {', '.join(BLOCK_FIGURES)}")
+    if "pc_force_peak_N" in limits and variant is None:
+        raise GateError(f'{ctx}: pc_force_peak_N needs variant = "..." (the replay variant it applies to)')
+    if variant is not None and "pc_force_peak_N" not in limits:
+        raise GateError(f"{ctx}: variant is only used with pc_force_peak_N")
+    return BlockLimit(i, name, kind, limits, variant)
+
+
+def load_budget(path: str | Path) -> Budget:
+    """Read and check a budget file (docs/gate.md); :class:`GateError` names the file and the key."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError as err:
+        raise GateError(f"budget file {str(p)!r} does not exist") from err
+    except OSError as err:
+        raise GateError(f"budget file {str(p)!r} cannot be read: {err.strerror}") from err
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise GateError(f"budget file {str(p)!r} is not valid TOML: {err}") from err
+    return Budget.from_dict(data, source=str(p))
+
+
+# ---------------------------------------------------------------- results
+
+
+def _docs(item: Any, where: str) -> list[dict[str, Any]]:
+    """Documents from an AuditResult, a ReplayResult, their JSON, or a ``{"runs": [...]}`` document.
+
+    A replay document (``kind = "replay"``) keeps the audit of a ReplayResult
+    object under ``_audit``, for when the same run's audit is not given apart.
+    """
+    doc = item.to_dict() if hasattr(item, "to_dict") else item
+    if not isinstance(doc, Mapping):
+        raise GateError(f"{where} is not an audit result (a pocli audit --json document)")
+    if doc.get("kind") == "replay":
+        if "variants" not in doc or "source" not in doc:
+            raise GateError(f"{where} is a replay document without 'variants' or 'source'")
+        rep = dict(doc)
+        audit = getattr(item, "audit", None)
+        if audit is not None and hasattr(audit, "to_dict"):
+            rep["_audit"] = audit.to_dict()
+        return [rep]
+    if "runs" in doc and isinstance(doc["runs"], list):
+        out: list[dict[str, Any]] = []
+        for r in doc["runs"]:
+            out.extend(_docs(r, where))
+        return out
+    if "blocks" not in doc or "source" not in doc:
+        raise GateError(
+            f"{where} is not an audit result: it has no 'blocks' or 'source' (pocli audit --json writes one)"
+        )
+    return [dict(doc)]
+
+
+def load_results(paths: Sequence[str | Path], network: str | Path | None = None) -> list[dict[str, Any]]:
+    """Audit documents for the gate: ``.json`` files are read (single runs or ``{"runs": [...]}``), others audited.
+
+    A run file is audited with :func:`pocli.audit.audit_file` (its sidecar
+    network, or ``network``).
+    """
+    docs: list[dict[str, Any]] = []
+    for path in paths:
+        p = Path(path)
+        if p.suffix.lower() == ".json":
+            docs.extend(_read_json(p, "audit result"))
+        else:
+            from pocli.audit import audit_file
+
+            docs.append(audit_file(p, network).to_dict())
+    return docs
+
+
+def _read_json(p: Path, what: str) -> list[dict[str, Any]]:
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError as err:
+        raise GateError(f"{what} {str(p)!r} does not exist") from err
+    except OSError as err:
+        raise GateError(f"{what} {str(p)!r} cannot be read: {err.strerror}") from err
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise GateError(f"{what} {str(p)!r} is not valid JSON: {err}") from err
+    return _docs(data, f"{what} {str(p)!r}")
+
+
+def active_fraction(fig: Mapping[str, Any], duration_s: float) -> float:
+    """The fraction of the run's duration inside the block's active intervals (overlaps counted once).
+
+    ``sum(end_s - start_s) / duration_s`` over the merged intervals; 0 for a
+    run of zero duration.
+    """
+    if duration_s <= 0:
+        return 0.0
+    spans = sorted((float(iv["start_s"]), float(iv["end_s"])) for iv in fig.get("active_intervals", []))
+    total = 0.0
+    cur: tuple[float, float] | None = None
+    for a, b in spans:
+        if cur is not None and a <= cur[1]:
+            cur = (cur[0], max(cur[1], b))
+            continue
+        if cur is not None:
+            total += cur[1] - cur[0]
+        cur = (a, b)
+    if cur is not None:
+        total += cur[1] - cur[0]
+    return min(1.0, total / duration_s)
+
+
+def _subjects(doc: Mapping[str, Any]) -> list[Mapping[str, Any]]:
+    return [*doc.get("blocks", []), *doc.get("links", [])]
+
+
+def _attach_replays(docs: list[dict[str, Any]], where: str) -> list[dict[str, Any]]:
+    """Audit documents, each with the variants of the replays of its run under ``replay.variants``."""
+    audits = [d for d in docs if d.get("kind") != "replay"]
+    by_source = {str(d["source"]): d for d in audits}
+    for rep in (d for d in docs if d.get("kind") == "replay"):
+        source = str(rep["source"])
+        target = by_source.get(source)
+        if target is None:
+            inner = rep.get("_audit")
+            if not isinstance(inner, Mapping):
+                raise GateError(
+                    f"the replay of {source!r}{where} comes without its audit; give the run (or its audit JSON) too"
+                )
+            target = dict(inner)
+            audits.append(target)
+            by_source[source] = target
+        blocks = [str(b) for b in rep.get("blocks", [])]
+        entries = target.setdefault("replay", {}).setdefault("variants", [])
+        for v in rep["variants"]:
+            entries.append({"name": v.get("name"), "blocks": blocks, "pc_force_peak_N": v.get("pc_force_peak_N")})
+    return audits
+
+
+def _pc_force_peak(doc: Mapping[str, Any], block: str, variant: str) -> float | None:
+    """The PC force peak of ``variant`` replayed on a sub-network that holds ``block``.
+
+    Read from ``doc["replay"]["variants"]``: entries with ``name``,
+    ``blocks`` (the replayed sub-network; absent or empty: any block) and
+    ``pc_force_peak_N``. :func:`evaluate` fills it from replay documents.
+    """
+    replay = doc.get("replay")
+    if not isinstance(replay, Mapping):
+        return None
+    for v in replay.get("variants", []):
+        if not isinstance(v, Mapping) or v.get("name") != variant:
+            continue
+        blocks = v.get("blocks") or ([v["block"]] if v.get("block") else [])
+        if blocks and block not in blocks:
+            continue
+        peak = v.get("pc_force_peak_N")
+        if isinstance(peak, (int, float)):
+            return float(peak)
+    return None
+
+
+def _figure(doc: Mapping[str, Any], fig: Mapping[str, Any], figure: str, variant: str | None) -> float | None:
+    if figure == "active_fraction":
+        return active_fraction(fig, float(doc.get("duration_s", 0.0)))
+    if figure == "pc_force_peak_N":
+        return _pc_force_peak(doc, str(fig.get("name")), variant or "")
+    x = fig.get(figure)
+    return float(x) if isinstance(x, (int, float)) else None
+
+
+# ---------------------------------------------------------------- checks
+
+
+@dataclass(frozen=True)
+class Check:
+    """One budget (or baseline) check of one figure of one block (or run).
+
+    ``run`` is the run's source (``"fleet"`` for fleet aggregation, with
+    ``worst_run`` the run that gave the value); ``subject`` the block or link,
+    ``""`` for a per-run figure. ``status`` is ``pass``, ``fail`` or ``skip``.
+    """
+
+    kind: str
+    run: str
+    subject: str
+    figure: str
+    value: float | None
+    limit: float | None
+    status: str
+    rule: str
+    message: str
+    worst_run: str = ""
+    baseline: float | None = None
+
+    @property
+    def name(self) -> str:
+        what = f"{self.subject} {self.figure}" if self.subject else self.figure
+        if self.kind == "baseline":
+            return f"{what} vs baseline"
+        op = ">=" if FIGURES[self.figure][0] == "lower" else "<="
+        return f"{what} {op} {_fmt(self.limit)}"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "kind": self.kind,
+            "run": self.run,
+            "subject": self.subject,
+            "figure": self.figure,
+            "value": self.value,
+            "limit": self.limit,
+            "baseline": self.baseline,
+            "status": self.status,
+            "rule": self.rule,
+            "message": self.message,
+            "worst_run": self.worst_run,
+        }
+
+
+def _fmt(x: float | None) -> str:
+    return "—" if x is None else f"{x + 0.0:.6g}"  # + 0.0: -0.0 prints as 0
+
+
+def _holds(figure: str, value: float, limit: float) -> bool:
+    return value >= limit if FIGURES[figure][0] == "lower" else value <= limit
+
+
+def _worse(figure: str, a: float, b: float) -> bool:
+    """Is ``a`` worse than ``b``?"""
+    return a < b if FIGURES[figure][0] == "lower" else a > b
+
+
+def _unit(figure: str) -> str:
+    u = FIGURES[figure][1]
+    return f" {u}" if u else ""
+
+
+# (rule label, subject, figure, variant, limit) -> {run source: value}
+Table = dict[tuple[str, str, str, str | None, float], dict[str, float]]
+
+
+def _collect(budget: Budget, docs: Sequence[Mapping[str, Any]], where: str, strict: bool) -> Table:
+    """Every budgeted figure of every run: (rule, subject, figure, variant, limit) -> {run: value}."""
+    table: Table = {}
+    for bl in budget.blocks:
+        hit = False
+        for doc in docs:
+            for fig in _subjects(doc):
+                if not bl.matches(fig):
+                    continue
+                hit = True
+                for figure, limit in bl.limits.items():
+                    value = _figure(doc, fig, figure, bl.variant)
+                    key = (bl.label, str(fig["name"]), figure, bl.variant, limit)
+                    row = table.setdefault(key, {})
+                    if value is not None:
+                        row[str(doc["source"])] = value
+        if strict and not hit:
+            names = sorted({str(f.get("name")) for d in docs for f in _subjects(d)})
+            kinds = sorted({str(f.get("kind")) for d in docs for f in _subjects(d)})
+            raise GateError(
+                f"budget file {budget.source!r}: {bl.label} matches no block of any run{where}; "
+                f"blocks: {', '.join(names) or 'none'}; kinds: {', '.join(kinds) or 'none'}"
+            )
+        if strict and "pc_force_peak_N" in bl.limits:
+            found = any(v for k, v in table.items() if k[0] == bl.label and k[2] == "pc_force_peak_N")
+            if not found:
+                raise GateError(
+                    f"budget file {budget.source!r}: {bl.label} limits pc_force_peak_N after the replay variant "
+                    f"{bl.variant!r}, but no run has a replay of it (the run documents need replay.variants, "
+                    "which pocli replay --json writes)"
+                )
+    for figure, limit in budget.run_limits.items():
+        row = table.setdefault(("[run]", "", figure, None, limit), {})
+        for doc in docs:
+            x = doc.get(figure)
+            if isinstance(x, (int, float)):
+                row[str(doc["source"])] = float(x)
+    return table
+
+
+def _budget_checks(budget: Budget, table: Table, runs: Sequence[str]) -> list[Check]:
+    checks: list[Check] = []
+    for (rule, subject, figure, variant, limit), values in table.items():
+        after = f" after replay variant {variant!r}" if variant else ""
+        label = f"{subject} {figure}" if subject else figure
+        op = ">=" if FIGURES[figure][0] == "lower" else "<="
+        if budget.aggregate == "fleet":
+            if not values:
+                continue
+            worst_run, value = _worst(figure, values)
+            ok = _holds(figure, value, limit)
+            msg = (
+                f"{label}{after} = {_fmt(value)}{_unit(figure)} over {len(values)} run(s) (worst: {worst_run}), "
+                f"limit {op} {_fmt(limit)}{_unit(figure)}"
+            )
+            status = "pass" if ok else "fail"
+            checks.append(Check("budget", "fleet", subject, figure, value, limit, status, rule, msg, worst_run))
+            continue
+        for run in runs:
+            if run not in values:
+                continue
+            value = values[run]
+            ok = _holds(figure, value, limit)
+            msg = f"{label}{after} = {_fmt(value)}{_unit(figure)}, limit {op} {_fmt(limit)}{_unit(figure)}"
+            if not ok:
+                msg += f" (exceeded by {_fmt(abs(value - limit))}{_unit(figure)})"
+            checks.append(Check("budget", run, subject, figure, value, limit, "pass" if ok else "fail", rule, msg, run))
+    return checks
+
+
+def _worst(figure: str, values: Mapping[str, float]) -> tuple[str, float]:
+    worst = next(iter(values))
+    for run, v in values.items():
+        if _worse(figure, v, values[worst]):
+            worst = run
+    return worst, values[worst]
+
+
+def _match_baseline(run: str, baseline_runs: Sequence[str]) -> str | None:
+    if run in baseline_runs:
+        return run
+    base = Path(run).name
+    same = [b for b in baseline_runs if Path(b).name == base]
+    return same[0] if len(same) == 1 else None
+
+
+def _compare(
+    budget: Budget, key: tuple[str, str, str, str | None, float], run: str, new: float, old: float | None, worst: str
+) -> Check:
+    """A baseline check: ``new`` against ``old`` with ``max(tolerance_abs, tolerance_rel * |old|)``."""
+    rule, subject, figure, _variant, _limit = key
+    label = f"{subject} {figure}" if subject else figure
+    if old is None:
+        return Check("baseline", run, subject, figure, new, None, "skip", rule, f"{label}: no baseline value", worst)
+    tol_abs = budget.tolerance_abs.get(figure, 0.0)
+    allowed = max(tol_abs, budget.tolerance_rel * abs(old))
+    change = new - old
+    regressed = (change < -allowed) if FIGURES[figure][0] == "lower" else (change > allowed)
+    msg = (
+        f"{label} = {_fmt(new)}{_unit(figure)}, baseline {_fmt(old)}{_unit(figure)} "
+        f"(change {change:+.4g}{_unit(figure)}, tolerance {_fmt(allowed)}{_unit(figure)} = "
+        f"max({_fmt(tol_abs)}, {budget.tolerance_rel:g} x |baseline|))"
+    )
+    if regressed:
+        msg = "regressed: " + msg
+    return Check("baseline", run, subject, figure, new, None, "fail" if regressed else "pass", rule, msg, worst, old)
+
+
+def _baseline_checks(
+    budget: Budget, table: Table, base_table: Table, runs: Sequence[str], base_runs: Sequence[str]
+) -> list[Check]:
+    checks: list[Check] = []
+    for key, values in table.items():
+        figure = key[2]
+        old_values = base_table.get(key, {})
+        if budget.aggregate == "fleet":
+            if not values:
+                continue
+            worst_run, new = _worst(figure, values)
+            old = _worst(figure, old_values)[1] if old_values else None
+            checks.append(_compare(budget, key, "fleet", new, old, worst_run))
+            continue
+        for run in runs:
+            if run not in values:
+                continue
+            match = _match_baseline(run, base_runs)
+            old = old_values.get(match) if match is not None else None
+            checks.append(_compare(budget, key, run, values[run], old, run))
+    return checks
+
+
+@dataclass
+class GateResult:
+    """What the gate decided: every check, and the files CI reads."""
+
+    budget: Budget
+    runs: list[str]
+    checks: list[Check]
+    baseline_source: str = ""
+
+    @property
+    def failures(self) -> list[Check]:
+        return [c for c in self.checks if c.status == "fail"]
+
+    @property
+    def passed(self) -> bool:
+        """True when every budget holds and no figure regressed against the baseline."""
+        return not self.failures
+
+    @property
+    def exit_code(self) -> int:
+        """0 when every check holds, 1 when any fails (bad input raised :class:`GateError` before: exit 2)."""
+        return 0 if self.passed else 1
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "passed": self.passed,
+            "budget": self.budget.source,
+            "aggregate": self.budget.aggregate,
+            "baseline": self.baseline_source,
+            "runs": list(self.runs),
+            "checks": [c.to_dict() for c in self.checks],
+        }
+
+    def summary(self) -> str:
+        """Plain text for the terminal: one line per failed check and a verdict line."""
+        lines = [f"FAIL {c.run}: {c.message}" for c in self.failures]
+        n, f = len(self.checks), len(self.failures)
+        skipped = sum(c.status == "skip" for c in self.checks)
+        verdict = "PASSED" if self.passed else "FAILED"
+        lines.append(
+            f"pocli gate {verdict}: {n - f - skipped} of {n} checks hold, {f} failed, {skipped} skipped "
+            f"({len(self.runs)} run(s), budget {self.budget.source}, {self.budget.aggregate.replace('_', ' ')})"
+        )
+        return "\n".join(lines)
+
+    def to_junit(self) -> str:
+        """JUnit XML: a ``<testsuite>`` per run (one ``fleet`` suite when aggregated), a ``<testcase>`` per check.
+
+        A failed check is a ``<failure message=... type="BudgetExceeded">`` (or
+        ``BaselineRegression``), a baseline check without a baseline value a
+        ``<skipped>``. Times are 0: the gate measures energy, not time.
+        """
+        root = ET.Element("testsuites")
+        suites: dict[str, list[Check]] = {}
+        for c in self.checks:
+            suites.setdefault(c.run, []).append(c)
+        for run in [*self.runs] if self.budget.aggregate == "per_run" else ["fleet"]:
+            if run not in suites:
+                suites.setdefault(run, [])
+        for run, checks in suites.items():
+            suite = ET.SubElement(root, "testsuite")
+            suite.set("name", f"pocli gate: {run}")
+            suite.set("tests", str(len(checks)))
+            suite.set("failures", str(sum(c.status == "fail" for c in checks)))
+            suite.set("errors", "0")
+            suite.set("skipped", str(sum(c.status == "skip" for c in checks)))
+            suite.set("time", "0")
+            # CI viewers split classname at dots: the run's file name without its suffix, dots as '_'
+            stem = "fleet" if run == "fleet" else Path(run).stem.replace(".", "_")
+            for c in checks:
+                case = ET.SubElement(suite, "testcase")
+                case.set("name", c.name)
+                case.set("classname", f"pocli.gate.{stem}")
+                case.set("time", "0")
+                if c.status == "fail":
+                    fail = ET.SubElement(case, "failure")
+                    fail.set("message", c.message)
+                    fail.set("type", "BaselineRegression" if c.kind == "baseline" else "BudgetExceeded")
+                    fail.text = f"{c.rule} in {self.budget.source}\n{c.message}\n"
+                elif c.status == "skip":
+                    skip = ET.SubElement(case, "skipped")
+                    skip.set("message", c.message)
+        root.set("name", "pocli gate")
+        root.set("tests", str(len(self.checks)))
+        root.set("failures", str(len(self.failures)))
+        root.set("errors", "0")
+        root.set("skipped", str(sum(c.status == "skip" for c in self.checks)))
+        root.set("time", "0")
+        ET.indent(root)
+        return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+
+    def to_markdown(self) -> str:
+        """A Markdown summary for CI step summaries (GitHub ``$GITHUB_STEP_SUMMARY``): failures first."""
+        n, f = len(self.checks), len(self.failures)
+        skipped = sum(c.status == "skip" for c in self.checks)
+        head = "passed" if self.passed else "FAILED"
+        icon = "✅" if self.passed else "❌"
+        base = f", baseline `{_md(self.baseline_source)}`" if self.baseline_source else ""
+        lines = [
+            f"## {icon} pocli gate {head}: {n - f - skipped} of {n} checks hold, {f} failed, {skipped} skipped",
+            "",
+            f"Budget `{_md(self.budget.source)}`, {len(self.runs)} run(s), "
+            f"{'fleet-wide (worst run)' if self.budget.aggregate == 'fleet' else 'per run'}{base}.",
+            "",
+            "| | run | block | figure | value | limit / baseline | note |",
+            "|---|---|---|---|---:|---:|---|",
+        ]
+        order = {"fail": 0, "skip": 1, "pass": 2}
+        for c in sorted(self.checks, key=lambda c: order[c.status]):
+            mark = {"fail": "❌", "skip": "➖", "pass": "✅"}[c.status]
+            run = c.run if c.run != "fleet" else f"fleet (worst: {c.worst_run})"
+            if c.kind == "baseline":
+                limit = f"baseline {_fmt(c.baseline)}"
+            else:
+                limit = (">= " if FIGURES[c.figure][0] == "lower" else "<= ") + _fmt(c.limit)
+            note = c.message if c.status != "pass" else ""
+            lines.append(
+                f"| {mark} | {_md(run)} | {_md(c.subject or '(run)')} | {c.figure} | {_fmt(c.value)} | "
+                f"{limit} | {_md(note)} |"
+            )
+        return "\n".join(lines) + "\n"
+
+
+def _md(text: str) -> str:
+    """Escape a log-derived string for a Markdown table cell (GitHub renders inline HTML)."""
+    return text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;").replace("|", "\\|").replace("\n", " ")
+
+
+def evaluate(
+    results: Sequence[AuditResult | Mapping[str, Any]],
+    budget: Budget,
+    baseline: Sequence[AuditResult | Mapping[str, Any]] | None = None,
+    *,
+    baseline_source: str = "",
+) -> GateResult:
+    """Check audits against a budget (and a baseline).
+
+    Parameters
+    ----------
+    results
+        Audits: :class:`~pocli.audit.AuditResult` objects or their JSON
+        documents (``to_dict()``; a ``{"runs": [...]}`` document counts as its
+        runs), and replays (:class:`~pocli.replay.ReplayResult` or ``pocli
+        replay --json`` documents) for ``pc_force_peak_N``: a replay joins the
+        audit of the same run (a ReplayResult brings its own audit).
+    budget
+        From :func:`load_budget`.
+    baseline
+        Previous audits of the same runs (matched by source path, else by file
+        name). A figure worse than its baseline by more than ``max(tolerance_abs,
+        tolerance_rel * |baseline|)`` fails.
+
+    Raises
+    ------
+    GateError
+        No runs, a ``[[block]]`` that matches no block of any run, or a
+        ``pc_force_peak_N`` limit without a replay of its variant.
+    """
+    raw: list[dict[str, Any]] = []
+    for i, r in enumerate(results):
+        raw.extend(_docs(r, f"result #{i + 1}"))
+    docs = _attach_replays(raw, "")
+    if not docs:
+        raise GateError(f"budget file {budget.source!r}: no runs to check; give at least one run or audit JSON")
+    runs = [str(d["source"]) for d in docs]
+    for run in runs:
+        if runs.count(run) > 1:
+            raise GateError(f"the run {run!r} is given twice; each run is checked once")
+    table = _collect(budget, docs, "", strict=True)
+    checks = _budget_checks(budget, table, runs)
+    if baseline is not None:
+        base_raw: list[dict[str, Any]] = []
+        for i, r in enumerate(baseline):
+            base_raw.extend(_docs(r, f"baseline #{i + 1}"))
+        base_docs = _attach_replays(base_raw, " in the baseline")
+        base_table = _collect(budget, base_docs, " in the baseline", strict=False)
+        checks += _baseline_checks(budget, table, base_table, runs, [str(d["source"]) for d in base_docs])
+    return GateResult(budget, runs, checks, baseline_source)
+
+
+def gate_files(
+    files: Sequence[str | Path],
+    budget: str | Path,
+    baseline: str | Path | None = None,
+    *,
+    network: str | Path | None = None,
+) -> GateResult:
+    """What ``pocli gate FILES... --budget B [--baseline prev.json]`` does.
+
+    ``files`` are runs (audited with their sidecar network, or ``network``),
+    audit JSON files or replay JSON files (``pocli replay --json``, for
+    ``pc_force_peak_N``); ``baseline`` is an audit JSON file (with replays: a
+    ``{"runs": [...]}`` document may hold both).
+    """
+    spec = load_budget(budget)
+    docs = load_results(files, network)
+    base = _read_json(Path(baseline), "baseline") if baseline is not None else None
+    return evaluate(docs, spec, base, baseline_source=str(baseline) if baseline is not None else "")
