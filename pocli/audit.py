@@ -173,14 +173,43 @@ def _tolerances_from(network: Network, **override: float | None) -> Tolerances:
     return Tolerances(**values)
 
 
-def resolve_network(path: Path, network: str | Path | None, ports: list[str] | None) -> Network:
-    """The network for ``path``: ``--network``, else ``--port`` specs, else the sidecar file."""
-    if network is not None and ports:
-        raise UsageError("give either --network or --port, not both")
+def joint_port_specs(path: Path, topics: list[str], time_source: str | None = None) -> list[str]:
+    """``--port`` specs for one block per joint of each JointState topic (``TOPIC[:out]``).
+
+    The direction defaults to ``into`` the driven side: ``effort * velocity > 0``
+    is power the actuator puts into the mechanism and what it touches, so an
+    active joint is one where the load pushed energy back.
+    """
+    from pocli.inspect import joint_ports
+
+    specs = []
+    for item in topics:
+        topic, _, direction = item.partition(":")
+        if direction not in ("", "into", "out"):
+            raise UsageError(f"--joint-ports {item!r}: the direction must be :into or :out")
+        tag = ":out" if direction == "out" else ""
+        for cand in joint_ports(path, topic, time_source):
+            specs.append(f"{cand.name}{tag}={cand.force},{cand.velocity}")
+    return specs
+
+
+def resolve_network(
+    path: Path,
+    network: str | Path | None,
+    ports: list[str] | None,
+    joint_ports: list[str] | None = None,
+    time_source: str | None = None,
+) -> Network:
+    """The network for ``path``: ``--network``, else ``--port``/``--joint-ports`` specs, else the sidecar file."""
+    if network is not None and (ports or joint_ports):
+        raise UsageError("give either --network or --port/--joint-ports, not both")
     if network is not None:
         return Network.from_toml(network)
-    if ports:
-        return Network.from_port_specs(ports)
+    if ports or joint_ports:
+        specs = list(ports or [])
+        if joint_ports:
+            specs += joint_port_specs(path, joint_ports, time_source)
+        return Network.from_port_specs(specs)
     side = sidecar_for(path)
     if side is None:
         stem = path.name[: -len(path.suffix)] if path.suffix else path.name
@@ -196,6 +225,8 @@ def audit_file(
     network: str | Path | Network | None = None,
     ports: list[str] | None = None,
     *,
+    joint_ports: list[str] | None = None,
+    time_source: str | None = None,
     time_column: str | None = None,
     time_unit: str | None = None,
     tol_abs_J: float | None = None,
@@ -208,13 +239,14 @@ def audit_file(
     ``ports`` specs, else the sidecar ``FILE.pocli.toml`` beside the run.
     """
     p = Path(path)
-    net = network if isinstance(network, Network) else resolve_network(p, network, ports)
+    net = network if isinstance(network, Network) else resolve_network(p, network, ports, joint_ports, time_source)
     rec_opts = net.recording_options
     options = ReadOptions(
         time_column=time_column or rec_opts.get("time_column"),
         time_unit=time_unit or rec_opts.get("time_unit"),
         units=dict(rec_opts.get("units", {})),
         wanted=tuple(net.signal_names()),
+        time_source=time_source,
     )
     recording = read(p, options)
     tol = _tolerances_from(net, tol_abs_J=tol_abs_J, tol_rel=tol_rel, tol_residual_rel=tol_residual_rel)

@@ -84,7 +84,14 @@ def _add_audit(sub: Any) -> None:
         metavar="NAME=FORCE,VELOCITY",
         help="quick one-port block without a network file (repeatable)",
     )
+    p.add_argument(
+        "--joint-ports",
+        action="append",
+        metavar="TOPIC[:out]",
+        help="one block per joint of a JointState topic (effort, velocity), direction into the driven side",
+    )
     p.add_argument("--json", metavar="OUT.json", help="write the audit as JSON (docs/schema.md); '-' for stdout")
+    p.add_argument("--time-source", choices=("header", "log"), help="message logs: header.stamp or log time")
     p.add_argument("--time-column", metavar="COL", help="the CSV column holding time (default: inferred)")
     p.add_argument("--time-unit", choices=("s", "ms", "us", "ns"), help="unit of the time column")
     p.add_argument("--tol-abs", type=_positive, metavar="J", help="absolute energy tolerance (default 1e-6 J)")
@@ -138,6 +145,8 @@ def _cmd_audit(args: argparse.Namespace) -> int:
                 path,
                 args.network,
                 args.port,
+                joint_ports=args.joint_ports,
+                time_source=args.time_source,
                 time_column=args.time_column,
                 time_unit=args.time_unit,
                 tol_abs_J=args.tol_abs,
@@ -283,7 +292,12 @@ def _add_simulate(sub: Any) -> None:
     p.add_argument("--duration", type=_positive, metavar="S", help="simulated seconds (default: the scenario's)")
     p.add_argument("--seed", type=int, default=0, help="seed of the operator's tremor (default 0)")
     p.add_argument("--out", "-o", metavar="FILE", help="write the log here (with FILE-stem.pocli.toml beside it)")
-    p.add_argument("--format", choices=("csv",), default="csv", help="log format (default csv)")
+    p.add_argument(
+        "--format",
+        choices=("csv", "mcap", "bag", "ros2"),
+        default="csv",
+        help="log format: csv, mcap (ROS 2 CDR), bag (ROS 1), ros2 (.db3 bag directory); default csv",
+    )
     p.add_argument("--plot", metavar="OUT.png", help="draw the paper's four panels (position, force, energy, PC force)")
     p.add_argument("--json", metavar="OUT.json", help="write the run's summary figures as JSON; '-' for stdout")
     p.set_defaults(handler=_cmd_simulate)
@@ -296,8 +310,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     result = simulate(args.scenario, pc=pc, duration_s=args.duration, seed=args.seed)
     summary = result.summary()
     if args.out:
-        path = result.to_csv(args.out)
-        print(f"wrote {path} and {path.stem}.pocli.toml")
+        path = result.to_log(args.out, args.format)
+        side = f"{path.stem}.pocli.toml" if args.format == "csv" else f"{path.name}.pocli.toml"
+        print(f"wrote {path} and {side}")
     if args.plot:
         print(f"wrote {result.plot(args.plot)}")
     if args.json:
@@ -357,6 +372,51 @@ def _cmd_gate(args: argparse.Namespace) -> int:
     return result.exit_code
 
 
+INSPECT_EPILOG = """\
+examples:
+  pocli inspect sample_logs/excalibur-contact-nopc.mcap
+  pocli inspect run.bag --emit-network run.bag.pocli.toml     (then edit the directions and audit)
+  pocli inspect run_ros2/ --json inspect.json
+
+Lists topics, types, message counts, rates (median and jitter), duration, which
+time sources exist, and the candidate ports pocli sees (Wrench + Twist in the same
+frame, JointState with effort and velocity). --emit-network writes them as a
+network file whose directions are marked # CHECK: a log cannot say which way power
+flows. Exit status: 0 when it ran, 2 on bad input.
+"""
+
+
+def _add_inspect(sub: Any) -> None:
+    p = sub.add_parser(
+        "inspect",
+        help="topics, rates, time sources and candidate ports of a log",
+        description="Inspect a recorded run: what is in it and which ports pocli could audit.",
+        epilog=INSPECT_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("file", metavar="FILE", help="an MCAP, ROS 1 bag, ROS 2 bag or CSV file")
+    p.add_argument("--emit-network", metavar="NET.toml", help="write the candidate ports as a network file")
+    p.add_argument("--json", metavar="OUT.json", help="write what was found as JSON; '-' for stdout")
+    p.add_argument("--time-source", choices=("header", "log"), help="message logs: header.stamp or log time")
+    p.set_defaults(handler=_cmd_inspect)
+
+
+def _cmd_inspect(args: argparse.Namespace) -> int:
+    from pocli.inspect import inspect
+
+    result = inspect(args.file, time_source=args.time_source)
+    if args.emit_network:
+        target = Path(args.emit_network)
+        if target.exists():
+            raise UsageError(f"--emit-network {args.emit_network!r} exists; pocli does not overwrite it")
+        _write_text(args.emit_network, result.network_snippet().rstrip("\n"))
+    if args.json:
+        _write_text(args.json, json.dumps(result.to_dict(), indent=2, allow_nan=False))
+    if args.json != "-":
+        print(result.to_text())
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     from pocli import __version__
 
@@ -374,6 +434,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_replay(sub)
     _add_simulate(sub)
     _add_gate(sub)
+    _add_inspect(sub)
     return parser
 
 

@@ -576,10 +576,14 @@ def parse_port_spec(spec: str) -> Block:
 
 
 def sidecar_for(path: Path) -> Path | None:
-    """The network file beside a run: ``run.pocli.toml`` or ``run.csv.pocli.toml``."""
+    """The network file beside a run: ``run.csv.pocli.toml``, else ``run.pocli.toml``.
+
+    The full name wins, so ``run.csv`` and ``run.mcap`` of the same run can each
+    have their own (their signals are named differently).
+    """
     base = path.name.rstrip("/")
     stem = base[: -len(path.suffix)] if path.suffix else base
-    for cand in (path.with_name(stem + ".pocli.toml"), path.with_name(base + ".pocli.toml")):
+    for cand in (path.with_name(base + ".pocli.toml"), path.with_name(stem + ".pocli.toml")):
         if cand.is_file():
             return cand
     return None

@@ -146,7 +146,7 @@ def test_sidecar_names(tmp_path: Path) -> None:
     run = tmp_path / "run.csv"
     run.write_text("t,f\n")
     assert sidecar_for(run) is None
-    (tmp_path / "run.csv.pocli.toml").write_text("")
-    assert sidecar_for(run) == tmp_path / "run.csv.pocli.toml"
     (tmp_path / "run.pocli.toml").write_text("")
     assert sidecar_for(run) == tmp_path / "run.pocli.toml"
+    (tmp_path / "run.csv.pocli.toml").write_text("")
+    assert sidecar_for(run) == tmp_path / "run.csv.pocli.toml"  # the full name wins: run.mcap may differ

@@ -95,6 +95,10 @@ _PROBE_COLUMNS = (
 )
 
 
+# Header stamps of logs written by SimResult.to_log start here (a fixed, plausible epoch).
+LOG_EPOCH_NS = 1_700_000_000 * 1_000_000_000
+
+
 def _build(cls: type, table: Mapping[str, Any], where: str) -> Any:
     known = {f.name: f for f in fields(cls)}
     kwargs: dict[str, Any] = {}
@@ -492,6 +496,62 @@ class SimResult:
         try:
             p.write_text(text, encoding="utf-8")
             p.with_name(f"{p.stem}.pocli.toml").write_text(self.network_toml(), encoding="utf-8")
+        except OSError as err:
+            raise UsageError(f"{str(p)!r} cannot be written: {err.strerror}") from err
+        return p
+
+    def _topic_paths(self) -> dict[str, tuple[str, str, str]]:
+        """Column -> (topic, message type kind, message path) of the log written by :meth:`to_log`."""
+        out = {}
+        for col, key, _ in self._columns:
+            if col.endswith("_J"):
+                continue  # the PC's own PO is in the CSV only
+            if col.endswith("_m"):
+                out[col] = (f"/pocli/{key}", "pose", f"/pocli/{key}.pose.position.x")
+            elif col.endswith("_m_s"):
+                out[col] = (f"/pocli/{key}", "twist", f"/pocli/{key}.twist.linear.x")
+            else:
+                out[col] = (f"/pocli/{key}", "wrench", f"/pocli/{key}.wrench.force.x")
+        return out
+
+    def to_log(self, path: str | Path, fmt: str) -> Path:
+        """Write the run as a message log and its sidecar: ``csv``, ``mcap``, ``bag`` (ROS 1) or ``ros2`` (.db3).
+
+        Each signal is a topic ``/pocli/<name>`` of geometry_msgs PoseStamped
+        (positions), TwistStamped (velocities) or WrenchStamped (forces), along
+        x, written with the real libraries (pocli.io.writers); header stamps
+        start at a fixed epoch (1.7e9 s) so the files are deterministic. The
+        sidecar ``<name>.pocli.toml`` (``run.mcap.pocli.toml``) names message
+        paths instead of CSV columns.
+        """
+        if fmt == "csv":
+            return self.to_csv(path)
+        from pocli.io.writers import pose_series, twist_series, wrench_series, write_log
+
+        if fmt not in ("mcap", "bag", "ros2"):
+            raise UsageError(f"log format {fmt!r} is not known; use csv, mcap, bag or ros2")
+        p = Path(path)
+        t_ns = np.rint(self.signals["t"] * 1e9).astype(np.int64) + LOG_EPOCH_NS
+        zeros = np.zeros(len(self))
+        series = []
+        paths = self._topic_paths()
+        for col, key, _ in self._columns:
+            if col not in paths:
+                continue
+            topic, kind, _ = paths[col]
+            vec = np.column_stack((self.signals[key], zeros, zeros))
+            maker = {"pose": pose_series, "twist": twist_series, "wrench": wrench_series}[kind]
+            series.append(maker(topic, t_ns, vec, frame_id="device"))
+        if p.exists():
+            raise UsageError(f"{str(p)!r} exists; pocli does not overwrite a log, remove it or pick another name")
+        try:
+            write_log(p, series, fmt)  # type: ignore[arg-type]
+            text = self.network_toml()
+            for col, (_, _, msg) in paths.items():
+                text = text.replace(f'"{col}"', f'"{msg}"')
+            text = text.replace('[recording]\ntime_column = "t"\ntime_unit = "s"\n\n', "")
+            # run.mcap.pocli.toml: the full name, so a CSV of the same run keeps its own sidecar.
+            p.with_name(f"{p.name}.pocli.toml").write_text(text, encoding="utf-8")
         except OSError as err:
             raise UsageError(f"{str(p)!r} cannot be written: {err.strerror}") from err
         return p

@@ -1,0 +1,303 @@
+"""``pocli inspect FILE``: what a log holds and which ports pocli can see in it.
+
+For each topic: its type, message count, rate (median of the sample steps) and
+jitter (standard deviation of the steps), span, and which clocks it offers
+(``header`` = header.stamp, ``log`` = log/receive time). Candidate ports are
+
+- a ``WrenchStamped`` and a ``TwistStamped`` in the same ``frame_id``: force with
+  linear velocity, torque with angular velocity (two 3-axis ports);
+- a ``JointState`` (or a controller state) whose effort and velocity are both
+  filled: one port with one axis per joint.
+
+A wrench without a twist in its frame, or joint velocities without efforts, is
+noted rather than paired: pocli does not invent the missing half of a port.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pocli.io import ReadOptions, detect_format, read
+from pocli.recording import DataIssue, Recording
+
+__all__ = ["CandidatePort", "InspectResult", "TopicSummary", "inspect", "joint_ports"]
+
+_WRENCH = "geometry_msgs/msg/WrenchStamped"
+_TWIST = "geometry_msgs/msg/TwistStamped"
+_JOINTS = "sensor_msgs/msg/JointState"
+_CONTROLLER_STATES = ("control_msgs/msg/JointTrajectoryControllerState",)
+
+
+@dataclass(frozen=True)
+class TopicSummary:
+    """One topic of the log."""
+
+    topic: str
+    msgtype: str
+    encoding: str
+    count: int
+    rate_hz: float | None
+    jitter_s: float | None
+    start_s: float | None
+    end_s: float | None
+    time_sources: tuple[str, ...]
+    frame_id: str = ""
+    signals: tuple[str, ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "topic": self.topic,
+            "type": self.msgtype,
+            "encoding": self.encoding,
+            "count": self.count,
+            "rate_hz": self.rate_hz,
+            "jitter_s": self.jitter_s,
+            "start_s": self.start_s,
+            "end_s": self.end_s,
+            "time_sources": list(self.time_sources),
+            "frame_id": self.frame_id,
+            "signals": list(self.signals),
+        }
+
+
+@dataclass(frozen=True)
+class CandidatePort:
+    """A (force, velocity) pair of message paths of the same dimension."""
+
+    name: str
+    force: str
+    velocity: str
+    dim: int
+    why: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "force": self.force, "velocity": self.velocity, "dim": self.dim, "why": self.why}
+
+
+@dataclass
+class InspectResult:
+    """What :func:`inspect` found; ``to_text()``, ``to_dict()``, ``network_snippet()``."""
+
+    source: str
+    format: str
+    duration_s: float
+    topics: list[TopicSummary]
+    ports: list[CandidatePort]
+    notes: list[str] = field(default_factory=list)
+    issues: list[DataIssue] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "source": self.source,
+            "format": self.format,
+            "duration_s": self.duration_s,
+            "topics": [t.to_dict() for t in self.topics],
+            "candidate_ports": [p.to_dict() for p in self.ports],
+            "notes": list(self.notes),
+            "issues": [i.to_dict() for i in self.issues],
+        }
+
+    def to_text(self) -> str:
+        """A terminal report: one line per topic, then ports, notes and issues."""
+        lines = [f"{self.source} ({self.format}), {self.duration_s:.3f} s, {len(self.topics)} topics"]
+        width = max([len(t.topic) for t in self.topics] + [5])
+        lines.append(f"  {'topic':<{width}}  {'type':<40} {'count':>8} {'rate Hz':>9} {'jitter ms':>9}  clocks")
+        for t in self.topics:
+            rate = f"{t.rate_hz:9.3f}" if t.rate_hz else f"{'-':>9}"
+            jitter = f"{t.jitter_s * 1e3:9.3f}" if t.jitter_s is not None else f"{'-':>9}"
+            frame = f"  frame {t.frame_id!r}" if t.frame_id else ""
+            lines.append(
+                f"  {t.topic:<{width}}  {t.msgtype:<40} {t.count:>8} {rate} {jitter}  "
+                f"{','.join(t.time_sources) or '-'}{frame}"
+            )
+        if self.ports:
+            lines.append("candidate ports:")
+            for p in self.ports:
+                lines.append(f"  {p.name}: force {p.force}  velocity {p.velocity}  ({p.dim} axes; {p.why})")
+        else:
+            lines.append("candidate ports: none")
+        for note in self.notes:
+            lines.append(f"note: {note}")
+        for issue in self.issues:
+            lines.append(f"issue [{issue.code}]: {issue.message}")
+        return "\n".join(lines)
+
+    def network_snippet(self) -> str:
+        """A network-file (TOML) snippet with one block per candidate port.
+
+        The direction of power cannot be read from a log: every port is written
+        ``direction = "into"`` with a comment asking to check it.
+        """
+        out = [
+            f"# Candidate ports pocli found in {Path(self.source).name} (pocli inspect).",
+            '# CHECK each direction: "into" if the force is the one applied TO the block',
+            '# (p = f.v > 0 means power flows into it), "out" if the block applies it.',
+            "",
+        ]
+        for p in self.ports:
+            out += [
+                "[[block]]",
+                f'name = "{p.name}"',
+                'kind = "device"',
+                "  [[block.port]]",
+                f'  name = "{p.name}"',
+                f'  force = "{p.force}"',
+                f'  velocity = "{p.velocity}"',
+                '  direction = "into"   # CHECK',
+                "",
+            ]
+        if not self.ports:
+            out.append("# (no candidate ports: see the notes of `pocli inspect`)")
+        return "\n".join(out)
+
+
+def _step_stats(t_ns: np.ndarray[Any, Any]) -> tuple[float | None, float | None]:
+    if t_ns.shape[0] < 2:
+        return None, None
+    steps = np.diff(t_ns) * 1e-9
+    median = float(np.median(steps))
+    return (1.0 / median if median > 0 else None), float(np.std(steps))
+
+
+def _slug(topic: str) -> str:
+    return "".join(c if c.isalnum() else "_" for c in topic).strip("_") or "port"
+
+
+def _summaries(rec: Recording) -> list[TopicSummary]:
+    meta = rec.metadata
+    topics = sorted(k[len("type:") :] for k in meta if k.startswith("type:"))
+    out = []
+    t0 = int(rec.t0_ns or 0)
+    for topic in topics:
+        names = tuple(n for n in rec.signals if meta.get(f"topic:{n}") == topic)
+        sources: list[str] = []
+        rate = jitter = start = end = None
+        if names:
+            s = rec.signals[names[0]]
+            rate, jitter = _step_stats(s.t_ns)
+            if len(s):
+                start, end = (int(s.t_ns[0]) - t0) * 1e-9, (int(s.t_ns[-1]) - t0) * 1e-9
+            if f"header_log_offset_s:{topic}" in meta:
+                sources.append("header")
+            sources.append("log")
+        out.append(
+            TopicSummary(
+                topic,
+                meta.get(f"type:{topic}", ""),
+                meta.get(f"encoding:{topic}", ""),
+                int(meta.get(f"count:{topic}", "0") or 0),
+                rate,
+                jitter,
+                start,
+                end,
+                tuple(sources),
+                meta.get(f"frame_id:{topic}", ""),
+                names,
+            )
+        )
+    return out
+
+
+def _ports(rec: Recording, topics: list[TopicSummary]) -> tuple[list[CandidatePort], list[str]]:
+    ports: list[CandidatePort] = []
+    notes: list[str] = []
+    wrenches = [t for t in topics if t.msgtype in (_WRENCH, "geometry_msgs/WrenchStamped")]
+    twists = [t for t in topics if t.msgtype in (_TWIST, "geometry_msgs/TwistStamped")]
+    for w in wrenches:
+        partners = [t for t in twists if t.frame_id == w.frame_id]
+        if not partners:
+            notes.append(
+                f"{w.topic} is a wrench with no twist in frame {w.frame_id!r}: no velocity for this "
+                "wrench, so it forms no port"
+            )
+        for t in partners:
+            # A wrench with several twists in its frame makes one port per twist: name them apart.
+            base = _slug(w.topic) if len(partners) == 1 else f"{_slug(w.topic)}_{_slug(t.topic)}"
+            ports.append(
+                CandidatePort(
+                    f"{base}_linear",
+                    f"{w.topic}.wrench.force",
+                    f"{t.topic}.twist.linear",
+                    3,
+                    f"wrench and twist in frame {w.frame_id!r}",
+                )
+            )
+            ports.append(
+                CandidatePort(
+                    f"{base}_angular",
+                    f"{w.topic}.wrench.torque",
+                    f"{t.topic}.twist.angular",
+                    3,
+                    f"wrench and twist in frame {w.frame_id!r}",
+                )
+            )
+    for t in topics:
+        pairs: list[tuple[str, str]] = []
+        if t.msgtype in (_JOINTS, "sensor_msgs/JointState"):
+            pairs = [(f"{t.topic}.effort", f"{t.topic}.velocity")]
+        elif t.msgtype in _CONTROLLER_STATES:
+            pairs = [(f"{t.topic}.actual.effort", f"{t.topic}.actual.velocities")]
+        for force, velocity in pairs:
+            f, v = rec.signals.get(force), rec.signals.get(velocity)
+            if f is not None and v is not None and f.dim == v.dim and f.dim > 0:
+                ports.append(CandidatePort(_slug(t.topic), force, velocity, f.dim, "joint effort and velocity"))
+            elif v is not None and f is None:
+                notes.append(f"{t.topic} has joint velocities without efforts ({force} is empty): no port")
+            elif f is not None and v is None:
+                notes.append(f"{t.topic} has joint efforts without velocities ({velocity} is empty): no port")
+    return ports, notes
+
+
+def inspect(path: str | Path, time_source: str | None = None) -> InspectResult:
+    """Summarise a log and find its candidate ports.
+
+    Parameters
+    ----------
+    path
+        An MCAP file, a ROS 1 bag, or a ROS 2 bag (directory or ``.db3``).
+    time_source
+        ``header``, ``log`` or ``None`` (header when the message has one).
+
+    Raises
+    ------
+    RecordingError
+        If the file cannot be read at all (see :func:`pocli.io.read`).
+    """
+    p = Path(path)
+    rec = read(p, ReadOptions(time_source=time_source))
+    topics = _summaries(rec)
+    ports, notes = _ports(rec, topics)
+    fmt = rec.metadata.get("format", "") or detect_format(p)
+    return InspectResult(str(p), fmt, rec.duration_s, topics, ports, notes, list(rec.issues))
+
+
+def joint_ports(path: str | Path, topic: str, time_source: str | None = None) -> list[CandidatePort]:
+    """One port per joint of a ``JointState`` topic (``--joint-ports /joint_states``).
+
+    Port ``k`` pairs ``{topic}.effort[k]`` with ``{topic}.velocity[k]`` and is
+    named after ``name[k]``.
+
+    Raises
+    ------
+    RecordingError
+        If the topic lacks efforts or velocities, or their joint counts differ.
+    """
+    from pocli.errors import RecordingError
+
+    effort, velocity = f"{topic}.effort", f"{topic}.velocity"
+    rec = read(Path(path), ReadOptions(wanted=(effort, velocity), time_source=time_source))
+    f, v = rec[effort], rec[velocity]
+    if f.dim != v.dim:
+        raise RecordingError(
+            f"{str(path)!r}: {topic!r} has {f.dim} efforts but {v.dim} velocities per message, "
+            "so its joints cannot be paired; name the ports one by one in the network file"
+        )
+    names = f.axes if len(f.axes) == f.dim else tuple(str(k) for k in range(f.dim))
+    return [
+        CandidatePort(_slug(name), f"{effort}[{k}]", f"{velocity}[{k}]", 1, f"joint {name} of {topic}")
+        for k, name in enumerate(names)
+    ]
