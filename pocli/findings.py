@@ -15,7 +15,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pocli.network import BoundNetwork, BoundPort
-from pocli.observer import Figures, Observation, Tolerances
+from pocli.observer import Figures, Observation, Tolerances, flow
 from pocli.recording import DataIssue
 
 __all__ = ["SEVERITIES", "Finding", "diagnose"]
@@ -321,8 +321,7 @@ def _deployed_pc(bound: BoundNetwork, obs: Observation, tol: Tolerances) -> list
         speed2 = np.einsum("ij,ij->i", bp.velocity, bp.velocity)
         threshold = -block.beta * np.cumsum(speed2 * dt)
         margin = controlled - threshold
-        flow = float(abs(margin[0]) + np.abs(np.diff(margin)).sum())
-        tol_J = tol.tol_J(flow)
+        tol_J = tol.tol_J(flow(margin))
         worst = int(np.argmin(margin))
         if margin[worst] >= -tol_J:
             continue

@@ -27,6 +27,7 @@ __all__ = [
     "active_intervals",
     "energy",
     "figures",
+    "flow",
     "generated_max",
     "observe",
     "port_power",
@@ -324,7 +325,7 @@ def figures(name: str, kind: str, e: FloatArray, flow_J: float, t_s: FloatArray,
     )
 
 
-def _flow(e: FloatArray) -> float:
+def flow(e: FloatArray) -> float:
     """``sum |p| dt`` of an observer, from its increments (E(0) = p(0) dt_0)."""
     if e.size == 0:
         return 0.0
@@ -382,7 +383,7 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
         v = bp.velocity[:, 0] if bp.dim == 1 else bp.velocity
         e = energy(port_power(f, v, bp.port.sign), clock, overwrite=True)
         port_e[key] = e
-        flows[key] = _flow(e)
+        flows[key] = flow(e)
         fig = figures(key, "port", e, flows[key], t_s, tol)
         if bp.dim > 1:
             pa = bp.force * bp.velocity
@@ -391,7 +392,7 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
             ea = energy(pa, clock, overwrite=True)
             labels = bp.axes or tuple(str(i) for i in range(bp.dim))
             fig.axes = [
-                figures(f"{key}[{labels[i]}]", "axis", ea[:, i], _flow(ea[:, i]), t_s, tol) for i in range(bp.dim)
+                figures(f"{key}[{labels[i]}]", "axis", ea[:, i], flow(ea[:, i]), t_s, tol) for i in range(bp.dim)
             ]
         port_figs.append(fig)
 
@@ -399,20 +400,16 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
     block_figs: list[Figures] = []
     for block in bound.network.blocks:
         keys = [p.key for p in block.ports]
-        if len(keys) == 1:
+        if len(keys) == 1:  # the block's observer is its port's: reuse the figures
             e = port_e[keys[0]]
-            flow = flows[keys[0]]
+            port_fig = next(f for f in port_figs if f.name == keys[0])
+            fig = replace(port_fig, name=block.name, kind=block.kind, axes=[])
         else:
             e = port_e[keys[0]].copy()
             for k in keys[1:]:
                 e += port_e[k]
-            flow = _flow(e)
+            fig = figures(block.name, block.kind, e, flow(e), t_s, tol)
         block_e[block.name] = e
-        if len(keys) == 1:  # the block's observer is its port's: reuse the figures
-            port_fig = next(f for f in port_figs if f.name == keys[0])
-            fig = replace(port_fig, name=block.name, kind=block.kind, axes=[])
-        else:
-            fig = figures(block.name, block.kind, e, flow, t_s, tol)
         fig.ports = keys
         block_figs.append(fig)
 
@@ -426,7 +423,7 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
             continue
         e = -(port_e[c.a] + port_e[c.b])
         link_e[c.name] = e
-        fig = figures(c.name, "link", e, _flow(e), t_s, tol)
+        fig = figures(c.name, "link", e, flow(e), t_s, tol)
         fig.ports = [c.a, c.b]
         link_figs.append(fig)
 

@@ -26,7 +26,7 @@ import numpy.typing as npt
 from pocli.audit import SCHEMA_VERSION, AuditResult, audit_file
 from pocli.controller import PCTrace, PCVariant, run
 from pocli.errors import UsageError
-from pocli.observer import Figures, figures
+from pocli.observer import Figures, figures, flow
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -208,7 +208,7 @@ def replay(result: AuditResult, blocks: list[str], variants: list[PCVariant]) ->
     f2 = (bp.force * sign) if bp.dim > 1 else bp.force[:, 0] * sign
     v = bp.velocity if bp.dim > 1 else bp.velocity[:, 0]
     e_sub = obs.port_energy[key]
-    before = figures(",".join(blocks), "subnetwork", e_sub, _flow(e_sub), clock.t_s, result.tolerances)
+    before = figures(",".join(blocks), "subnetwork", e_sub, flow(e_sub), clock.t_s, result.tolerances)
     out = []
     for variant in variants:
         tr = run(variant, f2, v, dt)
@@ -220,7 +220,7 @@ def replay(result: AuditResult, blocks: list[str], variants: list[PCVariant]) ->
             controlled = controlled.sum(axis=1)
             threshold = threshold.sum(axis=1)
         margin = controlled - threshold
-        after = figures(variant.name, "controlled", margin, _flow(controlled), clock.t_s, result.tolerances)
+        after = figures(variant.name, "controlled", margin, flow(controlled), clock.t_s, result.tolerances)
         carried = tr.carried_J if tr.carried_J.ndim == 1 else tr.carried_J.sum(axis=1)
         out.append(
             VariantResult(
@@ -239,10 +239,6 @@ def replay(result: AuditResult, blocks: list[str], variants: list[PCVariant]) ->
             )
         )
     return ReplayResult(result, list(blocks), key, before, out)
-
-
-def _flow(e: FloatArray) -> float:
-    return float(abs(e[0]) + np.abs(np.diff(e)).sum()) if e.size else 0.0
 
 
 def load_variants(path: str | Path) -> list[PCVariant]:
