@@ -4,18 +4,34 @@ passivity controller would have stopped it (Hannaford & Ryu, 2002).
 >>> import pocli
 >>> result = pocli.audit(pocli.read("run.csv"), pocli.Network.from_toml("run.pocli.toml"))  # doctest: +SKIP
 >>> result.to_frame()                                                                    # doctest: +SKIP
+
+The names below are loaded on first use, so that ``pocli --help`` does not pay
+for numpy, pandas or the readers.
 """
 
 from __future__ import annotations
 
-from pocli.audit import AuditResult, audit, audit_file
-from pocli.errors import NetworkFileError, PocliError, RecordingError, UsageError
-from pocli.io import ReadOptions, read
-from pocli.network import Network
-from pocli.observer import Tolerances
-from pocli.recording import DataIssue, Recording, Signal
+import importlib
+from typing import TYPE_CHECKING, Any
 
 __version__ = "0.1.0"
+
+_LAZY = {
+    "AuditResult": "pocli.audit",
+    "audit": "pocli.audit",
+    "audit_file": "pocli.audit",
+    "NetworkFileError": "pocli.errors",
+    "PocliError": "pocli.errors",
+    "RecordingError": "pocli.errors",
+    "UsageError": "pocli.errors",
+    "ReadOptions": "pocli.io",
+    "read": "pocli.io",
+    "Network": "pocli.network",
+    "Tolerances": "pocli.observer",
+    "DataIssue": "pocli.recording",
+    "Recording": "pocli.recording",
+    "Signal": "pocli.recording",
+}
 
 __all__ = [
     "AuditResult",
@@ -34,3 +50,20 @@ __all__ = [
     "audit_file",
     "read",
 ]
+
+if TYPE_CHECKING:
+    from pocli.audit import AuditResult, audit, audit_file
+    from pocli.errors import NetworkFileError, PocliError, RecordingError, UsageError
+    from pocli.io import ReadOptions, read
+    from pocli.network import Network
+    from pocli.observer import Tolerances
+    from pocli.recording import DataIssue, Recording, Signal
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'pocli' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value

@@ -215,3 +215,19 @@ def test_audit_html_report_is_written_and_one_run_only(tmp_path: Path, capsys: p
     assert "wall-sine-nopc.csv" in text
     assert main(["audit", str(LOGS), "--html", str(out)]) == 2
     assert "--html writes one run's output" in _err(capsys)
+
+
+def test_help_does_not_import_numpy() -> None:
+    # `pocli --help` stays fast: the heavy libraries load only when a command runs.
+    code = "import sys, pocli.cli; pocli.cli.build_parser(); print('numpy' in sys.modules, 'pandas' in sys.modules)"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.split() == ["False", "False"]
+
+
+def test_lazy_names_of_the_package() -> None:
+    import pocli
+
+    for name in pocli.__all__:
+        assert getattr(pocli, name) is not None
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        _ = pocli.nope  # type: ignore[attr-defined]
