@@ -148,8 +148,8 @@ def make_csv(hours: float) -> Path:
 
 _CHILD = """
 import json, sys, time, tracemalloc
-import numpy, pandas, pyarrow, pyarrow.csv, pocli, pocli.io.csv
-pocli.observer.active_intervals(numpy.arange(10.0), 1.0)  # load the compiled loop before measuring
+import numpy, pandas, pyarrow, pyarrow.csv, pocli, pocli.auditing, pocli.io.csv, pocli.observer
+pocli.observer.active_intervals(numpy.sin(numpy.arange(300_000.0)), 0.1)  # load the compiled loop first
 tracemalloc.start()
 t0 = time.perf_counter()
 r = pocli.audit_file(sys.argv[1])

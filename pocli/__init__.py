@@ -17,9 +17,9 @@ from typing import TYPE_CHECKING, Any
 __version__ = "0.1.0"
 
 _LAZY = {
-    "AuditResult": "pocli.audit",
-    "audit": "pocli.audit",
-    "audit_file": "pocli.audit",
+    "AuditResult": "pocli.auditing",
+    "audit": "pocli.auditing",
+    "audit_file": "pocli.auditing",
     "NetworkFileError": "pocli.errors",
     "PocliError": "pocli.errors",
     "RecordingError": "pocli.errors",
@@ -52,7 +52,7 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:
-    from pocli.audit import AuditResult, audit, audit_file
+    from pocli.auditing import AuditResult, audit, audit_file
     from pocli.errors import NetworkFileError, PocliError, RecordingError, UsageError
     from pocli.io import ReadOptions, read
     from pocli.network import Network

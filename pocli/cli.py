@@ -130,7 +130,7 @@ def _expand(files: Sequence[str]) -> list[Path]:
 
 
 def _cmd_audit(args: argparse.Namespace) -> int:
-    from pocli.audit import audit_file
+    from pocli.auditing import audit_file
     from pocli.report.terminal import audit_summary
 
     paths = _expand(args.files)
@@ -172,7 +172,7 @@ def _cmd_audit(args: argparse.Namespace) -> int:
                 print()
             print(audit_summary(result))
     if args.json:
-        from pocli.audit import SCHEMA_VERSION
+        from pocli.auditing import SCHEMA_VERSION
 
         doc: dict[str, Any] = docs[0] if len(paths) == 1 else {"schema_version": SCHEMA_VERSION, "runs": docs}
         _write_text(args.json, json.dumps(doc, indent=2, allow_nan=False))

@@ -21,8 +21,10 @@ observed network. Energies are in joules with the per-sample step ``dt_n``.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
+from functools import cached_property
 from typing import Any, Literal
 
 import numpy as np
@@ -32,6 +34,7 @@ from pocli.errors import UsageError
 
 __all__ = [
     "CAUSALITIES",
+    "Engine",
     "PCOutput",
     "PCState",
     "PCTrace",
@@ -243,7 +246,7 @@ class PCVariant:
             if value == getattr(default, f.name):
                 continue
             items.append(f"{f.name}={_fmt(float(value)) if isinstance(value, int | float) else value}")
-        return self.causality + (":" + ",".join(items) if items else "")
+        return str(self.causality) + (":" + ",".join(items) if items else "")
 
     def to_dict(self) -> dict[str, Any]:
         """A TOML ``[[variant]]`` table: every set field, None left out."""
@@ -434,6 +437,8 @@ class PCTrace:
     Port quantities (``fpc``, ``vpc``, ``f_out``, ``v_out``) have the shape of
     the input, ``(n,)`` or ``(n, d)``. PO quantities have shape ``(n,)`` for
     ``axes="total"`` or a 1-D input and ``(n, d)`` for ``axes="per_axis"``.
+    The PO quantities are strided views into one buffer; the port quantities
+    and ``alpha``/``conductance`` are formed from ``gain`` when first read.
 
     Attributes
     ----------
@@ -447,6 +452,8 @@ class PCTrace:
         Series damping (N·s/m), >= 0.
     conductance
         Parallel conductance ``1/alpha`` (m/(N·s)), >= 0.
+    gain
+        ``alpha`` where ``mode == 1``, ``conductance`` where ``mode == 2``.
     energy_J
         The PO ``E(n)`` as the PC sees it before acting at sample n: the energy
         into the controlled port up to n-1 (so including the PC's own
@@ -457,8 +464,11 @@ class PCTrace:
         Energy still to be dissipated after sample n, ``max(Eth - E - d, 0)``,
         left by a limit or a deadband; it stays in the PO and is dissipated
         later (Sec. III).
+    dissipated_po_J
+        Energy the PC absorbed at sample n, ``d(n) = (f1·v1 - f2·v) dt_n``
+        >= 0 (equal to ``alpha |v|^2 dt_n`` to rounding), per PO.
     dissipated_J
-        Energy the PC absorbed at sample n, ``d(n) = (f1·v1 - f2·v) dt_n`` >= 0.
+        The same summed over the POs, shape ``(n,)``.
     saturated
         True where ``alpha_max``, ``f_max``, ``g_max`` or ``v_max`` clamped.
     mode
@@ -469,27 +479,82 @@ class PCTrace:
     """
 
     variant: PCVariant
-    fpc: FloatArray
-    vpc: FloatArray
-    f_out: FloatArray
-    v_out: FloatArray
-    alpha: FloatArray
-    conductance: FloatArray
+    gain: FloatArray
     energy_J: FloatArray
     threshold_J: FloatArray
-    carried_J: FloatArray
-    dissipated_J: FloatArray
+    dissipated_po_J: FloatArray
     saturated: BoolArray
     mode: Int8Array
     final_state: PCState
+    f2: FloatArray = field(repr=False)
+    v: FloatArray = field(repr=False)
 
     def __len__(self) -> int:
-        return int(self.fpc.shape[0])
+        return int(self.gain.shape[0])
+
+    @cached_property
+    def carried_J(self) -> FloatArray:
+        # The kernel's (Eth - E) - d, where a limit or deadband held the PC back.
+        short = (self.threshold_J - self.energy_J) - self.dissipated_po_J
+        held = self.saturated | (self.mode == MODE_IDLE)
+        out: FloatArray = np.where(held & (short > 0.0), short, 0.0)
+        return out
+
+    @cached_property
+    def alpha(self) -> FloatArray:
+        out: FloatArray = np.where(self.mode == MODE_SERIES, self.gain, 0.0)
+        return out
+
+    @cached_property
+    def conductance(self) -> FloatArray:
+        out: FloatArray = np.where(self.mode == MODE_PARALLEL, self.gain, 0.0)
+        return out
+
+    def _port(self, gain: FloatArray, x: FloatArray, limit: float | None) -> FloatArray:
+        g = gain if (gain.ndim == x.ndim) else gain[:, None]
+        out: FloatArray = g * x
+        if limit is not None:
+            # Rounding can put alpha * v one ulp past f_max.
+            out = np.minimum(np.maximum(out, -limit), limit)
+        return out
+
+    @cached_property
+    def fpc(self) -> FloatArray:
+        if self.variant.causality == "parallel":
+            return np.zeros(self.v.shape)
+        return self._port(self.alpha, self.v, self.variant.f_max)
+
+    @cached_property
+    def vpc(self) -> FloatArray:
+        if self.variant.causality == "series":
+            return np.zeros(self.v.shape)
+        return self._port(self.conductance, self.f2, self.variant.v_max)
+
+    @cached_property
+    def f_out(self) -> FloatArray:
+        if self.variant.causality == "parallel":
+            return self.f2
+        out: FloatArray = self.f2 + self.fpc
+        return out
+
+    @cached_property
+    def v_out(self) -> FloatArray:
+        if self.variant.causality == "series":
+            return self.v
+        out: FloatArray = self.v + self.vpc
+        return out
+
+    @cached_property
+    def dissipated_J(self) -> FloatArray:
+        d = self.dissipated_po_J
+        out: FloatArray = d if d.ndim == 1 else d.sum(axis=1)
+        return out
 
     @property
     def controlled_energy_J(self) -> FloatArray:
-        """``E(n) + d(n)``: energy into the controlled port after sample n (eq. 19)."""
-        return self.energy_J + self.dissipated_J
+        """``E(n) + d(n)``: energy into the controlled port after sample n (eq. 19), per PO."""
+        out: FloatArray = self.energy_J + self.dissipated_po_J
+        return out
 
     def sample(self, n: int, *, scalar: bool = False) -> PCOutput:
         """Outputs of sample ``n``; with ``scalar`` as Python numbers."""
@@ -519,8 +584,9 @@ class PCTrace:
 # --------------------------------------------------------------------- kernel
 # Why one long function: it is compiled by numba when numba is installed and
 # run as plain Python otherwise (the reference), and numba cannot call a plain
-# Python helper. It has a fast loop for one PO (axes="total") that keeps the
-# recursion in registers, and a general loop for one PO per axis.
+# Python helper. It has a lean loop for one PO without window or reset (the
+# common case: the window and reset code, even when skipped, slows the loop
+# down), a full loop for one PO, and a loop for one PO per axis.
 
 
 def _pc_kernel(
@@ -549,7 +615,7 @@ def _pc_kernel(
         D       = Eth(n) - E(n)                   deficit
         cap     = min(alpha_max, f_max / |v|)
         d(n)    = min(D, cap |v|^2 dt_n)  if D > 0 and |v| > v_min, else 0
-        alpha   = d(n) / (|v|^2 dt_n)     (= cap where clamped)
+        alpha   = D / (|v|^2 dt_n), or cap where clamped
         C(n)    = E(n) + d(n)
 
     The parallel form is the dual (eqs. 15, 20, 24): ``g = 1/alpha`` in place
@@ -558,12 +624,13 @@ def _pc_kernel(
     ``z_ref^2 |v|^2 >= |f2|^2`` and the parallel one elsewhere, with the
     threshold increment ``min(beta |v|^2, |f2|^2 / beta) dt``.
 
-    All float outputs of a sample go into one row of ``buf`` at the columns
-    given in ``ipar[5:]`` (-1: not produced by this causality), and the mode
-    plus 4 if saturated into ``flags``: one write stream instead of ten, which
-    is what makes the loop fast. Mutates ``control``,
-    ``credit`` and ``scal`` (quiet time, time) into the final state and
-    returns the final window reference row.
+    Per PO, the kernel writes E, Eth (unless ``ipar[6] == ipar[5]``), d and
+    the gain (alpha or g) into one row of ``buf`` at the columns ``ipar[5:9]``, and the
+    mode plus 4 if saturated into ``flags``: one write stream instead of
+    many, which is what keeps the loop fast. The port outputs (``alpha v``
+    etc.) and the carried energy are formed from these by :class:`PCTrace`.
+    Mutates ``control``, ``credit`` and ``scal`` (quiet time, time) into the
+    final state and returns the final window reference row.
     """
     n = f2.shape[0]
     d = f2.shape[1]
@@ -573,6 +640,17 @@ def _pc_kernel(
     lim_axis = ipar[2] != 0
     do_reset_mode = ipar[3] != 0
     windowed = ipar[4] != 0
+    # Columns of buf (the threshold's is the energy's when there is none:
+    # it is written first and overwritten). Unsigned, so that indexing needs
+    # no negative-index wraparound; the per-axis loop adds an int64 axis.
+    cei = ipar[5]
+    cti = ipar[6]
+    cdi = ipar[7]
+    cgi = ipar[8]
+    ce = np.uint64(cei)
+    ct = np.uint64(cti)
+    cd = np.uint64(cdi)
+    cg = np.uint64(cgi)
     beta = fpar[0]
     f_max = fpar[1]
     a_max = fpar[2]
@@ -585,28 +663,14 @@ def _pc_kernel(
     t_free = fpar[9]
     window = fpar[10]
     inv_beta = 1.0 / beta if beta > 0.0 else 0.0
-    ce = ipar[5]
-    ct = ipar[6]
-    cc = ipar[7]
-    cd = ipar[8]
-    ca = ipar[9]
-    cg = ipar[10]
-    cf = ipar[11]
-    cfo = ipar[12]
-    cv = ipar[13]
-    cvo = ipar[14]
-    w_series = ca >= 0
-    w_par = cg >= 0
+    tiny = 1.0e-290
     inf = math.inf
-    big = 1.0e300
     has_lim = f_max < inf or v_max < inf
     quiet = scal[0]
     time = scal[1]
     ref = ref0
 
     if not per_axis and not windowed and not do_reset_mode:
-        # The common case, kept apart from the window and reset logic: that
-        # code, even when skipped, halves the speed of the loop.
         c = control[0]
         q = credit[0]
         for k in range(n):
@@ -636,7 +700,7 @@ def _pc_kernel(
                     vabs = max(vabs, abs(vj))
                     fabs = max(fabs, abs(fj))
             p = p * h
-            use_series = caus == 0 or (caus == 2 and z2 * vsq >= fsq)
+            use_series = (caus == 0) | ((caus == 2) & (z2 * vsq >= fsq))
             if caus == 0:
                 qi = beta * vsq * h
             elif caus == 1:
@@ -647,52 +711,35 @@ def _pc_kernel(
             qn = q + qi
             e = cp
             eth = -qn
-            deficit = eth - e
-            # Branch-free on purpose: whether the PC acts is data-dependent, and
-            # mispredicted branches cost more than the arithmetic.
+            # First what depends only on this sample's v and f2 ...
             mag2 = vsq if use_series else fsq
             dead2 = v_min2 if use_series else f_min2
             den = mag2 * h
             cap = a_max if use_series else g_max
             if has_lim:
-                if lim_axis:
-                    mag = vabs if use_series else fabs
-                else:
-                    mag = math.sqrt(vsq) if use_series else math.sqrt(fsq)
+                mag = (vabs if use_series else fabs) if lim_axis else math.sqrt(mag2)
                 lim = f_max if use_series else v_max
-                cap = min(cap, lim / mag if mag > 0.0 else inf)
-            capden = cap * den if den > 0.0 else 0.0
-            gain = min(deficit / den if den > 0.0 else inf, cap)
-            # A damper that would overflow (|v| or |f2| tiny) counts as the
-            # deadband. Tested without dividing: the division stays off the
-            # loop-carried chain c -> deficit -> dd -> c.
-            ok = (deficit > 0.0) & (mag2 > dead2) & (den > 0.0) & ((deficit <= big * den) | (cap <= big))
-            clamped = ok & (deficit > capden)
-            dd = (capden if clamped else deficit) if ok else 0.0
-            gain = gain if ok else 0.0
-            md = (MODE_SERIES if use_series else MODE_PARALLEL) if ok else MODE_IDLE
+                cap = min(cap, lim / (mag if mag > 0.0 else 1.0))
+            # Outside the deadband, and a damper that cannot overflow: |v|^2 dt (or
+            # |f2|^2 dt) at or below 1e-290 counts as the deadband.
+            live = (mag2 > dead2) & (den > tiny)
+            capden = cap * den if live else 0.0
+            cap_live = cap if live else 0.0
+            den_live = den if live else 1.0
+            # ... then the recursion, free of data-dependent branches (min and max
+            # compile to minsd/maxsd): mispredicted branches cost more than the
+            # arithmetic, and the chain c -> deficit -> dd -> c is kept short.
+            deficit = eth - e
+            dd = max(min(deficit, capden), 0.0)
+            gain = max(min(deficit / den_live, cap_live), 0.0)
+            acts = (deficit > 0.0) & live
+            clamped = acts & (deficit > capden)
+            md = int(acts) * (MODE_PARALLEL - int(use_series))  # 0, 1 series or 2 parallel
+            buf[k, ct] = eth  # ct == ce when there is no threshold column
             buf[k, ce] = e
-            buf[k, ct] = eth
             buf[k, cd] = dd
-            flags[k, 0] = md + (4 if clamped else 0)
-            short = deficit - dd
-            buf[k, cc] = short if (short > 0.0) & (clamped | (md == MODE_IDLE)) else 0.0
-            if w_series:
-                ga = gain if md == MODE_SERIES else 0.0
-                buf[k, ca] = ga
-                for j in range(d):
-                    x = ga * v[k, j]
-                    x = min(max(x, -f_max), f_max)
-                    buf[k, cf + j] = x
-                    buf[k, cfo + j] = f2[k, j] + x
-            if w_par:
-                gp = gain if md == MODE_PARALLEL else 0.0
-                buf[k, cg] = gp
-                for j in range(d):
-                    x = gp * f2[k, j]
-                    x = min(max(x, -v_max), v_max)
-                    buf[k, cv + j] = x
-                    buf[k, cvo + j] = v[k, j] + x
+            buf[k, cg] = gain
+            flags[k, 0] = md + 4 * int(clamped)
             c = cp + dd
             q = qn
         control[0] = c
@@ -701,38 +748,29 @@ def _pc_kernel(
         return ref
 
     if not per_axis:
-        # One PO on the total power; the recursion stays in locals.
+        # One PO on the total power, with window and/or reset.
         c = control[0]
         q = credit[0]
         for k in range(n):
             h = dt[k]
             time += h
-            if d == 1:
-                # Same values as the loop below (0 + x == x), without the loop.
-                fj = f2[k, 0]
-                vj = v[k, 0]
-                p = fj * vj
-                vsq = vj * vj
-                fsq = fj * fj
-                vabs = abs(vj)
-                fabs = abs(fj)
-            else:
-                p = 0.0
-                vsq = 0.0
-                fsq = 0.0
-                vabs = 0.0
-                fabs = 0.0
-                for j in range(d):
-                    fj = f2[k, j]
-                    vj = v[k, j]
-                    p += fj * vj
-                    vsq += vj * vj
-                    fsq += fj * fj
-                    vabs = max(vabs, abs(vj))
-                    fabs = max(fabs, abs(fj))
+            p = 0.0
+            vsq = 0.0
+            fsq = 0.0
+            vabs = 0.0
+            fabs = 0.0
+            for j in range(d):
+                fj = f2[k, j]
+                vj = v[k, j]
+                p += fj * vj
+                vsq += vj * vj
+                fsq += fj * fj
+                vabs = max(vabs, abs(vj))
+                fabs = max(fabs, abs(fj))
             p = p * h
             reset_now = False
             if do_reset_mode:
+                # Free-motion detector on the whole force vector (Sec. VI).
                 if math.sqrt(fsq) < f_free:
                     quiet += h
                 else:
@@ -742,7 +780,7 @@ def _pc_kernel(
             if windowed and not reset_now:
                 while ref + 1 < row and hist_t[ref + 1] <= time - window:
                     ref += 1
-            use_series = caus == 0 or (caus == 2 and z2 * vsq >= fsq)
+            use_series = (caus == 0) | ((caus == 2) & (z2 * vsq >= fsq))
             if caus == 0:
                 qi = beta * vsq * h
             elif caus == 1:
@@ -760,52 +798,35 @@ def _pc_kernel(
             if reset_now:
                 e = 0.0
                 eth = 0.0
-            deficit = eth - e
-            # Branch-free on purpose: whether the PC acts is data-dependent, and
-            # mispredicted branches cost more than the arithmetic.
+            # First what depends only on this sample's v and f2 ...
             mag2 = vsq if use_series else fsq
             dead2 = v_min2 if use_series else f_min2
             den = mag2 * h
             cap = a_max if use_series else g_max
             if has_lim:
-                if lim_axis:
-                    mag = vabs if use_series else fabs
-                else:
-                    mag = math.sqrt(vsq) if use_series else math.sqrt(fsq)
+                mag = (vabs if use_series else fabs) if lim_axis else math.sqrt(mag2)
                 lim = f_max if use_series else v_max
-                cap = min(cap, lim / mag if mag > 0.0 else inf)
-            capden = cap * den if den > 0.0 else 0.0
-            gain = min(deficit / den if den > 0.0 else inf, cap)
-            # A damper that would overflow (|v| or |f2| tiny) counts as the
-            # deadband. Tested without dividing: the division stays off the
-            # loop-carried chain c -> deficit -> dd -> c.
-            ok = (deficit > 0.0) & (mag2 > dead2) & (den > 0.0) & ((deficit <= big * den) | (cap <= big))
-            clamped = ok & (deficit > capden)
-            dd = (capden if clamped else deficit) if ok else 0.0
-            gain = gain if ok else 0.0
-            md = (MODE_SERIES if use_series else MODE_PARALLEL) if ok else MODE_IDLE
+                cap = min(cap, lim / (mag if mag > 0.0 else 1.0))
+            # Outside the deadband, and a damper that cannot overflow: |v|^2 dt (or
+            # |f2|^2 dt) at or below 1e-290 counts as the deadband.
+            live = (mag2 > dead2) & (den > tiny)
+            capden = cap * den if live else 0.0
+            cap_live = cap if live else 0.0
+            den_live = den if live else 1.0
+            # ... then the recursion, free of data-dependent branches (min and max
+            # compile to minsd/maxsd): mispredicted branches cost more than the
+            # arithmetic, and the chain c -> deficit -> dd -> c is kept short.
+            deficit = eth - e
+            dd = max(min(deficit, capden), 0.0)
+            gain = max(min(deficit / den_live, cap_live), 0.0)
+            acts = (deficit > 0.0) & live
+            clamped = acts & (deficit > capden)
+            md = int(acts) * (MODE_PARALLEL - int(use_series))  # 0, 1 series or 2 parallel
+            buf[k, ct] = eth  # ct == ce when there is no threshold column
             buf[k, ce] = e
-            buf[k, ct] = eth
             buf[k, cd] = dd
-            flags[k, 0] = md + (4 if clamped else 0)
-            short = deficit - dd
-            buf[k, cc] = short if (short > 0.0) & (clamped | (md == MODE_IDLE)) else 0.0
-            if w_series:
-                ga = gain if md == MODE_SERIES else 0.0
-                buf[k, ca] = ga
-                for j in range(d):
-                    x = ga * v[k, j]
-                    x = min(max(x, -f_max), f_max)
-                    buf[k, cf + j] = x
-                    buf[k, cfo + j] = f2[k, j] + x
-            if w_par:
-                gp = gain if md == MODE_PARALLEL else 0.0
-                buf[k, cg] = gp
-                for j in range(d):
-                    x = gp * f2[k, j]
-                    x = min(max(x, -v_max), v_max)
-                    buf[k, cv + j] = x
-                    buf[k, cvo + j] = v[k, j] + x
+            buf[k, cg] = gain
+            flags[k, 0] = md + 4 * int(clamped)
             if reset_now:
                 c = 0.0
                 q = 0.0
@@ -842,15 +863,14 @@ def _pc_kernel(
         if windowed and not reset_now:
             while ref + 1 < row and hist_t[ref + 1] <= time - window:
                 ref += 1
+        # Pass 1: each axis on its own.
         for i in range(m):
             fi = f2[k, i]
             vi = v[k, i]
             p = fi * vi * h
             vsq = vi * vi
             fsq = fi * fi
-            vabs = abs(vi)
-            fabs = abs(fi)
-            use_series = caus == 0 or (caus == 2 and z2 * vsq >= fsq)
+            use_series = (caus == 0) | ((caus == 2) & (z2 * vsq >= fsq))
             if caus == 0:
                 qi = beta * vsq * h
             elif caus == 1:
@@ -868,91 +888,63 @@ def _pc_kernel(
             if reset_now:
                 e = 0.0
                 eth = 0.0
-            deficit = eth - e
-            # Branch-free on purpose: whether the PC acts is data-dependent, and
-            # mispredicted branches cost more than the arithmetic.
+            # First what depends only on this sample's v and f2 ...
             mag2 = vsq if use_series else fsq
             dead2 = v_min2 if use_series else f_min2
             den = mag2 * h
             cap = a_max if use_series else g_max
             if has_lim:
-                mag = vabs if use_series else fabs
+                mag = abs(vi) if use_series else abs(fi)
                 lim = f_max if use_series else v_max
-                cap = min(cap, lim / mag if mag > 0.0 else inf)
-            capden = cap * den if den > 0.0 else 0.0
-            gain = min(deficit / den if den > 0.0 else inf, cap)
-            # A damper that would overflow (|v| or |f2| tiny) counts as the
-            # deadband. Tested without dividing: the division stays off the
-            # loop-carried chain c -> deficit -> dd -> c.
-            ok = (deficit > 0.0) & (mag2 > dead2) & (den > 0.0) & ((deficit <= big * den) | (cap <= big))
-            clamped = ok & (deficit > capden)
-            dd = (capden if clamped else deficit) if ok else 0.0
-            gain = gain if ok else 0.0
-            md = (MODE_SERIES if use_series else MODE_PARALLEL) if ok else MODE_IDLE
-            buf[k, ce + i] = e
-            buf[k, ct + i] = eth
-            buf[k, cd + i] = dd
-            flags[k, i] = md + (4 if clamped else 0)
-            # Where the PC did not act the gain is 0; stash cp and qn for below.
-            alpha_i = gain if md == MODE_SERIES else 0.0
-            cond_i = gain if md == MODE_PARALLEL else 0.0
-            if w_series:
-                buf[k, ca + i] = alpha_i
-                buf[k, cf + i] = alpha_i * vi
-            if w_par:
-                buf[k, cg + i] = cond_i
-                buf[k, cv + i] = cond_i * fi
-            buf[k, cc + i] = cp
-            control[i] = qn
-        # A norm limit couples the axes: scale the whole vector (and the
-        # energies the scaled axes dissipate) so that its norm fits.
-        if m > 1 and not lim_axis:
-            if w_series and f_max < inf:
-                nrm = 0.0
-                for i in range(m):
-                    nrm += buf[k, cf + i] * buf[k, cf + i]
-                nrm = math.sqrt(nrm)
-                if nrm > f_max:
-                    s = f_max / nrm
+                cap = min(cap, lim / (mag if mag > 0.0 else 1.0))
+            # Outside the deadband, and a damper that cannot overflow: |v|^2 dt (or
+            # |f2|^2 dt) at or below 1e-290 counts as the deadband.
+            live = (mag2 > dead2) & (den > tiny)
+            capden = cap * den if live else 0.0
+            cap_live = cap if live else 0.0
+            den_live = den if live else 1.0
+            # ... then the recursion, free of data-dependent branches (min and max
+            # compile to minsd/maxsd): mispredicted branches cost more than the
+            # arithmetic, and the chain c -> deficit -> dd -> c is kept short.
+            deficit = eth - e
+            dd = max(min(deficit, capden), 0.0)
+            gain = max(min(deficit / den_live, cap_live), 0.0)
+            acts = (deficit > 0.0) & live
+            clamped = acts & (deficit > capden)
+            md = int(acts) * (MODE_PARALLEL - int(use_series))  # 0, 1 series or 2 parallel
+            buf[k, cti + i] = eth
+            buf[k, cei + i] = e
+            buf[k, cdi + i] = dd
+            buf[k, cgi + i] = gain
+            flags[k, i] = md + 4 * int(clamped)
+            credit[i] = qn
+        # Pass 2: a norm limit couples the axes: scale the whole vector (and
+        # the energies the scaled axes dissipate) so that its norm fits.
+        if m > 1 and not lim_axis and has_lim:
+            for md_limited in (MODE_SERIES, MODE_PARALLEL):
+                lim = f_max if md_limited == MODE_SERIES else v_max
+                if lim < inf:
+                    nrm = 0.0
                     for i in range(m):
-                        if (flags[k, i] & 3) == MODE_SERIES:
-                            buf[k, ca + i] = buf[k, ca + i] * s
-                            buf[k, cf + i] = buf[k, ca + i] * v[k, i]
-                            buf[k, cd + i] = buf[k, ca + i] * (v[k, i] * v[k, i] * h)
-                            flags[k, i] = flags[k, i] | 4
-            if w_par and v_max < inf:
-                nrm = 0.0
-                for i in range(m):
-                    nrm += buf[k, cv + i] * buf[k, cv + i]
-                nrm = math.sqrt(nrm)
-                if nrm > v_max:
-                    s = v_max / nrm
-                    for i in range(m):
-                        if (flags[k, i] & 3) == MODE_PARALLEL:
-                            buf[k, cg + i] = buf[k, cg + i] * s
-                            buf[k, cv + i] = buf[k, cg + i] * f2[k, i]
-                            buf[k, cd + i] = buf[k, cg + i] * (f2[k, i] * f2[k, i] * h)
-                            flags[k, i] = flags[k, i] | 4
+                        if (flags[k, i] & 3) == md_limited:
+                            x = buf[k, cgi + i] * (v[k, i] if md_limited == MODE_SERIES else f2[k, i])
+                            nrm += x * x
+                    nrm = math.sqrt(nrm)
+                    if nrm > lim:
+                        s = lim / nrm
+                        for i in range(m):
+                            if (flags[k, i] & 3) == md_limited:
+                                y = v[k, i] if md_limited == MODE_SERIES else f2[k, i]
+                                buf[k, cgi + i] = buf[k, cgi + i] * s
+                                buf[k, cdi + i] = buf[k, cgi + i] * (y * y * h)
+                                flags[k, i] = flags[k, i] | 4
+        # Pass 3: the state (C(n-1) + p recomputed with the same operations).
         for i in range(m):
-            cp = buf[k, cc + i]
-            qn = control[i]
-            dd = buf[k, cd + i]
-            short = (buf[k, ct + i] - buf[k, ce + i]) - dd
-            buf[k, cc + i] = short if (short > 0.0 and (flags[k, i] >= 4 or flags[k, i] == MODE_IDLE)) else 0.0
-            if w_series:
-                x = min(max(buf[k, cf + i], -f_max), f_max)
-                buf[k, cf + i] = x
-                buf[k, cfo + i] = f2[k, i] + x
-            if w_par:
-                x = min(max(buf[k, cv + i], -v_max), v_max)
-                buf[k, cv + i] = x
-                buf[k, cvo + i] = v[k, i] + x
             if reset_now:
                 control[i] = 0.0
                 credit[i] = 0.0
             else:
-                control[i] = cp + dd
-                credit[i] = qn
+                control[i] = (control[i] + f2[k, i] * v[k, i] * h) + buf[k, cdi + i]
             if windowed:
                 hist_c[row, i] = control[i]
                 hist_q[row, i] = credit[i]
@@ -969,13 +961,20 @@ _COMPILED: list[Callable[..., int]] = []
 
 
 def _compiled_kernel() -> Callable[..., int] | None:
-    """The numba-compiled kernel (compiled or loaded from cache once), or None."""
+    """The numba-compiled kernel (compiled or loaded from cache once), or None.
+
+    None when numba is not installed or ``POCLI_NO_JIT`` is set (as for
+    :func:`pocli._jit.compiled`).
+    """
+    if os.environ.get("POCLI_NO_JIT"):
+        return None
     if _COMPILED:
         return _COMPILED[0]
     try:
         import numba
     except ImportError:
         return None
+    # error_model="numpy": every division is guarded, so skip numba's checks.
     fn: Callable[..., int] = numba.njit(cache=True, nogil=True, error_model="numpy")(_pc_kernel)
     _COMPILED.append(fn)
     return fn
@@ -1078,9 +1077,12 @@ def run(
     if dta.shape != (n,):
         raise UsageError(f"dt must have shape ({n},) like f2 and v, got {dta.shape}")
     if check:
-        if not (np.isfinite(fa).all() and np.isfinite(va).all()):
-            raise UsageError("f2 and v must be finite; clean the recording (NaN or inf found)")
-        if n and not (dta.min() > 0 and np.isfinite(dta).all()):
+        # A finite sum proves every term finite (a NaN or inf would propagate);
+        # only an overflowing or non-finite sum needs the element-wise test.
+        for x in (fa, va):
+            if not (math.isfinite(float(x.sum())) or np.isfinite(x).all()):
+                raise UsageError("f2 and v must be finite; clean the recording (NaN or inf found)")
+        if n and not (dta.min() > 0 and (math.isfinite(float(dta.sum())) or np.isfinite(dta).all())):
             raise UsageError("dt must be > 0 and finite at every sample; check the clock")
     one_d = fa.ndim == 1
     f2d = np.ascontiguousarray(fa.reshape(n, 1) if one_d else fa)
@@ -1096,7 +1098,7 @@ def run(
     elif engine in ("auto", "numba"):
         compiled = _compiled_kernel()
         if compiled is None and engine == "numba":
-            raise UsageError("engine 'numba' needs the numba package; pip install numba")
+            raise UsageError("engine 'numba' needs the numba package (pip install numba) and POCLI_NO_JIT unset")
         kernel = compiled if compiled is not None else _pc_kernel
     else:
         raise UsageError(f"engine must be auto, numba or python, not {engine!r}")
@@ -1112,29 +1114,25 @@ def run(
         hist_t[:h0] = state.hist_t
         hist_c[:h0] = state.hist_c
         hist_q[:h0] = state.hist_q
-    series = variant.causality != "parallel"
-    parallel = variant.causality != "series"
-    # Column layout of the one output buffer (see _pc_kernel).
+    # Column layout of the one output buffer (see _pc_kernel); no threshold
+    # column when it is identically 0.
+    has_thr = variant.beta > 0
+    names = ("energy", "thr", "diss", "gain")
     cols: dict[str, int] = {}
     width = 0
-    for key, on, size in (
-        ("energy", True, m), ("thr", True, m), ("carried", True, m), ("diss", True, m),
-        ("alpha", series, m), ("fpc", series, d), ("f_out", series, d),
-        ("cond", parallel, m), ("vpc", parallel, d), ("v_out", parallel, d),
-    ):  # fmt: skip
-        cols[key] = width if on else -1
-        width += size if on else 0
-    order = ("energy", "thr", "carried", "diss", "alpha", "cond", "fpc", "f_out", "vpc", "v_out")
-    ipar = np.concatenate([ipar, np.array([cols[key] for key in order], dtype=np.int64)])
+    for key in names:
+        if key == "thr" and not has_thr:
+            cols[key] = cols["energy"]
+            continue
+        cols[key] = width
+        width += m
+    ipar = np.concatenate([ipar, np.array([cols[key] for key in names], dtype=np.int64)])
     buf = np.empty((n, width))
     flags = np.empty((n, m), dtype=np.int8)
     control = state.control_J.copy()
     credit = state.credit_J.copy()
     scal = np.array([state.quiet_s, state.time_s])
-    ref = kernel(
-        f2d, v2d, dta, ipar, fpar, control, credit, scal, hist_t, hist_c, hist_q, h0,
-        state.ref, buf, flags,
-    )  # fmt: skip
+    ref = kernel(f2d, v2d, dta, ipar, fpar, control, credit, scal, hist_t, hist_c, hist_q, h0, state.ref, buf, flags)
     if windowed:
         start = max(ref, 0)
         new_state = PCState(
@@ -1148,48 +1146,31 @@ def run(
             state.hist_t, state.hist_c, state.hist_q, -1,
         )  # fmt: skip
 
-    def col(key: str, size: int) -> FloatArray:
+    squeeze = m == 1 and (one_d or variant.axes == "total")
+
+    def po(key: str) -> FloatArray:
         c = cols[key]
-        view: FloatArray = buf[:, c : c + size]
+        view: FloatArray = buf[:, c] if squeeze else buf[:, c : c + m]
         return view
 
-    if series:
-        fpc, f_out, alpha = col("fpc", d), col("f_out", d), col("alpha", m)
-    else:
-        # The series element never acts: zeros (calloc'd, untouched) and f1 = f2.
-        fpc, alpha = np.zeros((n, d)), np.zeros((n, m))
-        f_out = f2d.view()
-        f_out.flags.writeable = False
-    if parallel:
-        vpc, v_out, cond = col("vpc", d), col("v_out", d), col("cond", m)
-    else:
-        vpc, cond = np.zeros((n, d)), np.zeros((n, m))
-        v_out = v2d.view()
-        v_out.flags.writeable = False
-    energy, thr, carried, diss = (col(key, m) for key in ("energy", "thr", "carried", "diss"))
-    mode: Int8Array = flags & 3
-    sat: BoolArray = flags >= 4
-    dissipated = diss[:, 0] if m == 1 else diss.sum(axis=1)
-
-    def port(a: FloatArray) -> FloatArray:
-        return a.reshape(n) if one_d else a
-
-    def po(a: npt.NDArray[Any]) -> npt.NDArray[Any]:
-        return a.reshape(n) if (m == 1 and (one_d or variant.axes == "total")) else a
-
+    threshold = po("thr") if has_thr else np.zeros(n if squeeze else (n, m))
+    fl = flags[:, 0] if squeeze else flags
+    mode: Int8Array = fl & 3
+    sat: BoolArray = fl >= 4
+    # Views, so that marking them read-only leaves the caller's arrays alone.
+    f2_in = (f2d[:, 0] if one_d else f2d).view()
+    v_in = (v2d[:, 0] if one_d else v2d).view()
+    f2_in.flags.writeable = False
+    v_in.flags.writeable = False
     return PCTrace(
         variant=variant,
-        fpc=port(fpc),
-        vpc=port(vpc),
-        f_out=port(f_out),
-        v_out=port(v_out),
-        alpha=po(alpha),
-        conductance=po(cond),
-        energy_J=po(energy),
-        threshold_J=po(thr),
-        carried_J=po(carried),
-        dissipated_J=dissipated,
-        saturated=po(sat),
-        mode=po(mode),
+        gain=po("gain"),
+        energy_J=po("energy"),
+        threshold_J=threshold,
+        dissipated_po_J=po("diss"),
+        saturated=sat,
+        mode=mode,
         final_state=new_state,
+        f2=f2_in,
+        v=v_in,
     )

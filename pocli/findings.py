@@ -26,7 +26,7 @@ SEVERITIES = ("high", "warning", "info")
 # A fit explains the data when its R^2 exceeds this.
 R2_GOOD = 0.9
 # Fits of long runs use an evenly strided subset of this many samples.
-FIT_SAMPLES = 50_000
+FIT_SAMPLES = 20_000
 # A force is "constant" when its spread is below this fraction of its mean.
 CONSTANT_SPREAD = 0.02
 
@@ -76,9 +76,13 @@ def _coulomb(bound: BoundNetwork, obs: Observation, fig: Figures, tol: Tolerance
     bp = _block_port(bound, fig)
     if bp is None:
         return None
-    v = bp.velocity
+    if fig.generated_max_J <= fig.tol_J:
+        return None
+    # The fit's statistics come from an evenly strided subset of long runs; the path length below does not.
+    stride = max(1, bp.velocity.shape[0] // FIT_SAMPLES)
+    v = bp.velocity[::stride]
     speed = np.abs(v)
-    g = bp.force * bp.port.sign  # the force such that g * v is the power into the block
+    g = bp.force[::stride] * bp.port.sign  # the force such that g * v is the power into the block
     moving = speed > 0.05 * speed.max(axis=0)
     # Both directions of motion must be present, or a constant force looks the same.
     ups = np.count_nonzero(moving & (v > 0), axis=0)
@@ -90,13 +94,11 @@ def _coulomb(bound: BoundNetwork, obs: Observation, fig: Figures, tol: Tolerance
     amp = -np.einsum("ij,ij->j", g, sgn) / (ups + downs)
     if np.any(amp <= 0):
         return None
-    stride = max(1, v.shape[0] // FIT_SAMPLES)  # R^2 from an evenly strided subset of long runs
-    sub = moving[::stride]
-    r2 = _r2(g[::stride][sub], (-amp * sgn[::stride])[sub], centered=False)
-    if r2 < R2_GOOD or fig.generated_max_J <= fig.tol_J:
+    r2 = _r2(g[moving], (-amp * sgn)[moving], centered=False)
+    if r2 < R2_GOOD:
         return None
     dt = obs.clock.dt_s
-    path = np.einsum("ij,i->j", speed, dt)
+    path = np.einsum("ij,i->j", np.abs(bp.velocity), dt)
     predicted = float(np.dot(amp, path))
     amp_list = [float(a) for a in amp]
     amp_text = ", ".join(f"{a:.4g}" for a in amp_list)
@@ -123,7 +125,9 @@ def _constant_force(bound: BoundNetwork, obs: Observation, fig: Figures, tol: To
     bp = _block_port(bound, fig)
     if bp is None:
         return None
-    f = bp.force
+    if fig.generated_max_J <= fig.tol_J:
+        return None
+    f = bp.force[:: max(1, bp.force.shape[0] // FIT_SAMPLES)]
     mean = f.mean(axis=0)
     scale = float(np.max(np.abs(mean)))
     if scale <= 0.0:
@@ -192,7 +196,7 @@ def _lag_r2(g: FloatArray, x: FloatArray, idx: npt.NDArray[np.intp], lag: int) -
 
 def _best_lag(g: FloatArray, x: FloatArray, idx: npt.NDArray[np.intp], max_lag: int) -> tuple[int, float, float]:
     """The lag in [0, max_lag] samples at which the force best follows the position: coarse grid, then refined."""
-    coarse = np.unique(np.linspace(0, max_lag, 21).astype(int))
+    coarse = np.unique(np.linspace(0, max_lag, 13).astype(int))
     fits = {int(lag): _lag_r2(g, x, idx, int(lag)) for lag in coarse}
     best = max(fits, key=lambda k: fits[k][0])
     step = max(1, int(coarse[1] - coarse[0])) if coarse.size > 1 else 1

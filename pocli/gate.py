@@ -42,7 +42,7 @@ from typing import TYPE_CHECKING, Any
 from pocli.errors import PocliError
 
 if TYPE_CHECKING:
-    from pocli.audit import AuditResult
+    from pocli.auditing import AuditResult
 
 __all__ = [
     "AGGREGATES",
@@ -282,7 +282,7 @@ def _docs(item: Any, where: str) -> list[dict[str, Any]]:
 def load_results(paths: Sequence[str | Path], network: str | Path | None = None) -> list[dict[str, Any]]:
     """Audit documents for the gate: ``.json`` files are read (single runs or ``{"runs": [...]}``), others audited.
 
-    A run file is audited with :func:`pocli.audit.audit_file` (its sidecar
+    A run file is audited with :func:`pocli.auditing.audit_file` (its sidecar
     network, or ``network``).
     """
     docs: list[dict[str, Any]] = []
@@ -291,7 +291,7 @@ def load_results(paths: Sequence[str | Path], network: str | Path | None = None)
         if p.suffix.lower() == ".json":
             docs.extend(_read_json(p, "audit result"))
         else:
-            from pocli.audit import audit_file
+            from pocli.auditing import audit_file
 
             docs.append(audit_file(p, network).to_dict())
     return docs
@@ -731,7 +731,7 @@ def evaluate(
     Parameters
     ----------
     results
-        Audits: :class:`~pocli.audit.AuditResult` objects or their JSON
+        Audits: :class:`~pocli.auditing.AuditResult` objects or their JSON
         documents (``to_dict()``; a ``{"runs": [...]}`` document counts as its
         runs), and replays (:class:`~pocli.replay.ReplayResult` or ``pocli
         replay --json`` documents) for ``pc_force_peak_N``: a replay joins the

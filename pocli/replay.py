@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
-from pocli.audit import SCHEMA_VERSION, AuditResult, audit_file
+from pocli.auditing import SCHEMA_VERSION, AuditResult, audit_file
 from pocli.controller import PCTrace, PCVariant, run
 from pocli.errors import UsageError
 from pocli.observer import Figures, figures, flow

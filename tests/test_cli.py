@@ -231,3 +231,16 @@ def test_lazy_names_of_the_package() -> None:
         assert getattr(pocli, name) is not None
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         _ = pocli.nope  # type: ignore[attr-defined]
+
+
+def test_package_functions_survive_submodule_imports() -> None:
+    # A submodule import binds its name on the package; no public function may share a submodule's name.
+    code = (
+        "import importlib, pkgutil, pocli\n"
+        "mods = {m.name for m in pkgutil.iter_modules(pocli.__path__)}\n"
+        "print(sorted(set(pocli.__all__) & mods))\n"
+        "import pocli.auditing, pocli.cli, pocli.replay\n"
+        "print(callable(pocli.audit), callable(pocli.read), callable(pocli.audit_file))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.split("\n")[:2] == ["[]", "True True True"]

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from pocli.audit import audit_file
+from pocli.auditing import audit_file
 from pocli.errors import PocliError
 from pocli.gate import (
     Budget,

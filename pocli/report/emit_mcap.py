@@ -34,7 +34,7 @@ import numpy.typing as npt
 from pocli.errors import UsageError
 
 if TYPE_CHECKING:
-    from pocli.audit import AuditResult
+    from pocli.auditing import AuditResult
     from pocli.observer import Figures
 
 __all__ = ["PROFILE", "emit_mcap"]

@@ -7,7 +7,7 @@ SVG. Every string that comes from a log or a network file (paths, signal and
 topic names, block names, metadata, finding messages) goes through
 :func:`html.escape`.
 
-The report formats an :class:`~pocli.audit.AuditResult`; it computes nothing
+The report formats an :class:`~pocli.auditing.AuditResult`; it computes nothing
 the audit did not, apart from what only a plot needs (the per-axis energies of
 a multi-axis port, and a position integrated from velocity when none was
 logged).
@@ -36,7 +36,7 @@ from pocli.report.plots import DEFAULT_BINS, Panel, PlotSpec, RenderedPlot, Seri
 from pocli.report.svg import network_svg
 
 if TYPE_CHECKING:
-    from pocli.audit import AuditResult
+    from pocli.auditing import AuditResult
     from pocli.findings import Finding
     from pocli.network import BoundPort
     from pocli.observer import Figures

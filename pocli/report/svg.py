@@ -15,7 +15,7 @@ from html import escape
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from pocli.audit import AuditResult
+    from pocli.auditing import AuditResult
 
 __all__ = ["VERDICT_COLORS", "Edge", "Node", "diagram_svg", "network_svg"]
 

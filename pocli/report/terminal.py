@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from pocli.audit import AuditResult
+from pocli.auditing import AuditResult
 from pocli.observer import Figures
 
 if TYPE_CHECKING:

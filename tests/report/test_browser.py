@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from pocli.audit import audit
+from pocli.auditing import audit
 from pocli.network import Network
 from pocli.recording import Recording, Signal
 from pocli.report.html import write_audit_html
@@ -228,7 +228,7 @@ SAMPLE = ROOT / "sample_logs" / "excalibur-contact-nopc.csv"
 
 
 def _sample_result() -> Any:
-    from pocli.audit import audit_file
+    from pocli.auditing import audit_file
 
     return audit_file(SAMPLE)
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from pocli.audit import audit
+from pocli.auditing import audit
 from pocli.errors import UsageError
 from pocli.network import Network
 from pocli.recording import Recording, Signal

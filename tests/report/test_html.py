@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from pocli.audit import audit, audit_file
+from pocli.auditing import audit, audit_file
 from pocli.errors import UsageError
 from pocli.network import Network
 from pocli.observer import Tolerances
