@@ -125,9 +125,9 @@ def generated_max(e: FloatArray) -> tuple[float, int, int]:
     """
     if e.size == 0:
         return 0.0, -1, -1
-    peak = np.maximum.accumulate(e)
-    np.maximum(peak, 0.0, out=peak)
-    drop = peak - e
+    drop = np.maximum.accumulate(e)
+    np.maximum(drop, 0.0, out=drop)
+    np.subtract(drop, e, out=drop)  # running peak minus E, in place
     end = int(np.argmax(drop))
     gen = float(drop[end])
     if gen <= 0.0:
@@ -171,21 +171,28 @@ JIT_MIN_POINTS = 100_000
 
 
 def _zigzag(
-    vals: FloatArray, tol: float, starts: npt.NDArray[np.intp], ends: npt.NDArray[np.intp], drops: FloatArray
+    first: float,
+    vals: FloatArray,
+    tol: float,
+    starts: npt.NDArray[np.intp],
+    ends: npt.NDArray[np.intp],
+    drops: FloatArray,
 ) -> int:
-    """Zig-zag with hysteresis over ``vals``; writes the falls > tol (indices into vals), returns their count.
+    """Zig-zag with hysteresis over the sequence ``first, *vals``; returns the number of falls > tol.
 
-    Points inside a monotone run do not change what it finds, so it may run over
-    the turning points only or over every sample (tested to agree).
+    Writes each fall's peak and trough as indices into that sequence (0 =
+    ``first``). Points inside a monotone run do not change what it finds, so it
+    may run over the turning points only or over every sample (tested to agree).
     """
     m = 0
     hi_i = 0
-    hi_v = vals[0]
+    hi_v = first
     lo_i = 0
-    lo_v = vals[0]
+    lo_v = first
     falling = False
-    for i in range(1, vals.shape[0]):
-        v = vals[i]
+    for j in range(vals.shape[0]):
+        i = j + 1
+        v = vals[j]
         if not falling:
             if v > hi_v:
                 hi_i = i
@@ -223,27 +230,31 @@ def active_intervals(e: FloatArray, tol_J: float, *, jit: bool = True) -> list[t
     numba is installed; otherwise the Python loop runs over the turning points
     (``jit=False``: always the latter, the reference).
     """
-    ext = np.concatenate(([0.0], e))
-    if jit and ext.shape[0] > JIT_MIN_POINTS:
+    if jit and e.shape[0] >= JIT_MIN_POINTS:
         fn = compiled(_zigzag)
         if fn is not _zigzag:
-            return _run_zigzag(fn, ext, None, tol_J)
-    return _run_zigzag(_zigzag, ext, _extrema(e), tol_J)
+            return _run_zigzag(fn, e, None, tol_J)
+    return _run_zigzag(_zigzag, e, _extrema(e), tol_J)
 
 
 def _run_zigzag(
-    fn: Callable[..., int], ext: FloatArray, pts: npt.NDArray[np.intp] | None, tol_J: float
+    fn: Callable[..., int], e: FloatArray, pts: npt.NDArray[np.intp] | None, tol_J: float
 ) -> list[tuple[int, int, float]]:
-    vals = ext if pts is None else np.ascontiguousarray(ext[pts])
-    k = vals.shape[0] // 2 + 1
+    """Run a zig-zag kernel over ``0, *e`` (every sample) or over its turning points ``pts`` (indices into it)."""
+    if pts is None:
+        first, vals = 0.0, e
+    else:
+        ext_pts = np.concatenate(([0.0], e))[pts]
+        first, vals = float(ext_pts[0]), np.ascontiguousarray(ext_pts[1:])
+    k = vals.shape[0] // 2 + 2
     starts = np.empty(k, dtype=np.intp)
     ends = np.empty(k, dtype=np.intp)
     drops = np.empty(k, dtype=np.float64)
-    m = fn(vals, float(tol_J), starts, ends, drops)
+    m = fn(first, vals, float(tol_J), starts, ends, drops)
     a, b = starts[:m], ends[:m]
     if pts is not None:
         a, b = pts[a], pts[b]
-    # Indices into ext are one ahead of indices into e.
+    # Indices into the sequence 0, *e are one ahead of indices into e.
     return [(int(a[i]) - 1, int(b[i]) - 1, float(drops[i])) for i in range(m)]
 
 
@@ -329,7 +340,9 @@ def flow(e: FloatArray) -> float:
     """``sum |p| dt`` of an observer, from its increments (E(0) = p(0) dt_0)."""
     if e.size == 0:
         return 0.0
-    return float(abs(e[0]) + np.abs(np.diff(e)).sum())
+    d = np.diff(e)
+    np.abs(d, out=d)
+    return float(abs(e[0]) + d.sum())
 
 
 @dataclass

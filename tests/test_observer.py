@@ -395,7 +395,6 @@ def test_zigzag_over_every_sample_equals_over_turning_points_and_compiled_equals
     from pocli.observer import _extrema, _run_zigzag, _zigzag
 
     e = np.cumsum(steps)
-    ext = np.concatenate(([0.0], e))
-    reference = _run_zigzag(_zigzag, ext, _extrema(e), tol)
-    assert _run_zigzag(_zigzag, ext, None, tol) == reference  # plateaus and monotone runs change nothing
-    assert _run_zigzag(compiled(_zigzag), ext, None, tol) == reference
+    reference = _run_zigzag(_zigzag, e, _extrema(e), tol)
+    assert _run_zigzag(_zigzag, e, None, tol) == reference  # plateaus and monotone runs change nothing
+    assert _run_zigzag(compiled(_zigzag), e, None, tol) == reference

@@ -212,8 +212,12 @@ def read_csv(path: Path, options: ReadOptions) -> Recording:
                 tuple(int(i) for i in idx[:MAX_LOCATIONS]),
             )
         )
-    valid_rows = np.flatnonzero(~bad_t)
-    t_all = _time_to_ns(raw_t[valid_rows], exact_t[valid_rows] if exact_t is not None else None, tunit)
+    any_bad_t = bool(bad_t.any())
+    valid_rows = np.flatnonzero(~bad_t) if any_bad_t else np.arange(raw_t.size)
+    if any_bad_t:
+        t_all = _time_to_ns(raw_t[valid_rows], exact_t[valid_rows] if exact_t is not None else None, tunit)
+    else:
+        t_all = _time_to_ns(raw_t, exact_t, tunit)
     t0 = int(t_all.min()) if t_all.size else 0
     order, clock_issues = clean_clock(t_all, tname, t0)
     # Issue rows refer to data rows of the file, not to the rows left after dropping.
@@ -228,12 +232,13 @@ def read_csv(path: Path, options: ReadOptions) -> Recording:
                 issue.times_s,
             )
         )
-    rows = valid_rows[order]
-    identity = rows.size == raw_t.size and bool(np.all(np.diff(order) == 1)) and not bad_t.any()
+    # clean_clock reorders or drops rows only when it reports unsorted or repeated timestamps.
+    reordered = any(i.code in ("timestamps_unsorted", "timestamps_duplicate") for i in clock_issues)
+    identity = not any_bad_t and not reordered
+    rows = valid_rows if identity else valid_rows[order]
     t_ns = t_all if identity else np.ascontiguousarray(t_all[order])
     if t_ns.size == 0:
         raise RecordingError(f"{str(path)!r} has no row with a finite time value")
-    t_s = (t_ns - t0) * 1e-9
 
     signals: dict[str, Signal] = {}
     for ci, name in enumerate(names):
@@ -252,6 +257,7 @@ def read_csv(path: Path, options: ReadOptions) -> Recording:
         sig_t = t_ns
         if not finite.all():
             bad = np.flatnonzero(~finite)
+            t_s = (t_ns[bad[:MAX_LOCATIONS]] - t0) * 1e-9
             issues.append(
                 DataIssue(
                     "non_finite_values",
@@ -260,7 +266,7 @@ def read_csv(path: Path, options: ReadOptions) -> Recording:
                     name,
                     int(bad.size),
                     tuple(int(rows[i]) for i in bad[:MAX_LOCATIONS]),
-                    tuple(float(t_s[i]) for i in bad[:MAX_LOCATIONS]),
+                    tuple(float(x) for x in t_s),
                 )
             )
             values = values[finite]
