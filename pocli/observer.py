@@ -31,6 +31,7 @@ __all__ = [
     "generated_max",
     "observe",
     "port_power",
+    "scan",
     "verdict",
 ]
 
@@ -309,12 +310,70 @@ class Figures:
         return d
 
 
-def figures(name: str, kind: str, e: FloatArray, flow_J: float, t_s: FloatArray, tol: Tolerances) -> Figures:
-    """All figures of one observer E(n) (DESIGN.md §2)."""
+def _scan(e: FloatArray, out: FloatArray) -> None:
+    """One pass over E: ``out = [i_min, e_min, generated, start, end, flow]`` (numba-compilable).
+
+    The same numbers as ``argmin``, :func:`generated_max` and :func:`flow`
+    (``flow`` summed in order rather than pairwise: equal to round-off).
+    """
+    n = e.shape[0]
+    e_min = e[0]
+    i_min = 0
+    run_max = e[0]
+    run_i = 0
+    best = 0.0
+    b_start = -1
+    b_end = -1
+    total = abs(e[0])
+    prev = e[0]
+    for i in range(n):
+        x = e[i]
+        if i > 0:
+            total += abs(x - prev)
+            prev = x
+        if x < e_min:
+            e_min = x
+            i_min = i
+        if x > run_max:
+            run_max = x
+            run_i = i
+        peak = run_max if run_max > 0.0 else 0.0
+        d = peak - x
+        if d > best:
+            best = d
+            b_end = i
+            b_start = run_i if run_max >= 0.0 else -1
+    out[0] = i_min
+    out[1] = e_min
+    out[2] = best
+    out[3] = b_start
+    out[4] = b_end
+    out[5] = total
+
+
+def scan(e: FloatArray, *, jit: bool = True) -> tuple[int, float, float, int, int, float]:
+    """``(i_min, energy_min, generated_max, start, end, flow)`` of one observer.
+
+    Long runs use one compiled pass (:func:`_scan`) when numba is installed;
+    otherwise (and with ``jit=False``) numpy: ``argmin``, :func:`generated_max`
+    and :func:`flow`.
+    """
+    if jit and e.shape[0] >= JIT_MIN_POINTS:
+        fn = compiled(_scan)
+        if fn is not _scan:
+            out = np.empty(6)
+            fn(e, out)
+            return int(out[0]), float(out[1]), float(out[2]), int(out[3]), int(out[4]), float(out[5])
     i_min = int(np.argmin(e))
-    e_min = float(e[i_min])
-    t_start = float(t_s[0])
     gen, g0, g1 = generated_max(e)
+    return i_min, float(e[i_min]), gen, g0, g1, flow(e)
+
+
+def figures(name: str, kind: str, e: FloatArray, flow_J: float | None, t_s: FloatArray, tol: Tolerances) -> Figures:
+    """All figures of one observer E(n) (DESIGN.md §2); ``flow_J=None``: that of ``e`` itself."""
+    i_min, e_min, gen, g0, g1, e_flow = scan(e)
+    flow_J = e_flow if flow_J is None else flow_J
+    t_start = float(t_s[0])
     tol_J = tol.tol_J(flow_J)
     intervals = [
         Interval(float(t_s[a]) if a >= 0 else t_start, float(t_s[b]), float(g))
@@ -396,8 +455,8 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
         v = bp.velocity[:, 0] if bp.dim == 1 else bp.velocity
         e = energy(port_power(f, v, bp.port.sign), clock, overwrite=True)
         port_e[key] = e
-        flows[key] = flow(e)
-        fig = figures(key, "port", e, flows[key], t_s, tol)
+        fig = figures(key, "port", e, None, t_s, tol)
+        flows[key] = fig.flow_J
         if bp.dim > 1:
             pa = bp.force * bp.velocity
             if bp.port.sign != 1.0:
@@ -405,7 +464,8 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
             ea = energy(pa, clock, overwrite=True)
             labels = bp.axes or tuple(str(i) for i in range(bp.dim))
             fig.axes = [
-                figures(f"{key}[{labels[i]}]", "axis", ea[:, i], flow(ea[:, i]), t_s, tol) for i in range(bp.dim)
+                figures(f"{key}[{labels[i]}]", "axis", np.ascontiguousarray(ea[:, i]), None, t_s, tol)
+                for i in range(bp.dim)
             ]
         port_figs.append(fig)
 
@@ -421,7 +481,7 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
             e = port_e[keys[0]].copy()
             for k in keys[1:]:
                 e += port_e[k]
-            fig = figures(block.name, block.kind, e, flow(e), t_s, tol)
+            fig = figures(block.name, block.kind, e, None, t_s, tol)
         block_e[block.name] = e
         fig.ports = keys
         block_figs.append(fig)
@@ -436,7 +496,7 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
             continue
         e = -(port_e[c.a] + port_e[c.b])
         link_e[c.name] = e
-        fig = figures(c.name, "link", e, flow(e), t_s, tol)
+        fig = figures(c.name, "link", e, None, t_s, tol)
         fig.ports = [c.a, c.b]
         link_figs.append(fig)
 

@@ -208,7 +208,7 @@ def replay(result: AuditResult, blocks: list[str], variants: list[PCVariant]) ->
     f2 = (bp.force * sign) if bp.dim > 1 else bp.force[:, 0] * sign
     v = bp.velocity if bp.dim > 1 else bp.velocity[:, 0]
     e_sub = obs.port_energy[key]
-    before = figures(",".join(blocks), "subnetwork", e_sub, flow(e_sub), clock.t_s, result.tolerances)
+    before = figures(",".join(blocks), "subnetwork", e_sub, None, clock.t_s, result.tolerances)
     out = []
     for variant in variants:
         tr = run(variant, f2, v, dt)

@@ -398,3 +398,19 @@ def test_zigzag_over_every_sample_equals_over_turning_points_and_compiled_equals
     reference = _run_zigzag(_zigzag, e, _extrema(e), tol)
     assert _run_zigzag(_zigzag, e, None, tol) == reference  # plateaus and monotone runs change nothing
     assert _run_zigzag(compiled(_zigzag), e, None, tol) == reference
+
+
+@settings(max_examples=150, deadline=None)
+@given(arrays(np.float64, st.integers(1, 300), elements=st.sampled_from([-2.0, -0.5, 0.0, 0.25, 1.0, 3.0])))
+def test_compiled_one_pass_scan_equals_the_numpy_figures(steps: np.ndarray) -> None:
+    from pocli._jit import compiled
+    from pocli.observer import _scan, scan
+
+    e = np.cumsum(steps) - 1.0  # starts below, at and above zero
+    ref = scan(e, jit=False)
+    for fn in (_scan, compiled(_scan)):
+        out = np.empty(6)
+        fn(e, out)
+        got = (int(out[0]), float(out[1]), float(out[2]), int(out[3]), int(out[4]), float(out[5]))
+        assert got[:5] == ref[:5]
+        assert got[5] == pytest.approx(ref[5], rel=1e-12)
