@@ -31,7 +31,6 @@ from __future__ import annotations
 import fnmatch
 import json
 import math
-import tomllib
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -39,6 +38,7 @@ from difflib import get_close_matches
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from pocli._toml import read_toml
 from pocli.errors import PocliError
 
 if TYPE_CHECKING:
@@ -233,18 +233,8 @@ def _block_limit(where: str, i: int, raw: Any) -> BlockLimit:
 
 def load_budget(path: str | Path) -> Budget:
     """Read and check a budget file (docs/gate.md); :class:`GateError` names the file and the key."""
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError as err:
-        raise GateError(f"budget file {str(p)!r} does not exist") from err
-    except OSError as err:
-        raise GateError(f"budget file {str(p)!r} cannot be read: {err.strerror}") from err
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise GateError(f"budget file {str(p)!r} is not valid TOML: {err}") from err
-    return Budget.from_dict(data, source=str(p))
+    data = read_toml(path, "budget file", GateError)
+    return Budget.from_dict(data, source=str(Path(path)))
 
 
 # ---------------------------------------------------------------- results

@@ -13,7 +13,6 @@ returns a :class:`BoundNetwork` of plain arrays for the observer.
 from __future__ import annotations
 
 import re
-import tomllib
 from dataclasses import dataclass, field
 from difflib import get_close_matches
 from pathlib import Path
@@ -22,6 +21,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from pocli._toml import read_toml
 from pocli.errors import NetworkFileError, UsageError
 from pocli.recording import DataIssue, Recording, Signal
 from pocli.units import parse_unit
@@ -143,18 +143,8 @@ class Network:
     @classmethod
     def from_toml(cls, path: str | Path) -> Network:
         """Load a network file (docs/network.md)."""
-        p = Path(path)
-        try:
-            text = p.read_text(encoding="utf-8")
-        except FileNotFoundError as err:
-            raise NetworkFileError(f"network file {str(p)!r} does not exist") from err
-        except OSError as err:
-            raise NetworkFileError(f"network file {str(p)!r} cannot be read: {err.strerror}") from err
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as err:
-            raise NetworkFileError(f"network file {str(p)!r} is not valid TOML: {err}") from err
-        return cls.from_dict(data, source=str(p))
+        data = read_toml(path, "network file", NetworkFileError)
+        return cls.from_dict(data, source=str(Path(path)))
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "<inline>") -> Network:

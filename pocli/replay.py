@@ -15,7 +15,6 @@ the closed loop would then have moved; closed-loop effects come from
 from __future__ import annotations
 
 import json
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -23,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
+from pocli._toml import read_toml
 from pocli.auditing import SCHEMA_VERSION, AuditResult, audit_file
 from pocli.controller import PCTrace, PCVariant, run
 from pocli.errors import UsageError
@@ -244,12 +244,7 @@ def replay(result: AuditResult, blocks: list[str], variants: list[PCVariant]) ->
 def load_variants(path: str | Path) -> list[PCVariant]:
     """Read ``[[variant]]`` tables from a TOML file."""
     p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError as err:
-        raise UsageError(f"variants file {str(p)!r} does not exist") from err
-    except tomllib.TOMLDecodeError as err:
-        raise UsageError(f"variants file {str(p)!r} is not valid TOML: {err}") from err
+    data = read_toml(p, "variants file", UsageError)
     tables = data.get("variant")
     if not isinstance(tables, list) or not tables or not all(isinstance(t, dict) for t in tables):
         raise UsageError(f'variants file {str(p)!r} has no [[variant]] tables, e.g. [[variant]] causality = "series"')

@@ -147,3 +147,18 @@ def test_replay_cli_json_and_errors(write_run: WriteRun, tmp_path: Path, capsys:
     assert "must start with one of series, parallel, hybrid" in capsys.readouterr().err
     assert main(["replay", str(path), "--block", "nope", "--variant", "series"]) == 2
     assert "no such block" in capsys.readouterr().err
+
+
+def test_toml_inputs_that_cannot_be_read_are_one_line_errors(tmp_path: Path) -> None:
+    from pocli.errors import NetworkFileError
+    from pocli.gate import GateError, load_budget
+    from pocli.network import Network
+
+    (tmp_path / "bad.toml").write_bytes(b"\xff\xfe[[variant]]\n")
+    for fn, err in ((load_variants, UsageError), (load_budget, GateError), (Network.from_toml, NetworkFileError)):
+        with pytest.raises(err, match=r"'.*' cannot be read"):
+            fn(tmp_path)  # a directory
+        with pytest.raises(err, match="is not UTF-8 text"):
+            fn(tmp_path / "bad.toml")
+        with pytest.raises(err, match="does not exist"):
+            fn(tmp_path / "missing.toml")

@@ -15,7 +15,6 @@ Interfaces", IEEE T-RA 18(1), 2002 (equation and figure numbers are the paper's)
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -24,6 +23,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from pocli._toml import read_toml
 from pocli.controller import PCVariant
 from pocli.errors import UsageError
 from pocli.simulate.models import (
@@ -233,12 +233,7 @@ def load_scenario(name: str) -> Scenario:
             path = candidate
         else:
             raise UsageError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIO_NAMES)}")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as err:
-        raise UsageError(f"scenario file {str(path)!r} cannot be read: {err.strerror}") from err
-    except tomllib.TOMLDecodeError as err:
-        raise UsageError(f"scenario file {str(path)!r} is not valid TOML: {err}") from err
+    data = read_toml(path, "scenario file", UsageError)
     return Scenario.from_dict(data, source=str(path))
 
 
