@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from pocli.errors import NetworkFileError, UsageError
+from pocli.errors import NetworkFileError, RecordingError, UsageError
 from pocli.findings import Finding, diagnose
 from pocli.io import ReadOptions, read
 from pocli.network import BoundNetwork, Network, sidecar_for
@@ -239,6 +239,8 @@ def audit_file(
     ``ports`` specs, else the sidecar ``FILE.pocli.toml`` beside the run.
     """
     p = Path(path)
+    if not p.exists():
+        raise RecordingError(f"{str(p)!r} does not exist; check the path")
     net = network if isinstance(network, Network) else resolve_network(p, network, ports, joint_ports, time_source)
     rec_opts = net.recording_options
     options = ReadOptions(

@@ -103,6 +103,11 @@ def test_bad_input_is_one_line_and_exit_2(
     assert re.search(match, err), err
 
 
+def test_a_missing_run_is_named_before_its_network(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    assert main(["audit", str(tmp_path / "nope.csv")]) == 2
+    assert "nope.csv' does not exist" in _err(capsys)
+
+
 def test_no_network_says_how_to_give_one(write_run: WriteRun, capsys: pytest.CaptureFixture[str]) -> None:
     path = write_run(_wall_columns())
     assert main(["audit", str(path)]) == 2
