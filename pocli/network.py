@@ -284,7 +284,7 @@ class Network:
             cache[name] = sig
             return sig
 
-        def stacked(names: tuple[str, ...], what: str) -> Signal:
+        def stacked(names: tuple[str, ...]) -> Signal:
             if len(names) == 1:
                 return get(names[0])
             key = "[" + ";".join(names) + "]"
@@ -294,9 +294,9 @@ class Network:
 
         resolved: list[tuple[Port, Signal, Signal, Signal | None]] = []
         for p in self.ports:
-            f = stacked(p.force, "force")
-            v = stacked(p.velocity, "velocity")
-            x = stacked(p.position, "position") if p.position else None
+            f = stacked(p.force)
+            v = stacked(p.velocity)
+            x = stacked(p.position) if p.position else None
             if f.dim != v.dim:
                 raise NetworkFileError(
                     f"{where}: port {p.key!r} pairs a {f.dim}-axis force ({f.name!r}) with a "
@@ -366,7 +366,7 @@ class Network:
                 position=_as2d(aligned[x.name]) if x is not None else None,
                 force_unit=f.unit,
                 velocity_unit=v.unit,
-                axes=v.axes or f.axes or tuple(str(i) for i in range(v.dim)) if v.dim > 1 else (),
+                axes=(v.axes or f.axes or tuple(str(i) for i in range(v.dim))) if v.dim > 1 else (),
             )
             for p, f, v, x in resolved
         ]
