@@ -29,7 +29,10 @@ Expected outcomes (``Case.expected``):
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
 KINDS = ("error", "same", "issue", "same+issue", "issue-or-error", "either", "sound", "any")
 
@@ -72,7 +75,10 @@ class Case:
     pocli's arguments, run in the case directory; ``result`` the JSON the run
     writes (compared with the ``reference`` case's); ``outputs`` files that
     exist before the run and must afterwards be intact or complete (not inputs);
-    ``fsize`` a RLIMIT_FSIZE for the run (bytes, SIGXFSZ ignored).
+    ``fsize`` a RLIMIT_FSIZE for the run (bytes, SIGXFSZ ignored); ``check`` a
+    further test of a run (workdir, result JSON -> what is wrong, or None);
+    ``stdout`` ``"full"`` to run with stdout on /dev/full; ``error_must_not`` a
+    word an error message must not use (a valid CSV is not "empty").
     """
 
     name: str
@@ -89,6 +95,9 @@ class Case:
     note: str = ""
     exit_ok: tuple[int, ...] = (0,)
     tags: frozenset[str] = field(default_factory=frozenset)
+    check: Callable[[Path, Any], str | None] | None = None
+    stdout: str | None = None
+    error_must_not: str | None = None
 
     @property
     def expect(self) -> Expect:

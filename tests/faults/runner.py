@@ -147,7 +147,9 @@ def _env(workdir: Path) -> dict[str, str]:
     return env
 
 
-def run_argv(argv: Sequence[str], cwd: Path, timeout_s: float, fsize: int | None = None) -> tuple[
+def run_argv(
+    argv: Sequence[str], cwd: Path, timeout_s: float, fsize: int | None = None, stdout: str | None = None
+) -> tuple[
     int | None, float, int, str, str
 ]:
     """Run ``python -m pocli *argv``; returns (rc or None on timeout, seconds, peak RSS bytes, stdout, stderr)."""
@@ -161,7 +163,8 @@ def run_argv(argv: Sequence[str], cwd: Path, timeout_s: float, fsize: int | None
         os.setsid()
 
     out_path, err_path = cwd / ".stdout", cwd / ".stderr"
-    with out_path.open("wb") as out, err_path.open("wb") as err:
+    out_target = Path("/dev/full") if stdout == "full" else out_path
+    with out_target.open("wb") as out, err_path.open("wb") as err:
         start = time.monotonic()
         proc = subprocess.Popen(
             [sys.executable, "-m", "pocli", *argv],
@@ -188,11 +191,11 @@ def run_argv(argv: Sequence[str], cwd: Path, timeout_s: float, fsize: int | None
             time.sleep(0.01)
         proc.returncode = rc if rc is not None else -9
         seconds = time.monotonic() - start
-    stdout = out_path.read_bytes().decode("utf-8", "replace")
+    text = out_path.read_bytes().decode("utf-8", "replace") if out_path.exists() else ""
     stderr = err_path.read_bytes().decode("utf-8", "replace")
-    out_path.unlink()
+    out_path.unlink(missing_ok=True)
     err_path.unlink()
-    return rc, seconds, rss, stdout, stderr
+    return rc, seconds, rss, text, stderr
 
 
 def _figures(block: dict[str, Any]) -> tuple[Any, ...]:
@@ -317,7 +320,7 @@ class Runner:
         workdir = self._prepare(case)
         inputs = [rel for rel in case.files if rel not in case.outputs]
         before = {rel: _hash(workdir / rel) for rel in case.files}
-        rc, seconds, rss, _, stderr = run_argv(case.argv, workdir, case.timeout_s, case.fsize)
+        rc, seconds, rss, _, stderr = run_argv(case.argv, workdir, case.timeout_s, case.fsize, case.stdout)
         changed = tuple(rel for rel in inputs if not (workdir / rel).exists() and not (workdir / rel).is_symlink()
                         or _hash(workdir / rel) != before[rel])
         broken = tuple(
@@ -330,6 +333,10 @@ class Runner:
         found = codes(doc) if doc is not None else ()
         sig = signature(doc) if doc is not None else None
         klass, why = self._classify(case, ref, rc, rss, stderr, changed, broken, doc, found, sig)
+        if klass == "right" and case.check is not None:
+            wrong = case.check(workdir, doc if doc is not None else {})
+            if wrong:
+                klass, why = "silently-wrong", wrong
         self._cleanup(workdir)
         return Outcome(case, klass, why, rc, seconds, rss, stderr, found, changed + broken, sig)
 
@@ -361,6 +368,8 @@ class Runner:
         if rc == 2:
             if "pocli: error:" not in stderr:
                 return "traceback", "exit 2 without a 'pocli: error:' line"
+            if case.error_must_not and re.search(case.error_must_not, stderr):
+                return "wrong-error", f"the message says {case.error_must_not!r} of a valid input"
             if exp.allows_error:
                 return "clean-error", "exit 2"
             return "wrong-error", "refused an input it must read"
