@@ -45,6 +45,11 @@ class Link:
 
 
 @dataclass(frozen=True)
+class Fifo:
+    """A named pipe to create (nobody writes to it)."""
+
+
+@dataclass(frozen=True)
 class Expect:
     kind: str
     codes: tuple[str, ...] = ()
@@ -84,7 +89,7 @@ class Case:
     name: str
     klass: str
     seed: int
-    files: dict[str, bytes | Link]
+    files: dict[str, bytes | Link | Fifo]
     argv: tuple[str, ...]
     expected: str
     reference: str | None = None

@@ -18,6 +18,7 @@ GENERATORS = (
     "gen_outputs",
     "gen_config",
     "gen_csv",
+    "gen_special",
 )
 
 

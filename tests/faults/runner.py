@@ -30,6 +30,7 @@ import re
 import resource
 import shutil
 import signal
+import stat
 import subprocess
 import sys
 import tempfile
@@ -40,7 +41,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .cases import Case, Link
+from .cases import Case, Fifo, Link
 
 REPO = Path(__file__).resolve().parents[2]
 MEMORY_CAP = 2 * 1024**3  # RLIMIT_AS of every run
@@ -87,6 +88,8 @@ def _hash(path: Path) -> str:
         return "dangling:" + os.readlink(path)
     if path.is_dir():
         return "dir"
+    if not path.is_file():  # a FIFO or a device: never read it
+        return f"special:{os.readlink(path) if path.is_symlink() else ''}:{stat.S_IFMT(path.stat().st_mode)}"
     h = hashlib.sha256()
     with path.open("rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
@@ -95,12 +98,14 @@ def _hash(path: Path) -> str:
     return kind + h.hexdigest()
 
 
-def _write(root: Path, files: dict[str, bytes | Link]) -> None:
+def _write(root: Path, files: dict[str, bytes | Link | Fifo]) -> None:
     for rel, content in files.items():
         p = root / rel
         p.parent.mkdir(parents=True, exist_ok=True)
         if isinstance(content, Link):
             p.symlink_to(content.target)
+        elif isinstance(content, Fifo):
+            os.mkfifo(p)
         else:
             p.write_bytes(content)
 
@@ -368,7 +373,7 @@ class Runner:
         if rc == 2:
             if "pocli: error:" not in stderr:
                 return "traceback", "exit 2 without a 'pocli: error:' line"
-            if case.error_must_not and re.search(case.error_must_not, stderr):
+            if case.error_must_not and re.search(case.error_must_not, stderr, re.IGNORECASE):
                 return "wrong-error", f"the message says {case.error_must_not!r} of a valid input"
             if exp.allows_error:
                 return "clean-error", "exit 2"
