@@ -64,19 +64,34 @@ def _messages() -> list[tuple[int, str, dict[str, Any]]]:
     for i in range(N):
         t = int(a["t_ns"][i])
         out.append(
-            (t, "/v", {"header": _header(t), "twist": {"linear": {"x": float(a["v"][i]), "y": 0.0, "z": 0.0},
-                                                       "angular": zero}})
+            (
+                t,
+                "/v",
+                {
+                    "header": _header(t),
+                    "twist": {"linear": {"x": float(a["v"][i]), "y": 0.0, "z": 0.0}, "angular": zero},
+                },
+            )
         )
         for topic, key in (("/fa", "fa"), ("/fb", "fb")):
             out.append(
-                (t, topic, {"header": _header(t), "wrench": {"force": {"x": float(a[key][i]), "y": 0.0, "z": 0.0},
-                                                            "torque": zero}})
+                (
+                    t,
+                    topic,
+                    {
+                        "header": _header(t),
+                        "wrench": {"force": {"x": float(a[key][i]), "y": 0.0, "z": 0.0}, "torque": zero},
+                    },
+                )
             )
     return out
 
 
-TYPES = {"/v": "geometry_msgs/msg/TwistStamped", "/fa": "geometry_msgs/msg/WrenchStamped",
-         "/fb": "geometry_msgs/msg/WrenchStamped"}
+TYPES = {
+    "/v": "geometry_msgs/msg/TwistStamped",
+    "/fa": "geometry_msgs/msg/WrenchStamped",
+    "/fb": "geometry_msgs/msg/WrenchStamped",
+}
 
 
 def _read_tree(root: Path) -> dict[str, bytes]:
@@ -94,8 +109,9 @@ def mcap_bytes(compression: str = "zstd", chunk_size: int = 4096, crcs: bool = T
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "run.mcap"
         with path.open("wb") as fh:
-            writer = Writer(fh, chunk_size=chunk_size, compression=CompressionType[compression.upper()],
-                            enable_crcs=crcs)
+            writer = Writer(
+                fh, chunk_size=chunk_size, compression=CompressionType[compression.upper()], enable_crcs=crcs
+            )
             schemas = {}
             for typename in sorted(set(TYPES.values())):
                 text, _ = store.generate_msgdef(typename, ros_version=2)
@@ -135,8 +151,11 @@ def bag_bytes(compression: str = "none", chunk_threshold: int = 8192) -> bytes:
             conns = {t: writer.add_connection(t, TYPES[t], typestore=store) for t in TOPICS}
             for t, topic, msg in _messages():
                 msg = dict(msg)
-                msg["header"] = {"seq": 0, "stamp": {"sec": t // 1_000_000_000, "nanosec": t % 1_000_000_000},
-                                 "frame_id": "tool"}
+                msg["header"] = {
+                    "seq": 0,
+                    "stamp": {"sec": t // 1_000_000_000, "nanosec": t % 1_000_000_000},
+                    "frame_id": "tool",
+                }
                 obj = _rosbags_msg(store, TYPES[topic], msg)
                 writer.write(conns[topic], t, store.serialize_ros1(obj, TYPES[topic]))
         return path.read_bytes()

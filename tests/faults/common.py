@@ -24,17 +24,25 @@ def audit(
 ) -> Case:
     """``pocli audit LOG --json out/result.json -q`` of ``files`` against the clean run of ``fmt``."""
     argv = ("audit", base.LOG[fmt], "--json", "out/result.json", "-q", *extra)
-    return Case(name, klass, seed, files, argv, expected, reference=f"audit-{fmt}", tags=FAST if fast else frozenset(),
-                **kw)
+    return Case(
+        name, klass, seed, files, argv, expected, reference=f"audit-{fmt}", tags=FAST if fast else frozenset(), **kw
+    )
 
 
 def inspect(
-    name: str, klass: str, seed: int, files: dict[str, bytes | Link], expected: str, fmt: str, fast: bool = False,
+    name: str,
+    klass: str,
+    seed: int,
+    files: dict[str, bytes | Link],
+    expected: str,
+    fmt: str,
+    fast: bool = False,
     **kw: Any,
 ) -> Case:
     argv = ("inspect", base.LOG[fmt], "--json", "out/result.json")
-    return Case(name, klass, seed, files, argv, expected, reference=f"inspect-{fmt}",
-                tags=FAST if fast else frozenset(), **kw)
+    return Case(
+        name, klass, seed, files, argv, expected, reference=f"inspect-{fmt}", tags=FAST if fast else frozenset(), **kw
+    )
 
 
 def with_log(fmt: str, data: bytes, member: str | None = None) -> dict[str, bytes | Link]:

@@ -87,8 +87,11 @@ def _bag_with_chunk(data: bytes, size: int | None, payload: bytes | None) -> byt
     recs = records.bag_records(data)
     r = next(r for r in recs if r.op == records.OP_CHUNK)
     comp = r.fields["compression"][1]
-    fields = [("op", bytes([records.OP_CHUNK])), ("compression", comp),
-              ("size", struct.pack("<I", size if size is not None else struct.unpack("<I", r.fields["size"][1])[0]))]
+    fields = [
+        ("op", bytes([records.OP_CHUNK])),
+        ("compression", comp),
+        ("size", struct.pack("<I", size if size is not None else struct.unpack("<I", r.fields["size"][1])[0])),
+    ]
     body = payload if payload is not None else data[r.data_at : r.end]
     return data[: r.start] + records.bag_record(fields, body) + data[r.end :]
 
@@ -105,14 +108,39 @@ def _bag_bombs() -> dict[str, bytes]:
 
 def cases() -> list[Case]:
     out: list[Case] = []
-    fast = {"mcap-zstd-real-output-sized", "mcap-lz4-real-output-unsized", "bag-bz2-real-output", "mcap-zstd-claims-1TiB",
-            "bag-lz4-claims-4GiB"}
+    fast = {
+        "mcap-zstd-real-output-sized",
+        "mcap-lz4-real-output-unsized",
+        "bag-bz2-real-output",
+        "mcap-zstd-claims-1TiB",
+        "bag-lz4-claims-4GiB",
+    }
     for name, data in _mcap_bombs().items():
         assert len(data) < 1 << 20, (name, len(data))
-        out.append(audit(f"bomb-{name}", KLASS, 4000, with_log("mcap", data), "sound", "mcap", fast=name in fast,
-                         note=f"{len(data)} bytes"))
+        out.append(
+            audit(
+                f"bomb-{name}",
+                KLASS,
+                4000,
+                with_log("mcap", data),
+                "sound",
+                "mcap",
+                fast=name in fast,
+                note=f"{len(data)} bytes",
+            )
+        )
     for name, data in _bag_bombs().items():
         assert len(data) < 1 << 20, (name, len(data))
-        out.append(audit(f"bomb-{name}", KLASS, 4100, with_log("bag", data), "sound", "bag", fast=name in fast,
-                         note=f"{len(data)} bytes"))
+        out.append(
+            audit(
+                f"bomb-{name}",
+                KLASS,
+                4100,
+                with_log("bag", data),
+                "sound",
+                "bag",
+                fast=name in fast,
+                note=f"{len(data)} bytes",
+            )
+        )
     return out

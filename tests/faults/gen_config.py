@@ -21,6 +21,7 @@ from .common import FAST, audit
 from .gen_outputs import BUDGET, _audit_json
 
 KLASS = "config"
+RULE = '[[block]]\nname = "damper"\ngenerated_max_J = 1.0\n'
 BAD_NUMBERS = {"true": "true", "nan": "nan", "inf": "inf", "big": "1e999", "neg-inf": "-inf"}
 
 
@@ -34,12 +35,24 @@ def _network_cases() -> list[Case]:
     for key in ("tol_abs_J", "tol_rel", "tol_residual_rel"):
         for tag, value in BAD_NUMBERS.items():
             text = base.network_toml("fa", "fb", "v", extra=f"[audit]\n{key} = {value}\n\n")
-            out.append(audit(f"config-audit-{key}-{tag}", KLASS, seed, _csv_with_network(text), "error", "csv",
-                             fast=key == "tol_abs_J" and tag in ("true", "nan")))
+            out.append(
+                audit(
+                    f"config-audit-{key}-{tag}",
+                    KLASS,
+                    seed,
+                    _csv_with_network(text),
+                    "error",
+                    "csv",
+                    fast=key == "tol_abs_J" and tag in ("true", "nan"),
+                )
+            )
     for tag, value in BAD_NUMBERS.items():
         text = base.network_toml("fa2", "fb", "v", extra=f'[signals.fa2]\nfrom = "fa"\nscale = {value}\n\n')
-        out.append(audit(f"config-signal-scale-{tag}", KLASS, seed, _csv_with_network(text), "error", "csv",
-                         fast=tag in ("true", "inf")))
+        out.append(
+            audit(
+                f"config-signal-scale-{tag}", KLASS, seed, _csv_with_network(text), "error", "csv", fast=tag == "true"
+            )
+        )
     cycles = {
         "self": '[signals.a]\nfrom = "a"\n\n',
         "pair": '[signals.a]\nfrom = "b"\n[signals.b]\nfrom = "a"\n\n',
@@ -49,16 +62,29 @@ def _network_cases() -> list[Case]:
     }
     for tag, extra in cycles.items():
         text = base.network_toml("a", "fb", "v", extra=extra)
-        out.append(audit(f"config-derived-cycle-{tag}", KLASS, seed, _csv_with_network(text), "error", "csv",
-                         fast=tag in ("self", "pair"), timeout_s=30))
+        out.append(
+            audit(
+                f"config-derived-cycle-{tag}",
+                KLASS,
+                seed,
+                _csv_with_network(text),
+                "error",
+                "csv",
+                fast=tag == "pair",
+                timeout_s=30,
+            )
+        )
     text = base.network_toml("fa", "fb", "v", extra='[signals.v]\nfrom = "fa"\nscale = 2.0\n\n')
     out.append(audit("config-signal-shadows-column", KLASS, seed, _csv_with_network(text), "error", "csv", fast=True))
     for tag, value in BAD_NUMBERS.items():
-        pc = f'\n[[block]]\nname = "pc"\nkind = "passivity_controller"\ncontrols = ["pump"]\nbeta = {value}\n' \
-             '[[block.port]]\nforce = "fa"\nvelocity = "v"\ndirection = "into"\n'
+        pc = (
+            f'\n[[block]]\nname = "pc"\nkind = "passivity_controller"\ncontrols = ["pump"]\nbeta = {value}\n'
+            '[[block.port]]\nforce = "fa"\nvelocity = "v"\ndirection = "into"\n'
+        )
         text = base.network_toml("fa", "fb", "v") + pc
-        out.append(audit(f"config-pc-beta-{tag}", KLASS, seed, _csv_with_network(text), "error", "csv",
-                         fast=tag == "nan"))
+        out.append(
+            audit(f"config-pc-beta-{tag}", KLASS, seed, _csv_with_network(text), "error", "csv", fast=tag == "nan")
+        )
     return out
 
 
@@ -66,8 +92,18 @@ def _option_cases() -> list[Case]:
     out = []
     for opt in ("--tol-abs", "--tol-rel"):
         for value in ("nan", "inf", "NaN", "infinity"):
-            out.append(audit(f"config-option{opt}-{value}", KLASS, 7100, dict(base.clean("csv")), "error", "csv",
-                             extra=(opt, value), fast=value == "nan" and opt == "--tol-abs"))
+            out.append(
+                audit(
+                    f"config-option{opt}-{value}",
+                    KLASS,
+                    7100,
+                    dict(base.clean("csv")),
+                    "error",
+                    "csv",
+                    extra=(opt, value),
+                    fast=value == "nan" and opt == "--tol-abs",
+                )
+            )
     return out
 
 
@@ -83,16 +119,34 @@ def _replay_cases() -> list[Case]:
         "variant-duplicate-name": "series:name=a,name=b",
     }
     for tag, spec in specs.items():
-        out.append(Case(f"config-{tag}", KLASS, 7200, dict(base.clean("csv")), (*rep, "--variant", spec), "error",
-                        tags=FAST if tag in ("variant-beta-nan", "variant-duplicate-beta") else frozenset()))
+        out.append(
+            Case(
+                f"config-{tag}",
+                KLASS,
+                7200,
+                dict(base.clean("csv")),
+                (*rep, "--variant", spec),
+                "error",
+                tags=FAST if tag == "variant-duplicate-beta" else frozenset(),
+            )
+        )
     for key in ("beta", "f_max", "alpha_max"):
         for tag, value in BAD_NUMBERS.items():
             if tag == "neg-inf":
                 continue
             text = f'[[variant]]\ncausality = "series"\n{key} = {value}\nname = "v"\n'
             files = {**base.clean("csv"), "v.toml": text.encode()}
-            out.append(Case(f"config-variants-{key}-{tag}", KLASS, 7200, files, (*rep, "--variants", "v.toml"), "error",
-                            tags=FAST if key == "beta" and tag == "true" else frozenset()))
+            out.append(
+                Case(
+                    f"config-variants-{key}-{tag}",
+                    KLASS,
+                    7200,
+                    files,
+                    (*rep, "--variants", "v.toml"),
+                    "error",
+                    tags=FAST if key == "beta" and tag == "true" else frozenset(),
+                )
+            )
     return out
 
 
@@ -100,17 +154,31 @@ def _budget_cases() -> list[Case]:
     out = []
     gate = ("gate", "run.csv", "--budget", "budget.toml", "-q")
     rules = {
-        **{f"generated_max_J-{t}": f'[[block]]\nname = "damper"\ngenerated_max_J = {v}\n' for t, v in BAD_NUMBERS.items()},
+        **{
+            f"generated_max_J-{t}": f'[[block]]\nname = "damper"\ngenerated_max_J = {v}\n'
+            for t, v in BAD_NUMBERS.items()
+        },
         "energy_min_J-nan": '[[block]]\nname = "damper"\nenergy_min_J = nan\n',
         "active_fraction-true": '[[block]]\nname = "damper"\nactive_fraction = true\n',
         "run-residual-nan": '[run]\ntellegen_residual_rel = nan\n[[block]]\nname = "damper"\ngenerated_max_J = 1.0\n',
-        "baseline-tolerance-nan": '[[block]]\nname = "damper"\ngenerated_max_J = 1.0\n[baseline]\ntolerance_rel = nan\n',
-        "baseline-tolerance-true": '[[block]]\nname = "damper"\ngenerated_max_J = 1.0\n[baseline]\ntolerance_rel = true\n',
+        "baseline-tolerance-nan": RULE + "[baseline]\ntolerance_rel = nan\n",
+        "baseline-tolerance-true": RULE + "[baseline]\ntolerance_rel = true\n",
     }
     for tag, text in rules.items():
         files = {**base.clean("csv"), "budget.toml": text.encode()}
-        out.append(Case(f"config-budget-{tag}", KLASS, 7300, files, gate, "error", result=None, exit_ok=(0, 1),
-                        tags=FAST if tag in ("generated_max_J-nan", "generated_max_J-true") else frozenset()))
+        out.append(
+            Case(
+                f"config-budget-{tag}",
+                KLASS,
+                7300,
+                files,
+                gate,
+                "error",
+                result=None,
+                exit_ok=(0, 1),
+                tags=FAST if tag == "generated_max_J-nan" else frozenset(),
+            )
+        )
     return out
 
 
@@ -140,10 +208,19 @@ def _gate_json_cases() -> list[Case]:
     }
     for tag, data in lies.items():
         files = {"run.audit.json": data, "budget.toml": BUDGET}
-        out.append(Case(f"config-gate-json-{tag}", KLASS, 7400, files,
-                        ("gate", "run.audit.json", "--budget", "budget.toml", "-q"), "error", result=None,
-                        exit_ok=(0, 1), tags=FAST if tag in ("figure-null", "figure-nan", "schema-unknown") else
-                        frozenset()))
+        out.append(
+            Case(
+                f"config-gate-json-{tag}",
+                KLASS,
+                7400,
+                files,
+                ("gate", "run.audit.json", "--budget", "budget.toml", "-q"),
+                "error",
+                result=None,
+                exit_ok=(0, 1),
+                tags=FAST if tag in ("figure-null", "schema-unknown") else frozenset(),
+            )
+        )
     return out
 
 

@@ -58,7 +58,7 @@ def cases() -> list[Case]:
     text = "\n".join(_rows(secs, ",temp\xe9rature", ["1.0"] * base.N)).encode("latin-1") + b"\n"
     out.append(audit("csv-header-latin1", KLASS, 8000, _files(text), "either", "csv", fast=True))
     rows = _rows(secs, ",note", ["ok"] * base.N)
-    rows[10] = rows[10][: -2] + "\udcff\udcfe"
+    rows[10] = rows[10][:-2] + "\udcff\udcfe"
     text = "\n".join(rows).encode("utf-8", "surrogateescape") + b"\n"
     out.append(audit("csv-cell-invalid-utf8", KLASS, 8000, _files(text), "either", "csv"))
 
@@ -71,14 +71,18 @@ def cases() -> list[Case]:
     header = "t,v,fa,fb," + ",".join(f"c{i}" for i in range(1_000_000))
     body = _rows(secs)[1:]
     text = (header + "\n" + "\n".join(r + "," * 3 for r in body) + "\n").encode()
-    out.append(audit("csv-header-1M-columns", KLASS, 8000, _files(text), "either", "csv", error_must_not="empty",
-                     timeout_s=120))
+    out.append(
+        audit(
+            "csv-header-1M-columns", KLASS, 8000, _files(text), "either", "csv", error_must_not="empty", timeout_s=120
+        )
+    )
 
     # a 1000 s gap inside contact (v != 0 on both sides)
     gapped = [t + (1000.0 if i >= base.N // 2 else 0.0) for i, t in enumerate(ts)]
     text = ("\n".join(_rows([f"{t:.3f}" for t in gapped])) + "\n").encode()
-    out.append(audit("time-gap-1000s", KLASS, 8100, _files(text), "issue:time_gap", "csv", fast=True,
-                     check=_energy_close))
+    out.append(
+        audit("time-gap-1000s", KLASS, 8100, _files(text), "issue:time_gap", "csv", fast=True, check=_energy_close)
+    )
     gapped = [t + (5.0 if i >= base.N // 3 else 0.0) + (5.0 if i >= 2 * base.N // 3 else 0.0) for i, t in enumerate(ts)]
     text = ("\n".join(_rows([f"{t:.3f}" for t in gapped])) + "\n").encode()
     out.append(audit("time-gap-two-5s", KLASS, 8100, _files(text), "issue:time_gap", "csv", check=_energy_close))
@@ -89,10 +93,29 @@ def cases() -> list[Case]:
     out.append(audit("time-float-epoch-s", KLASS, 8200, _files(text), "issue:time_precision_loss", "csv", fast=True))
     epoch_ns = [f"{float(base.T0_NS + round(t * 1e9)):.1f}" for t in ts]
     text = ("\n".join(_rows(epoch_ns)) + "\n").encode()
-    out.append(audit("time-float-epoch-ns", KLASS, 8200, _files(text), "issue:time_precision_loss", "csv",
-                     extra=("--time-unit", "ns")))
+    out.append(
+        audit(
+            "time-float-epoch-ns",
+            KLASS,
+            8200,
+            _files(text),
+            "issue:time_precision_loss",
+            "csv",
+            extra=("--time-unit", "ns"),
+        )
+    )
     epoch_e = [f"{base.T0_NS + round(t * 1e9):.6e}" for t in ts]
     text = ("\n".join(_rows(epoch_e)) + "\n").encode()
-    out.append(audit("time-float-epoch-ns-exp", KLASS, 8200, _files(text), "sound", "csv",
-                     extra=("--time-unit", "ns"), note="1.7e18 ns at 7 digits: the clock is quantised to 1 ms"))
+    out.append(
+        audit(
+            "time-float-epoch-ns-exp",
+            KLASS,
+            8200,
+            _files(text),
+            "sound",
+            "csv",
+            extra=("--time-unit", "ns"),
+            note="1.7e18 ns at 7 digits: the clock is quantised to 1 ms",
+        )
+    )
     return out

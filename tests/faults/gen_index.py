@@ -9,7 +9,6 @@ through a swapped index flips both blocks' verdicts.
 
 from __future__ import annotations
 
-import random
 import struct
 
 import yaml
@@ -103,8 +102,11 @@ def _mcap_lies(comp: str) -> dict[str, bytes]:
 def _bag_lies(comp: str) -> dict[str, bytes]:
     data = base.bag_bytes(comp)
     recs = records.bag_records(data)
-    conns = {r.fields["topic"][1].decode(): struct.unpack("<I", r.fields["conn"][1])[0]
-             for r in recs if r.op == records.OP_CONNECTION}
+    conns = {
+        r.fields["topic"][1].decode(): struct.unpack("<I", r.fields["conn"][1])[0]
+        for r in recs
+        if r.op == records.OP_CONNECTION
+    }
     fa, fb = conns["/fa"], conns["/fb"]
     lies: dict[str, bytes] = {}
 
@@ -170,20 +172,52 @@ def _metadata_lies() -> dict[str, bytes]:
 
 def cases() -> list[Case]:
     out: list[Case] = []
-    fast = {"msgindex-channels-swapped", "chunkindex-chunks-swapped", "indexdata-conns-swapped", "metadata-count-high",
-            "statistics-counts"}
+    fast = {
+        "msgindex-channels-swapped",
+        "chunkindex-chunks-swapped",
+        "indexdata-conns-swapped",
+        "metadata-count-high",
+        "statistics-counts",
+    }
     for k, comp in enumerate(base.MCAP_COMPRESSIONS):
         for name, data in _mcap_lies(comp).items():
             files = with_log("mcap", data)
-            out.append(audit(f"index-mcap-{comp}-{name}", KLASS, 3000 + k, files, EXPECT, "mcap",
-                             fast=comp == "zstd" and name in fast))
+            out.append(
+                audit(
+                    f"index-mcap-{comp}-{name}",
+                    KLASS,
+                    3000 + k,
+                    files,
+                    EXPECT,
+                    "mcap",
+                    fast=comp == "zstd" and name in fast,
+                )
+            )
             if name == "statistics-counts" or k == 0:
-                out.append(inspect(f"index-mcap-{comp}-{name}-inspect", KLASS, 3000 + k, files, EXPECT, "mcap",
-                                   fast=comp == "zstd" and name == "statistics-counts"))
+                out.append(
+                    inspect(
+                        f"index-mcap-{comp}-{name}-inspect",
+                        KLASS,
+                        3000 + k,
+                        files,
+                        EXPECT,
+                        "mcap",
+                        fast=comp == "zstd" and name == "statistics-counts",
+                    )
+                )
     for k, comp in enumerate(("none", "bz2", "lz4")):
         for name, data in _bag_lies(comp).items():
-            out.append(audit(f"index-bag-{comp}-{name}", KLASS, 3100 + k, with_log("bag", data), EXPECT, "bag",
-                             fast=comp == "none" and name in fast))
+            out.append(
+                audit(
+                    f"index-bag-{comp}-{name}",
+                    KLASS,
+                    3100 + k,
+                    with_log("bag", data),
+                    EXPECT,
+                    "bag",
+                    fast=comp == "none" and name in fast,
+                )
+            )
     for name, data in _metadata_lies().items():
         files = with_log("ros2", data, META)
         out.append(audit(f"index-ros2-{name}", KLASS, 3200, files, EXPECT, "ros2", fast=name in fast))

@@ -29,19 +29,49 @@ def cases() -> list:  # type: ignore[type-arg]
     for fmt in ("mcap", "bag", "csv"):
         log = base.LOG[fmt]
         side = {k: v for k, v in base.clean(fmt).items() if k != log}
-        out.append(audit(f"special-fifo-{fmt}", KLASS, 9000, {**side, log: Fifo()}, "error", fmt, fast=fmt == "mcap",
-                         timeout_s=15))
-        out.append(audit(f"special-dev-zero-{fmt}", KLASS, 9000, {**side, log: Link("/dev/zero")}, "error", fmt,
-                         fast=fmt == "csv", timeout_s=15))
-        out.append(audit(f"special-dev-null-{fmt}", KLASS, 9000, {**side, log: Link("/dev/null")}, "error", fmt,
-                         timeout_s=15))
+        out.append(
+            audit(
+                f"special-fifo-{fmt}",
+                KLASS,
+                9000,
+                {**side, log: Fifo()},
+                "error",
+                fmt,
+                fast=fmt == "mcap",
+                timeout_s=15,
+            )
+        )
+        out.append(
+            audit(
+                f"special-dev-zero-{fmt}",
+                KLASS,
+                9000,
+                {**side, log: Link("/dev/zero")},
+                "error",
+                fmt,
+                fast=fmt == "csv",
+                timeout_s=15,
+            )
+        )
+        out.append(
+            audit(f"special-dev-null-{fmt}", KLASS, 9000, {**side, log: Link("/dev/null")}, "error", fmt, timeout_s=15)
+        )
     out.append(inspect("special-fifo-inspect", KLASS, 9000, {"run.mcap": Fifo()}, "error", "mcap", timeout_s=15))
-    out.append(audit("special-dangling-link", KLASS, 9000, {**base.clean("mcap"), "run.mcap": Link("nowhere.mcap")},
-                     "error", "mcap"))
+    out.append(
+        audit(
+            "special-dangling-link",
+            KLASS,
+            9000,
+            {**base.clean("mcap"), "run.mcap": Link("nowhere.mcap")},
+            "error",
+            "mcap",
+        )
+    )
     lie = _schema_lie()
     out.append(audit("decode-schema-lie", KLASS, 9100, {**base.clean("mcap"), "run.mcap": lie}, "sound", "mcap"))
-    out.append(inspect("decode-schema-lie-inspect", KLASS, 9100, {**base.clean("mcap"), "run.mcap": lie}, "sound",
-                       "mcap"))
+    out.append(
+        inspect("decode-schema-lie-inspect", KLASS, 9100, {**base.clean("mcap"), "run.mcap": lie}, "sound", "mcap")
+    )
     # an MCAP whose only chunk holds a message for a channel that was never declared
     data = bytearray(base.mcap_bytes("none"))
     recs = records.mcap_records(bytes(data))
@@ -50,6 +80,15 @@ def cases() -> list:  # type: ignore[type-arg]
     inner = records.mcap_records(bytes(data), c.records_at, c.records_at + c.records_len)
     msg = next(r for r in inner if r.op == records.MESSAGE)
     data[msg.body : msg.body + 2] = (999).to_bytes(2, "little")
-    out.append(audit("decode-unknown-channel", KLASS, 9100, {**base.clean("mcap"), "run.mcap": bytes(data)},
-                     "issue-or-error:unknown_channel|crc_mismatch", "mcap", fast=True))
+    out.append(
+        audit(
+            "decode-unknown-channel",
+            KLASS,
+            9100,
+            {**base.clean("mcap"), "run.mcap": bytes(data)},
+            "issue-or-error:unknown_channel|crc_mismatch",
+            "mcap",
+            fast=True,
+        )
+    )
     return out

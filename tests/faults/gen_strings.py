@@ -95,26 +95,56 @@ def cases() -> list[Case]:
         p = HOSTILE[tag]
         net = base.network_toml("@fa", "@fb", "@v").replace('"@fa"', toml_string(p + "/fa.wrench.force.x"))
         net = net.replace('"@fb"', toml_string(p + "/fb.wrench.force.x")).replace(
-            '"@v"', toml_string(p + "/v.twist.linear.x"))
+            '"@v"', toml_string(p + "/v.twist.linear.x")
+        )
         files: dict[str, Any] = {"run.mcap": data, "run.mcap.pocli.toml": net.encode()}
-        fast = FAST if tag in ("quote-newline-table", "script") else frozenset()
-        out.append(Case(f"strings-emit-network-{tag}", KLASS, 5000 + k, {"run.mcap": data},
-                        ("inspect", "run.mcap", "--json", "out/result.json", "--emit-network", "out/net.toml"),
-                        "any", check=check_emitted, tags=fast))
-        out.append(Case(f"strings-audit-html-{tag}", KLASS, 5000 + k, files,
-                        ("audit", "run.mcap", "--json", "out/result.json", "--html", "out/report.html", "-q"),
-                        "same", reference="audit-mcap", check=check_html, tags=fast, timeout_s=60))
+        out.append(
+            Case(
+                f"strings-emit-network-{tag}",
+                KLASS,
+                5000 + k,
+                {"run.mcap": data},
+                ("inspect", "run.mcap", "--json", "out/result.json", "--emit-network", "out/net.toml"),
+                "any",
+                check=check_emitted,
+                tags=FAST if tag == "quote-newline-table" else frozenset(),
+            )
+        )
+        out.append(
+            Case(
+                f"strings-audit-html-{tag}",
+                KLASS,
+                5000 + k,
+                files,
+                ("audit", "run.mcap", "--json", "out/result.json", "--html", "out/report.html", "-q"),
+                "same",
+                reference="audit-mcap",
+                check=check_html,
+                tags=FAST if tag == "script" else frozenset(),
+                timeout_s=60,
+            )
+        )
     # CSV headers: hostile column names, quoted as CSV requires
     a = base.arrays()
     for k, name in enumerate((SCRIPT, 'f "a", b\n[[c]]', "x" * 100_000)):
         quoted = '"' + name.replace('"', '""') + '"'
         ts = (a["t_ns"] - base.T0_NS) / 1e9
-        rows = [f"t,v,{quoted},fb"] + [f"{ts[i]:.3f},{a['v'][i]:.17g},{a['fa'][i]:.17g},{a['fb'][i]:.17g}"
-                                       for i in range(base.N)]
+        rows = [f"t,v,{quoted},fb"] + [
+            f"{ts[i]:.3f},{a['v'][i]:.17g},{a['fa'][i]:.17g},{a['fb'][i]:.17g}" for i in range(base.N)
+        ]
         net = base.network_toml("@fa", "fb", "v").replace('"@fa"', toml_string(name))
         files = {"run.csv": ("\n".join(rows) + "\n").encode(), "run.pocli.toml": net.encode()}
-        out.append(Case(f"strings-csv-header-{k}", KLASS, 5100 + k, files,
-                        ("audit", "run.csv", "--json", "out/result.json", "--html", "out/report.html", "-q"),
-                        "same", reference="audit-csv", check=check_html, tags=FAST if k == 0 else frozenset(),
-                        timeout_s=60))
+        out.append(
+            Case(
+                f"strings-csv-header-{k}",
+                KLASS,
+                5100 + k,
+                files,
+                ("audit", "run.csv", "--json", "out/result.json", "--html", "out/report.html", "-q"),
+                "same",
+                reference="audit-csv",
+                check=check_html,
+                timeout_s=60,
+            )
+        )
     return out

@@ -35,7 +35,15 @@ def cases() -> list[Case]:
         for i, cut in enumerate(dict.fromkeys(cuts)):
             expected = "any" if fmt == "csv" else "sound"
             out.append(
-                audit(f"trunc-{label}-{cut}", KLASS, 1000 + seed, with_log(fmt, data[:cut], member), expected, fmt,
-                      fast=i == 0, note=f"cut at byte {cut} of {len(data)}")
+                audit(
+                    f"trunc-{label}-{cut}",
+                    KLASS,
+                    1000 + seed,
+                    with_log(fmt, data[:cut], member),
+                    expected,
+                    fmt,
+                    fast=i == 0 and label in ("mcap-zstd", "mcap-none", "bag", "bag-bz2", "db3"),
+                    note=f"cut at byte {cut} of {len(data)}",
+                )
             )
     return out

@@ -30,7 +30,11 @@ class Rec:
 
 def mcap_records(data: bytes, start: int = 8, stop: int | None = None) -> list[Rec]:
     """The top-level records of an MCAP file (or of a chunk's records, with ``start=0``)."""
-    out, pos, stop = [], start, len(data) - (8 if stop is None and data.endswith(MAGIC) else 0) if stop is None else stop
+    out, pos, stop = (
+        [],
+        start,
+        len(data) - (8 if stop is None and data.endswith(MAGIC) else 0) if stop is None else stop,
+    )
     while pos + 9 <= stop:
         op, length = struct.unpack_from("<BQ", data, pos)
         if pos + 9 + length > stop:
@@ -94,7 +98,6 @@ def channels(data: bytes) -> dict[str, int]:
         for r in recs:
             if r.op == CHANNEL:
                 (cid,) = struct.unpack_from("<H", buf, r.body)
-                (sid,) = struct.unpack_from("<H", buf, r.body + 2)
                 topic, _ = _string(buf, r.body + 4)
                 out[topic] = cid
             elif r.op == CHUNK and buf is data:

@@ -27,7 +27,6 @@ import json
 import math
 import os
 import re
-import resource
 import shutil
 import signal
 import stat
@@ -53,9 +52,19 @@ CLASSES = ("clean-error", "right", "silently-wrong", "wrong-error", "traceback",
 # Finding codes that are results of the passivity analysis, not data issues.
 ANALYSIS_CODES = frozenset(
     {
-        "active_block", "marginal_block", "friction_compensation_signature", "constant_force_signature",
-        "likely_flipped_sign", "negative_damping", "delayed_environment", "link_active", "connection_sign",
-        "tellegen_residual", "no_connections", "pc_generates", "deployed_pc_violation",
+        "active_block",
+        "marginal_block",
+        "friction_compensation_signature",
+        "constant_force_signature",
+        "likely_flipped_sign",
+        "negative_damping",
+        "delayed_environment",
+        "link_active",
+        "connection_sign",
+        "tellegen_residual",
+        "no_connections",
+        "pc_generates",
+        "deployed_pc_violation",
     }
 )
 
@@ -152,33 +161,36 @@ def _env(workdir: Path) -> dict[str, str]:
     return env
 
 
+# Set the limits in the child and exec pocli: no preexec_fn, so runs may start from several threads.
+_LAUNCH = """
+import os, resource, signal, sys
+cap, fsize = int(sys.argv[1]), int(sys.argv[2])
+resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
+if fsize:
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (fsize, fsize))
+os.execv(sys.argv[3], sys.argv[3:])
+"""
+
+
 def run_argv(
     argv: Sequence[str], cwd: Path, timeout_s: float, fsize: int | None = None, stdout: str | None = None
-) -> tuple[
-    int | None, float, int, str, str
-]:
+) -> tuple[int | None, float, int, str, str]:
     """Run ``python -m pocli *argv``; returns (rc or None on timeout, seconds, peak RSS bytes, stdout, stderr)."""
-
-    def limits() -> None:
-        resource.setrlimit(resource.RLIMIT_AS, (MEMORY_CAP, MEMORY_CAP))
-        resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
-        if fsize is not None:
-            signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-            resource.setrlimit(resource.RLIMIT_FSIZE, (fsize, fsize))
-        os.setsid()
 
     out_path, err_path = cwd / ".stdout", cwd / ".stderr"
     out_target = Path("/dev/full") if stdout == "full" else out_path
     with out_target.open("wb") as out, err_path.open("wb") as err:
         start = time.monotonic()
         proc = subprocess.Popen(
-            [sys.executable, "-m", "pocli", *argv],
+            [sys.executable, "-c", _LAUNCH, str(MEMORY_CAP), str(fsize or 0), sys.executable, "-m", "pocli", *argv],
             cwd=cwd,
             env=_env(cwd),
             stdin=subprocess.DEVNULL,
             stdout=out,
             stderr=err,
-            preexec_fn=limits,
+            start_new_session=True,
         )
         rc: int | None = None
         rss = 0
@@ -216,19 +228,31 @@ def signature(doc: Any) -> Any:
     if doc.get("kind") == "replay":
         return (
             "replay",
-            tuple((v.get("name"), v.get("pc_force_peak_N"), v.get("pc_energy_dissipated_J"))
-                  for v in doc.get("variants", [])),
+            tuple(
+                (v.get("name"), v.get("pc_force_peak_N"), v.get("pc_energy_dissipated_J"))
+                for v in doc.get("variants", [])
+            ),
         )
     if "blocks" in doc and isinstance(doc["blocks"], list):
-        return ("audit", doc.get("verdict"), doc.get("samples"),
-                tuple(_figures(b) for b in doc["blocks"] if isinstance(b, dict)))
+        return (
+            "audit",
+            doc.get("verdict"),
+            doc.get("samples"),
+            tuple(_figures(b) for b in doc["blocks"] if isinstance(b, dict)),
+        )
     if "topics" in doc:
         topics = doc["topics"]
         items = topics if isinstance(topics, list) else list(topics.values()) if isinstance(topics, dict) else []
-        return ("inspect", tuple(sorted(
-            (str(t.get("topic", t.get("name"))), str(t.get("type")), t.get("count"))
-            for t in items if isinstance(t, dict)
-        )))
+        return (
+            "inspect",
+            tuple(
+                sorted(
+                    (str(t.get("topic", t.get("name"))), str(t.get("type")), t.get("count"))
+                    for t in items
+                    if isinstance(t, dict)
+                )
+            ),
+        )
     return doc
 
 
@@ -326,10 +350,15 @@ class Runner:
         inputs = [rel for rel in case.files if rel not in case.outputs]
         before = {rel: _hash(workdir / rel) for rel in case.files}
         rc, seconds, rss, _, stderr = run_argv(case.argv, workdir, case.timeout_s, case.fsize, case.stdout)
-        changed = tuple(rel for rel in inputs if not (workdir / rel).exists() and not (workdir / rel).is_symlink()
-                        or _hash(workdir / rel) != before[rel])
+        changed = tuple(
+            rel
+            for rel in inputs
+            if (not (workdir / rel).exists() and not (workdir / rel).is_symlink())
+            or _hash(workdir / rel) != before[rel]
+        )
         broken = tuple(
-            rel for rel in case.outputs
+            rel
+            for rel in case.outputs
             if (not (workdir / rel).exists() or _hash(workdir / rel) != before[rel]) and not complete(workdir / rel)
         )
         doc = self._result(case, workdir)
@@ -389,9 +418,8 @@ class Runner:
         matches = ref is not None and same(sig, ref.signature)
         new = tuple(c for c in found if c not in ANALYSIS_CODES and (ref is None or c not in ref.codes))
         wanted = tuple(c for c in found if c in exp.codes)
-        if exp.kind in ("same", "either") or exp.kind == "same+issue":
-            if not matches:
-                return "silently-wrong", f"verdicts differ from the clean run (codes {', '.join(found) or '-'})"
+        if exp.kind in ("same", "either", "same+issue") and not matches:
+            return "silently-wrong", f"verdicts differ from the clean run (codes {', '.join(found) or '-'})"
         if exp.kind in ("issue", "same+issue", "issue-or-error") and not wanted:
             return "silently-wrong", f"ran without reporting {'|'.join(exp.codes)} (codes {', '.join(found) or '-'})"
         if exp.kind == "sound" and not matches and not new:
@@ -416,17 +444,29 @@ def table(outcomes: Iterable[Outcome]) -> str:
     return "\n".join(lines)
 
 
-def run_all(cases: Sequence[Case], references: dict[str, Case], progress: bool = False) -> list[Outcome]:
+def run_all(
+    cases: Sequence[Case], references: dict[str, Case], progress: bool = False, workers: int = 2
+) -> list[Outcome]:
+    """Run ``cases`` (``workers`` at a time), the clean references first; outcomes in the order of ``cases``."""
+    from concurrent.futures import ThreadPoolExecutor
+
     runner = Runner(references)
     try:
-        out = []
-        for i, case in enumerate(cases):
+        for name in sorted({c.reference for c in cases if c.reference}):
+            runner.reference(name)
+        done = 0
+
+        def one(case: Case) -> Outcome:
+            nonlocal done
             o = runner.run(case)
-            out.append(o)
+            done += 1
             if progress:
                 mark = "" if o.klass in GOOD else "   <-- " + o.why
-                print(f"[{i + 1}/{len(cases)}] {case.name}: {o.klass} ({o.seconds:.1f} s){mark}", flush=True)
-        return out
+                print(f"[{done}/{len(cases)}] {case.name}: {o.klass} ({o.seconds:.1f} s){mark}", flush=True)
+            return o
+
+        with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+            return list(pool.map(one, cases))
     finally:
         shutil.rmtree(runner.root, ignore_errors=True)
 
@@ -440,6 +480,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--name", help="only cases whose name contains this")
     ap.add_argument("--findings", metavar="FILE.md", help="write the bad outcomes as a Markdown list")
     ap.add_argument("--json", metavar="FILE.json", help="write every outcome as JSON")
+    ap.add_argument("--workers", type=int, default=2, help="cases run at a time (default 2)")
     args = ap.parse_args(argv)
     cases = all_cases(full=args.full)
     if args.klass:
@@ -447,22 +488,36 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.name:
         cases = [c for c in cases if args.name in c.name]
     start = time.monotonic()
-    outcomes = run_all(cases, references(), progress=True)
+    outcomes = run_all(cases, references(), progress=True, workers=args.workers)
     print(f"\n{len(outcomes)} cases in {time.monotonic() - start:.0f} s\n")
     print(table(outcomes))
     bad = [o for o in outcomes if o.klass in BAD]
     if args.findings:
-        Path(args.findings).write_text(
-            "\n".join(f"- {o.describe()}" for o in bad) + "\n", encoding="utf-8"
-        )
+        Path(args.findings).write_text("\n".join(f"- {o.describe()}" for o in bad) + "\n", encoding="utf-8")
     if args.json:
-        Path(args.json).write_text(json.dumps([
-            {"name": o.case.name, "klass": o.case.klass, "seed": o.case.seed, "argv": list(o.case.argv),
-             "expected": o.case.expected, "outcome": o.klass, "why": o.why, "rc": o.rc,
-             "seconds": round(o.seconds, 2), "rss_MB": round(o.rss_bytes / 2**20), "codes": list(o.codes),
-             "stderr_tail": o.stderr.strip()[-300:]}
-            for o in outcomes
-        ], indent=1), encoding="utf-8")
+        Path(args.json).write_text(
+            json.dumps(
+                [
+                    {
+                        "name": o.case.name,
+                        "klass": o.case.klass,
+                        "seed": o.case.seed,
+                        "argv": list(o.case.argv),
+                        "expected": o.case.expected,
+                        "outcome": o.klass,
+                        "why": o.why,
+                        "rc": o.rc,
+                        "seconds": round(o.seconds, 2),
+                        "rss_MB": round(o.rss_bytes / 2**20),
+                        "codes": list(o.codes),
+                        "stderr_tail": o.stderr.strip()[-300:],
+                    }
+                    for o in outcomes
+                ],
+                indent=1,
+            ),
+            encoding="utf-8",
+        )
     return 1 if bad else 0
 
 
