@@ -57,11 +57,11 @@ def _header(t: int) -> dict[str, Any]:
     return {"stamp": {"sec": t // 1_000_000_000, "nanosec": t % 1_000_000_000}, "frame_id": "tool"}
 
 
-def _messages() -> list[tuple[int, str, dict[str, Any]]]:
+def _messages(n: int = N) -> list[tuple[int, str, dict[str, Any]]]:
     a = arrays()
     out: list[tuple[int, str, dict[str, Any]]] = []
     zero = {"x": 0.0, "y": 0.0, "z": 0.0}
-    for i in range(N):
+    for i in range(n):
         t = int(a["t_ns"][i])
         out.append(
             (
@@ -99,7 +99,7 @@ def _read_tree(root: Path) -> dict[str, bytes]:
 
 
 @functools.cache
-def mcap_bytes(compression: str = "zstd", chunk_size: int = 4096, crcs: bool = True) -> bytes:
+def mcap_bytes(compression: str = "zstd", chunk_size: int = 4096, crcs: bool = True, n: int = N) -> bytes:
     """A ROS 2 MCAP (CDR) written by mcap-ros2-support, many small chunks."""
     from mcap.writer import CompressionType
     from mcap_ros2.writer import Writer
@@ -116,7 +116,7 @@ def mcap_bytes(compression: str = "zstd", chunk_size: int = 4096, crcs: bool = T
             for typename in sorted(set(TYPES.values())):
                 text, _ = store.generate_msgdef(typename, ros_version=2)
                 schemas[typename] = writer.register_msgdef(typename, text)
-            for t, topic, msg in _messages():
+            for t, topic, msg in _messages(n):
                 writer.write_message(topic, schemas[TYPES[topic]], msg, log_time=t, publish_time=t)
             writer.finish()
         return path.read_bytes()
@@ -135,7 +135,7 @@ def _rosbags_msg(store: Any, typename: str, value: Any) -> Any:
 
 
 @functools.cache
-def bag_bytes(compression: str = "none", chunk_threshold: int = 8192) -> bytes:
+def bag_bytes(compression: str = "none", chunk_threshold: int = 8192, n: int = N) -> bytes:
     """A ROS 1 bag (format 2.0) written by rosbags, many small chunks."""
     from rosbags.rosbag1 import Writer
     from rosbags.typesys import Stores, get_typestore
@@ -149,7 +149,7 @@ def bag_bytes(compression: str = "none", chunk_threshold: int = 8192) -> bytes:
         writer.chunk_threshold = chunk_threshold
         with writer:
             conns = {t: writer.add_connection(t, TYPES[t], typestore=store) for t in TOPICS}
-            for t, topic, msg in _messages():
+            for t, topic, msg in _messages(n):
                 msg = dict(msg)
                 msg["header"] = {
                     "seq": 0,
@@ -180,6 +180,16 @@ def _ros2_tree(name: str = "run.ros2") -> tuple[tuple[str, bytes], ...]:
 def ros2_files(name: str = "run.ros2") -> dict[str, bytes]:
     """A ROS 2 bag directory (SQLite3 .db3 + metadata.yaml) written by rosbags."""
     return dict(_ros2_tree(name))
+
+
+def small_mcap(compression: str) -> bytes:
+    """A fuzzing seed: 4 samples per topic, chunks of about 3 messages."""
+    return mcap_bytes(compression, chunk_size=256, n=4)
+
+
+def small_bag(compression: str) -> bytes:
+    """A fuzzing seed: 4 samples per topic, chunks of about 3 messages."""
+    return bag_bytes(compression, chunk_threshold=256, n=4)
 
 
 def csv_text(time_format: str = "%.3f") -> str:
