@@ -87,6 +87,13 @@ def cases() -> list[Case]:
     text = ("\n".join(_rows([f"{t:.3f}" for t in gapped])) + "\n").encode()
     out.append(audit("time-gap-two-5s", KLASS, 8100, _files(text), "issue:time_gap", "csv", check=_energy_close))
 
+    # a time cell that is not a finite time (inf, 1e300 s: beyond int64 ns)
+    for tag, cell in (("inf", "inf"), ("1e300", "1e300"), ("nan", "nan")):
+        bad = list(secs)
+        bad[base.N // 2] = cell
+        text = ("\n".join(_rows(bad)) + "\n").encode()
+        out.append(audit(f"time-cell-{tag}", KLASS, 8150, _files(text), "sound", "csv", fast=tag == "1e300"))
+
     # float epoch time columns
     epoch_s = [f"{base.T0_NS / 1e9 + t:.9f}" for t in ts]
     text = ("\n".join(_rows(epoch_s)) + "\n").encode()

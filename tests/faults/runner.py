@@ -6,9 +6,9 @@ Outcome classes, worst first:
 
 - ``data-loss``: an input file changed, or an output that existed before the run
   is neither intact nor a complete new file;
+- ``memory``: killed, ``MemoryError``, or a peak RSS (VmHWM, polled) more than
+  ``MEMORY_MARGIN`` above the clean run's, also when the timeout then passed;
 - ``hang``: the timeout passed;
-- ``memory``: killed, ``MemoryError``, or a peak RSS more than ``MEMORY_MARGIN``
-  above the clean run's;
 - ``traceback``: ``Traceback`` or ``internal error`` on stderr, exit 70, a signal,
   an exit status pocli never uses, or exit 2 without a ``pocli: error:`` line;
 - ``silently-wrong``: exit 0 where an error is required, or verdicts/energies
@@ -174,6 +174,22 @@ os.execv(sys.argv[3], sys.argv[3:])
 """
 
 
+def _peak_rss(pid: int) -> int:
+    """The child's peak RSS so far (VmHWM of its current image), 0 once it has exited.
+
+    Not wait4's ru_maxrss: that also counts the pages of this (large) process that
+    the child held between fork and exec.
+    """
+    try:
+        with open(f"/proc/{pid}/status", "rb") as fh:
+            for line in fh:
+                if line.startswith(b"VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0
+
+
 def run_argv(
     argv: Sequence[str], cwd: Path, timeout_s: float, fsize: int | None = None, stdout: str | None = None
 ) -> tuple[int | None, float, int, str, str]:
@@ -195,15 +211,14 @@ def run_argv(
         rc: int | None = None
         rss = 0
         while True:
-            pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+            rss = max(rss, _peak_rss(proc.pid))
+            pid, status, _ = os.wait4(proc.pid, os.WNOHANG)
             if pid:
                 rc = os.waitstatus_to_exitcode(status)
-                rss = int(usage.ru_maxrss) * 1024
                 break
             if time.monotonic() - start > timeout_s:
                 os.killpg(proc.pid, signal.SIGKILL)
-                _, status, usage = os.wait4(proc.pid, 0)
-                rss = int(usage.ru_maxrss) * 1024
+                os.wait4(proc.pid, 0)
                 break
             time.sleep(0.01)
         proc.returncode = rc if rc is not None else -9
@@ -392,11 +407,12 @@ class Runner:
             return "data-loss", f"input changed: {', '.join(changed)}"
         if broken:
             return "data-loss", f"output left incomplete: {', '.join(broken)}"
+        limit = (ref.rss_bytes if ref else 0) + MEMORY_MARGIN
+        if (rc is not None and rc == -signal.SIGKILL) or "MemoryError" in stderr or (ref and rss > limit):
+            late = f", then no exit after {case.timeout_s:.0f} s" if rc is None else ""
+            return "memory", f"peak RSS {rss / 2**20:.0f} MB, limit {limit / 2**20:.0f} MB{late}"
         if rc is None:
             return "hang", f"no exit after {case.timeout_s:.0f} s"
-        limit = (ref.rss_bytes if ref else 0) + MEMORY_MARGIN
-        if rc == -signal.SIGKILL or "MemoryError" in stderr or (ref and rss > limit):
-            return "memory", f"peak RSS {rss / 2**20:.0f} MB, limit {limit / 2**20:.0f} MB"
         if "Traceback" in stderr or "internal error" in stderr or rc == 70 or rc < 0:
             return "traceback", f"exit {rc}"
         if rc == 2:

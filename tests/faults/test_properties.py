@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -53,6 +54,9 @@ csv_lines = st.lists(
 ).map(lambda rows: "t,a,b,c\n" + "\n".join(",".join(str(c) for c in r) for r in rows) + "\n")
 
 
+# A numpy RuntimeWarning inside a reader (an invalid cast of inf or 1e300 to int64 ns) is a silently wrong
+# number, so it fails these properties.
+@pytest.mark.filterwarnings("error::RuntimeWarning")
 @SETTINGS
 @given(st.binary(max_size=400))
 def test_csv_reader_bytes(data: bytes) -> None:
@@ -60,6 +64,7 @@ def test_csv_reader_bytes(data: bytes) -> None:
     assert rec is None or isinstance(rec, Recording)
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")
 @SETTINGS
 @given(st.one_of(csv_text, csv_lines))
 def test_csv_reader_text(text: str) -> None:
