@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import hashlib
 import importlib
+from collections.abc import Sequence
 
 from .cases import Case
 from .common import references
 
-__all__ = ["GENERATORS", "all_cases", "references"]
+__all__ = ["GENERATORS", "all_cases", "digest", "references"]
 
 GENERATORS = (
     "gen_truncation",
@@ -38,3 +40,15 @@ def all_cases(full: bool = True) -> list[Case]:
     if dup:
         raise ValueError(f"duplicate case names: {sorted(dup)}")
     return out
+
+
+def digest(modules: Sequence[str] = GENERATORS) -> str:
+    """A SHA-256 over every case of ``modules``: names, commands, expectations and file bytes."""
+    h = hashlib.sha256()
+    for name in modules:
+        for c in importlib.import_module(f"{__package__}.{name}").cases():
+            h.update(repr((c.name, c.argv, c.expected, c.fsize, c.reference, c.outputs, c.result)).encode())
+            for rel in sorted(c.files):
+                v = c.files[rel]
+                h.update(rel.encode() + (v if isinstance(v, bytes) else repr(v).encode()))
+    return h.hexdigest()

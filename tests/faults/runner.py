@@ -460,6 +460,24 @@ def table(outcomes: Iterable[Outcome]) -> str:
     return "\n".join(lines)
 
 
+def findings(outcomes: Sequence[Outcome]) -> str:
+    """The bad outcomes as Markdown, grouped by generator class, then by outcome class."""
+    out = ["# Fault-suite findings", "", table(outcomes), ""]
+    by_class: dict[str, list[Outcome]] = {}
+    for o in outcomes:
+        if o.klass in BAD:
+            by_class.setdefault(o.case.klass, []).append(o)
+    for klass in sorted(by_class):
+        out.append(f"## {klass} ({len(by_class[klass])} bad)")
+        for kind in BAD:
+            group = [o for o in by_class[klass] if o.klass == kind]
+            if group:
+                out.append(f"### {kind} ({len(group)})")
+                out.extend(f"- {o.describe()}" for o in group)
+        out.append("")
+    return "\n".join(out) + "\n"
+
+
 def run_all(
     cases: Sequence[Case], references: dict[str, Case], progress: bool = False, workers: int = 2
 ) -> list[Outcome]:
@@ -509,7 +527,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(table(outcomes))
     bad = [o for o in outcomes if o.klass in BAD]
     if args.findings:
-        Path(args.findings).write_text("\n".join(f"- {o.describe()}" for o in bad) + "\n", encoding="utf-8")
+        Path(args.findings).write_text(findings(outcomes), encoding="utf-8")
     if args.json:
         Path(args.json).write_text(
             json.dumps(

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from .cases import Case, Expect, Link
+from .registry import digest
 from .runner import REPO, Reference, Runner, codes, complete, same, signature
 
 AUDIT = {
@@ -115,27 +116,15 @@ def test_runner_detects_an_input_overwritten(tmp_path: Path) -> None:
     assert missing.klass == "clean-error", missing.describe()
 
 
-def _digest(modules: str) -> str:
-    code = (
-        "import hashlib, importlib, sys\n"
-        "h = hashlib.sha256()\n"
-        f"for m in {modules!r}.split(','):\n"
-        "    for c in importlib.import_module('tests.faults.' + m).cases():\n"
-        "        h.update(repr((c.name, c.argv, c.expected, c.fsize)).encode())\n"
-        "        for k in sorted(c.files):\n"
-        "            v = c.files[k]\n"
-        "            h.update(k.encode() + (v if isinstance(v, bytes) else repr(v).encode()))\n"
-        "print(h.hexdigest())\n"
-    )
-    env = {**os.environ, "PYTHONPATH": str(REPO), "PYTHONHASHSEED": "random"}
-    return subprocess.run(
-        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True, cwd=REPO
-    ).stdout.strip()
+MODULES = ("gen_truncation", "gen_bitflip", "gen_index", "gen_strings", "gen_config", "gen_special")
 
 
 def test_generators_are_deterministic() -> None:
-    """Two processes (different hash seeds) build byte-identical cases."""
-    modules = "gen_truncation,gen_bitflip,gen_index,gen_strings,gen_config,gen_special"
-    first = _digest(modules)
-    assert first == _digest(modules)
-    assert len(first) == len(hashlib.sha256().hexdigest())
+    """This process and another one (another hash seed) build byte-identical cases."""
+    code = f"from tests.faults.registry import digest; print(digest({MODULES!r}))"
+    env = {**os.environ, "PYTHONPATH": str(REPO), "PYTHONHASHSEED": "12345"}
+    there = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True, cwd=REPO
+    ).stdout.strip()
+    assert digest(MODULES) == there
+    assert len(there) == len(hashlib.sha256().hexdigest())
