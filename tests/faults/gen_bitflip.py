@@ -121,7 +121,7 @@ def cases() -> list[Case]:
                     with_log("mcap", _flip(data, pos, bit)),
                     "sound",
                     "mcap",
-                    fast=i == 0,
+                    fast=i == 0 and comp == "zstd",
                     note=f"record op {r.op} at {r.start}",
                 )
             )
@@ -175,7 +175,7 @@ def cases() -> list[Case]:
                     with_log("bag", _flip(data, pos, bit)),
                     "sound",
                     "bag",
-                    fast=i == 0,
+                    fast=i == 0 and comp == "none",
                     note=f"bag record op {r.op} at {r.start}",
                 )
             )

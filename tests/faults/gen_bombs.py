@@ -112,7 +112,6 @@ def cases() -> list[Case]:
         "mcap-zstd-real-output-sized",
         "mcap-lz4-real-output-unsized",
         "bag-bz2-real-output",
-        "mcap-zstd-claims-1TiB",
         "bag-lz4-claims-4GiB",
     }
     for name, data in _mcap_bombs().items():

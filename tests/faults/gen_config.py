@@ -82,9 +82,7 @@ def _network_cases() -> list[Case]:
             '[[block.port]]\nforce = "fa"\nvelocity = "v"\ndirection = "into"\n'
         )
         text = base.network_toml("fa", "fb", "v") + pc
-        out.append(
-            audit(f"config-pc-beta-{tag}", KLASS, seed, _csv_with_network(text), "error", "csv", fast=tag == "nan")
-        )
+        out.append(audit(f"config-pc-beta-{tag}", KLASS, seed, _csv_with_network(text), "error", "csv", fast=False))
     return out
 
 
@@ -144,7 +142,7 @@ def _replay_cases() -> list[Case]:
                     files,
                     (*rep, "--variants", "v.toml"),
                     "error",
-                    tags=FAST if key == "beta" and tag == "true" else frozenset(),
+                    tags=frozenset(),
                 )
             )
     return out

@@ -42,7 +42,7 @@ def cases() -> list[Case]:
                     with_log(fmt, data[:cut], member),
                     expected,
                     fmt,
-                    fast=i == 0 and label in ("mcap-zstd", "mcap-none", "bag", "bag-bz2", "db3"),
+                    fast=i == 0 and label in ("mcap-zstd", "bag-bz2", "db3"),
                     note=f"cut at byte {cut} of {len(data)}",
                 )
             )
