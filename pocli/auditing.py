@@ -15,13 +15,12 @@ from pocli.io import ReadOptions, read
 from pocli.network import BoundNetwork, Network, sidecar_for
 from pocli.observer import Figures, Observation, Tolerances, observe
 from pocli.recording import Recording
+from pocli.results import SCHEMA_VERSION
 
 if TYPE_CHECKING:
     import pandas as pd
 
 __all__ = ["SCHEMA_VERSION", "AuditResult", "audit", "audit_file", "resolve_network"]
-
-SCHEMA_VERSION = 1
 
 _VERDICT_ORDER = {"passive": 0, "marginal": 1, "active": 2}
 
@@ -78,7 +77,7 @@ class AuditResult:
         raise KeyError(name)
 
     def to_dict(self) -> dict[str, Any]:
-        """The JSON document of docs/schema.md (schema_version 1)."""
+        """The JSON document of docs/schema.md; :func:`pocli.results.load_documents` reads it back."""
         from pocli import __version__
 
         obs = self.observation

@@ -5,8 +5,13 @@ or kind, with globs) and per run; :func:`evaluate` checks audits against it,
 per run or over a whole fleet of runs (the worst run counts), and optionally
 against a baseline (a previous audit's JSON): a figure that got worse by more
 than the stated tolerance fails like a benchmark regression. The result
-(:class:`GateResult`) says whether everything held and writes a JUnit XML file
-and a Markdown summary for CI.
+(:class:`GateResult`) says whether everything held; its JUnit XML and Markdown
+forms for CI are written by :mod:`pocli.report.junit` and :mod:`pocli.report.markdown`.
+
+The gate fails closed: it reads audits, replays and baselines only through the
+typed loader of :mod:`pocli.results`, so an unknown ``schema_version`` or a
+figure that is missing, null, a string, a boolean or not finite is bad input
+(:class:`GateError`, exit 2), never a pass.
 
 Figures (docs/gate.md defines each):
 
@@ -18,31 +23,40 @@ Figures (docs/gate.md defines each):
 - ``tellegen_residual_rel`` (upper limit, per run): the Tellegen residual
   relative to the total flow (eqs. 10-12);
 - ``pc_force_peak_N`` (upper limit): the PC force peak after a given replay
-  variant; read from the run document's ``replay.variants`` (the hook for
-  ``pocli replay``).
+  variant, read from the replay documents of the run (``pocli replay --json``).
 
 Exit semantics: :attr:`GateResult.exit_code` is 0 when every check holds and 1
 when any fails; bad input (an unreadable budget, a budget naming a block no run
-has) raises :class:`GateError`, which the CLI turns into exit 2.
+has, a result document that does not hold what its schema says, a failed run)
+raises :class:`GateError`, which the CLI turns into exit 2.
 """
 
 from __future__ import annotations
 
 import fnmatch
-import json
 import math
-import xml.etree.ElementTree as ET
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from difflib import get_close_matches
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 from pocli._toml import read_toml
 from pocli.errors import PocliError
+from pocli.results import (
+    AuditDoc,
+    Document,
+    FailedRun,
+    ReplayDoc,
+    SubjectFigures,
+    VariantDoc,
+    load_documents,
+    read_documents,
+)
 
 if TYPE_CHECKING:
     from pocli.auditing import AuditResult
+    from pocli.replay import ReplayResult
 
 __all__ = [
     "AGGREGATES",
@@ -106,9 +120,10 @@ class BlockLimit:
             sel.append(f"kind = {self.kind!r}")
         return f"[[block]] #{self.index + 1} ({', '.join(sel)})"
 
-    def matches(self, fig: Mapping[str, Any]) -> bool:
-        name_ok = self.name is None or fnmatch.fnmatchcase(str(fig.get("name", "")), self.name)
-        kind_ok = self.kind is None or fnmatch.fnmatchcase(str(fig.get("kind", "")), self.kind)
+    def matches(self, subject: SubjectFigures) -> bool:
+        """Whether the block (or link) matches the rule's name and kind globs."""
+        name_ok = self.name is None or fnmatch.fnmatchcase(subject.name, self.name)
+        kind_ok = self.kind is None or fnmatch.fnmatchcase(subject.kind, self.kind)
         return name_ok and kind_ok
 
 
@@ -240,42 +255,73 @@ def load_budget(path: str | Path) -> Budget:
 # ---------------------------------------------------------------- results
 
 
-def _docs(item: Any, where: str) -> list[dict[str, Any]]:
-    """Documents from an AuditResult, a ReplayResult, their JSON, or a ``{"runs": [...]}`` document.
+@dataclass
+class _Run:
+    """One run as the gate sees it: its audit, and the replayed variants joined to it.
 
-    A replay document (``kind = "replay"``) keeps the audit of a ReplayResult
-    object under ``_audit``, for when the same run's audit is not given apart.
+    ``replays`` holds ``(blocks of the replayed sub-network, variant)`` pairs.
+    Everything here came through :mod:`pocli.results`, so every figure is a
+    finite number: the gate has no default to fall back on.
     """
-    doc = item.to_dict() if hasattr(item, "to_dict") else item
-    if not isinstance(doc, Mapping):
-        raise GateError(f"{where} is not an audit result (a pocli audit --json document)")
-    if doc.get("kind") == "replay":
-        if "variants" not in doc or "source" not in doc:
-            raise GateError(f"{where} is a replay document without 'variants' or 'source'")
-        rep = dict(doc)
+
+    audit: AuditDoc
+    replays: list[tuple[tuple[str, ...], VariantDoc]] = field(default_factory=list)
+
+    @property
+    def source(self) -> str:
+        return self.audit.source
+
+
+def _docs(item: Any, where: str) -> list[AuditDoc | ReplayDoc]:
+    """Documents from an AuditResult, a ReplayResult, their JSON, a ``{"runs": [...]}`` document, or loaded ones.
+
+    Everything goes through :func:`pocli.results.load_documents` (the schema
+    version and every figure checked). A ReplayResult object brings the audit of
+    its run along, for when that audit is not given apart; a failed run of a
+    multi-run document is bad input.
+    """
+    if isinstance(item, AuditDoc | ReplayDoc | FailedRun):
+        docs: list[Document] = [item]
+    elif hasattr(item, "to_dict"):
+        docs = load_documents(item.to_dict(), where, GateError)
         audit = getattr(item, "audit", None)
         if audit is not None and hasattr(audit, "to_dict"):
-            rep["_audit"] = audit.to_dict()
-        return [rep]
-    if "runs" in doc and isinstance(doc["runs"], list):
-        out: list[dict[str, Any]] = []
-        for r in doc["runs"]:
-            out.extend(_docs(r, where))
-        return out
-    if "blocks" not in doc or "source" not in doc:
-        raise GateError(
-            f"{where} is not an audit result: it has no 'blocks' or 'source' (pocli audit --json writes one)"
-        )
-    return [dict(doc)]
+            inner = load_documents(audit.to_dict(), f"{where} (its audit)", GateError)[0]
+            if isinstance(inner, AuditDoc):
+                docs = [replace(d, audit=inner) if isinstance(d, ReplayDoc) else d for d in docs]
+    else:
+        docs = load_documents(item, where, GateError)
+    out: list[AuditDoc | ReplayDoc] = []
+    for d in docs:
+        if isinstance(d, FailedRun):
+            raise GateError(
+                f"{d.where}: the run {d.source!r} could not be audited ({d.error}); a run that failed cannot pass "
+                "the gate: fix it or leave it out"
+            )
+        out.append(d)
+    return out
 
 
-def load_results(paths: Sequence[str | Path], network: str | Path | None = None) -> list[dict[str, Any]]:
+def load_results(
+    paths: Sequence[str | Path],
+    network: str | Path | None = None,
+    ports: list[str] | None = None,
+    *,
+    joint_ports: list[str] | None = None,
+    time_source: str | None = None,
+    time_column: str | None = None,
+    time_unit: str | None = None,
+) -> list[AuditDoc | ReplayDoc]:
     """Audit documents for the gate: ``.json`` files are read (single runs or ``{"runs": [...]}``), others audited.
 
-    A run file is audited with :func:`pocli.auditing.audit_file` (its sidecar
-    network, or ``network``).
+    A run file is audited with :func:`pocli.auditing.audit_file` and the same
+    input options as ``pocli audit`` (``network``, else ``ports``/``joint_ports``,
+    else its sidecar; ``time_*``). JSON files are read through
+    :func:`pocli.results.read_documents`: an unknown ``schema_version`` or a
+    figure that is missing, null, a string, a boolean or not finite raises
+    :class:`GateError`.
     """
-    docs: list[dict[str, Any]] = []
+    docs: list[AuditDoc | ReplayDoc] = []
     for path in paths:
         p = Path(path)
         if p.suffix.lower() == ".json":
@@ -283,31 +329,33 @@ def load_results(paths: Sequence[str | Path], network: str | Path | None = None)
         else:
             from pocli.auditing import audit_file
 
-            docs.append(audit_file(p, network).to_dict())
+            result = audit_file(
+                p,
+                network,
+                ports,
+                joint_ports=joint_ports,
+                time_source=time_source,
+                time_column=time_column,
+                time_unit=time_unit,
+            )
+            docs.extend(_docs(result, f"the audit of {str(p)!r}"))
     return docs
 
 
-def _read_json(p: Path, what: str) -> list[dict[str, Any]]:
-    try:
-        data = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError as err:
-        raise GateError(f"{what} {str(p)!r} does not exist") from err
-    except OSError as err:
-        raise GateError(f"{what} {str(p)!r} cannot be read: {err.strerror}") from err
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise GateError(f"{what} {str(p)!r} is not valid JSON: {err}") from err
-    return _docs(data, f"{what} {str(p)!r}")
+def _read_json(p: Path, what: str) -> list[AuditDoc | ReplayDoc]:
+    where = f"{what} {str(p)!r}"
+    return [d for doc in read_documents(p, what, GateError) for d in _docs(doc, where)]
 
 
-def active_fraction(fig: Mapping[str, Any], duration_s: float) -> float:
+def active_fraction(intervals: Iterable[tuple[float, float]], duration_s: float) -> float:
     """The fraction of the run's duration inside the block's active intervals (overlaps counted once).
 
-    ``sum(end_s - start_s) / duration_s`` over the merged intervals; 0 for a
-    run of zero duration.
+    ``sum(end_s - start_s) / duration_s`` over the ``(start_s, end_s)``
+    intervals merged where they overlap; 0 for a run of zero duration.
     """
     if duration_s <= 0:
         return 0.0
-    spans = sorted((float(iv["start_s"]), float(iv["end_s"])) for iv in fig.get("active_intervals", []))
+    spans = sorted((float(a), float(b)) for a, b in intervals)
     total = 0.0
     cur: tuple[float, float] | None = None
     for a, b in spans:
@@ -322,62 +370,56 @@ def active_fraction(fig: Mapping[str, Any], duration_s: float) -> float:
     return min(1.0, total / duration_s)
 
 
-def _subjects(doc: Mapping[str, Any]) -> list[Mapping[str, Any]]:
-    return [*doc.get("blocks", []), *doc.get("links", [])]
-
-
-def _attach_replays(docs: list[dict[str, Any]], where: str) -> list[dict[str, Any]]:
-    """Audit documents, each with the variants of the replays of its run under ``replay.variants``."""
-    audits = [d for d in docs if d.get("kind") != "replay"]
-    by_source = {str(d["source"]): d for d in audits}
-    for rep in (d for d in docs if d.get("kind") == "replay"):
-        source = str(rep["source"])
-        target = by_source.get(source)
+def _attach_replays(docs: Sequence[AuditDoc | ReplayDoc], where: str) -> list[_Run]:
+    """The runs, each with the variants of the replays of its run (matched by source)."""
+    runs: list[_Run] = []
+    by_source: dict[str, _Run] = {}
+    for d in docs:
+        if isinstance(d, AuditDoc):
+            run = _Run(d)
+            runs.append(run)
+            by_source.setdefault(d.source, run)
+    for rep in (d for d in docs if isinstance(d, ReplayDoc)):
+        target = by_source.get(rep.source)
         if target is None:
-            inner = rep.get("_audit")
-            if not isinstance(inner, Mapping):
+            if rep.audit is None:
                 raise GateError(
-                    f"the replay of {source!r}{where} comes without its audit; give the run (or its audit JSON) too"
+                    f"the replay of {rep.source!r}{where} comes without its audit; give the run (or its audit JSON) too"
                 )
-            target = dict(inner)
-            audits.append(target)
-            by_source[source] = target
-        blocks = [str(b) for b in rep.get("blocks", [])]
-        entries = target.setdefault("replay", {}).setdefault("variants", [])
-        for v in rep["variants"]:
-            entries.append({"name": v.get("name"), "blocks": blocks, "pc_force_peak_N": v.get("pc_force_peak_N")})
-    return audits
+            target = _Run(rep.audit)
+            runs.append(target)
+            by_source[rep.source] = target
+        for v in rep.variants:
+            for blocks, old in target.replays:
+                shared = sorted(set(blocks) & set(rep.blocks))
+                if old.name == v.name and shared:
+                    raise GateError(
+                        f"{rep.where}: the variant {v.name!r} is replayed twice on {', '.join(shared)}{where}; "
+                        "give each replay once (or name the variants apart)"
+                    )
+            target.replays.append((rep.blocks, v))
+    return runs
 
 
-def _pc_force_peak(doc: Mapping[str, Any], block: str, variant: str) -> float | None:
-    """The PC force peak of ``variant`` replayed on a sub-network that holds ``block``.
-
-    Read from ``doc["replay"]["variants"]``: entries with ``name``,
-    ``blocks`` (the replayed sub-network; absent or empty: any block) and
-    ``pc_force_peak_N``. :func:`evaluate` fills it from replay documents.
-    """
-    replay = doc.get("replay")
-    if not isinstance(replay, Mapping):
-        return None
-    for v in replay.get("variants", []):
-        if not isinstance(v, Mapping) or v.get("name") != variant:
-            continue
-        blocks = v.get("blocks") or ([v["block"]] if v.get("block") else [])
-        if blocks and block not in blocks:
-            continue
-        peak = v.get("pc_force_peak_N")
-        if isinstance(peak, (int, float)):
-            return float(peak)
+def _pc_force_peak(run: _Run, block: str, variant: str) -> float | None:
+    """The PC force peak of ``variant`` replayed on a sub-network that holds ``block``; None without such a replay."""
+    for blocks, v in run.replays:
+        if v.name == variant and block in blocks:
+            return v.pc_force_peak_N
     return None
 
 
-def _figure(doc: Mapping[str, Any], fig: Mapping[str, Any], figure: str, variant: str | None) -> float | None:
+def _figure(run: _Run, subject: SubjectFigures, figure: str, variant: str | None) -> float | None:
+    """A block figure of a run, as the loader checked it; None only for a replay figure without its replay."""
+    if figure == "generated_max_J":
+        return subject.generated_max_J
+    if figure == "energy_min_J":
+        return subject.energy_min_J
     if figure == "active_fraction":
-        return active_fraction(fig, float(doc.get("duration_s", 0.0)))
+        return active_fraction(subject.active_intervals, run.audit.duration_s)
     if figure == "pc_force_peak_N":
-        return _pc_force_peak(doc, str(fig.get("name")), variant or "")
-    x = fig.get(figure)
-    return float(x) if isinstance(x, (int, float)) else None
+        return _pc_force_peak(run, subject.name, variant or "")
+    raise GateError(f"the gate has no block figure {figure!r}; known: {', '.join(BLOCK_FIGURES)}")
 
 
 # ---------------------------------------------------------------- checks
@@ -405,12 +447,16 @@ class Check:
     baseline: float | None = None
 
     @property
+    def op(self) -> str:
+        """How the figure must compare with its limit: ``>=`` for a floor, ``<=`` for a ceiling."""
+        return ">=" if FIGURES[self.figure][0] == "lower" else "<="
+
+    @property
     def name(self) -> str:
         what = f"{self.subject} {self.figure}" if self.subject else self.figure
         if self.kind == "baseline":
             return f"{what} vs baseline"
-        op = ">=" if FIGURES[self.figure][0] == "lower" else "<="
-        return f"{what} {op} {_fmt(self.limit)}"
+        return f"{what} {self.op} {format_value(self.limit)}"
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -428,7 +474,8 @@ class Check:
         }
 
 
-def _fmt(x: float | None) -> str:
+def format_value(x: float | None) -> str:
+    """A figure or limit as the gate prints it: 6 significant digits, ``—`` for none."""
     return "—" if x is None else f"{x + 0.0:.6g}"  # + 0.0: -0.0 prints as 0
 
 
@@ -450,43 +497,58 @@ def _unit(figure: str) -> str:
 Table = dict[tuple[str, str, str, str | None, float], dict[str, float]]
 
 
-def _collect(budget: Budget, docs: Sequence[Mapping[str, Any]], where: str, strict: bool) -> Table:
-    """Every budgeted figure of every run: (rule, subject, figure, variant, limit) -> {run: value}."""
+def _collect(budget: Budget, runs: Sequence[_Run], where: str, strict: bool) -> Table:
+    """Every budgeted figure of every run: (rule, subject, figure, variant, limit) -> {run: value}.
+
+    ``strict`` (the runs under test, not the baseline): a rule that matches no
+    block of any run, or a ``pc_force_peak_N`` limit on a block whose run has no
+    replay of the variant on it, is bad input.
+    """
     table: Table = {}
     for bl in budget.blocks:
         hit = False
-        for doc in docs:
-            for fig in _subjects(doc):
-                if not bl.matches(fig):
+        missing: list[tuple[str, str]] = []
+        for run in runs:
+            for subject in run.audit.subjects:
+                if not bl.matches(subject):
                     continue
                 hit = True
                 for figure, limit in bl.limits.items():
-                    value = _figure(doc, fig, figure, bl.variant)
-                    key = (bl.label, str(fig["name"]), figure, bl.variant, limit)
+                    value = _figure(run, subject, figure, bl.variant)
+                    key = (bl.label, subject.name, figure, bl.variant, limit)
                     row = table.setdefault(key, {})
-                    if value is not None:
-                        row[str(doc["source"])] = value
+                    if value is None:
+                        missing.append((run.source, subject.name))
+                    else:
+                        row[run.source] = value
         if strict and not hit:
-            names = sorted({str(f.get("name")) for d in docs for f in _subjects(d)})
-            kinds = sorted({str(f.get("kind")) for d in docs for f in _subjects(d)})
+            names = sorted({s.name for r in runs for s in r.audit.subjects})
+            kinds = sorted({s.kind for r in runs for s in r.audit.subjects})
             raise GateError(
                 f"budget file {budget.source!r}: {bl.label} matches no block of any run{where}; "
                 f"blocks: {', '.join(names) or 'none'}; kinds: {', '.join(kinds) or 'none'}"
             )
-        if strict and "pc_force_peak_N" in bl.limits:
+        if strict and missing:
             found = any(v for k, v in table.items() if k[0] == bl.label and k[2] == "pc_force_peak_N")
             if not found:
                 raise GateError(
                     f"budget file {budget.source!r}: {bl.label} limits pc_force_peak_N after the replay variant "
-                    f"{bl.variant!r}, but no run has a replay of it (the run documents need replay.variants, "
-                    "which pocli replay --json writes)"
+                    f"{bl.variant!r}, but no run has a replay of it; give the replay JSON (pocli replay --json) of the "
+                    "runs too"
                 )
+            run_name, block = missing[0]
+            raise GateError(
+                f"budget file {budget.source!r}: {bl.label} limits pc_force_peak_N after the replay variant "
+                f"{bl.variant!r}, but the run {run_name!r} has no replay of it on the block {block!r}; give that "
+                "run's replay JSON (pocli replay --json) too: a figure that is not there cannot pass"
+            )
     for figure, limit in budget.run_limits.items():
         row = table.setdefault(("[run]", "", figure, None, limit), {})
-        for doc in docs:
-            x = doc.get(figure)
-            if isinstance(x, (int, float)):
-                row[str(doc["source"])] = float(x)
+        for run in runs:
+            if figure == "tellegen_residual_rel":
+                row[run.source] = run.audit.tellegen_residual_rel
+            else:
+                raise GateError(f"the gate has no per-run figure {figure!r}; known: {', '.join(RUN_FIGURES)}")
     return table
 
 
@@ -502,8 +564,8 @@ def _budget_checks(budget: Budget, table: Table, runs: Sequence[str]) -> list[Ch
             worst_run, value = _worst(figure, values)
             ok = _holds(figure, value, limit)
             msg = (
-                f"{label}{after} = {_fmt(value)}{_unit(figure)} over {len(values)} run(s) (worst: {worst_run}), "
-                f"limit {op} {_fmt(limit)}{_unit(figure)}"
+                f"{label}{after} = {format_value(value)}{_unit(figure)} over {len(values)} run(s) "
+                f"(worst: {worst_run}), limit {op} {format_value(limit)}{_unit(figure)}"
             )
             status = "pass" if ok else "fail"
             checks.append(Check("budget", "fleet", subject, figure, value, limit, status, rule, msg, worst_run))
@@ -513,9 +575,12 @@ def _budget_checks(budget: Budget, table: Table, runs: Sequence[str]) -> list[Ch
                 continue
             value = values[run]
             ok = _holds(figure, value, limit)
-            msg = f"{label}{after} = {_fmt(value)}{_unit(figure)}, limit {op} {_fmt(limit)}{_unit(figure)}"
+            msg = (
+                f"{label}{after} = {format_value(value)}{_unit(figure)}, "
+                f"limit {op} {format_value(limit)}{_unit(figure)}"
+            )
             if not ok:
-                msg += f" (exceeded by {_fmt(abs(value - limit))}{_unit(figure)})"
+                msg += f" (exceeded by {format_value(abs(value - limit))}{_unit(figure)})"
             checks.append(Check("budget", run, subject, figure, value, limit, "pass" if ok else "fail", rule, msg, run))
     return checks
 
@@ -549,9 +614,9 @@ def _compare(
     change = new - old
     regressed = (change < -allowed) if FIGURES[figure][0] == "lower" else (change > allowed)
     msg = (
-        f"{label} = {_fmt(new)}{_unit(figure)}, baseline {_fmt(old)}{_unit(figure)} "
-        f"(change {change:+.4g}{_unit(figure)}, tolerance {_fmt(allowed)}{_unit(figure)} = "
-        f"max({_fmt(tol_abs)}, {budget.tolerance_rel:g} x |baseline|))"
+        f"{label} = {format_value(new)}{_unit(figure)}, baseline {format_value(old)}{_unit(figure)} "
+        f"(change {change:+.4g}{_unit(figure)}, tolerance {format_value(allowed)}{_unit(figure)} = "
+        f"max({format_value(tol_abs)}, {budget.tolerance_rel:g} x |baseline|))"
     )
     if regressed:
         msg = "regressed: " + msg
@@ -627,92 +692,26 @@ class GateResult:
         return "\n".join(lines)
 
     def to_junit(self) -> str:
-        """JUnit XML: a ``<testsuite>`` per run (one ``fleet`` suite when aggregated), a ``<testcase>`` per check.
+        """JUnit XML for CI test reporters: :func:`pocli.report.junit.gate_junit`."""
+        from pocli.report.junit import gate_junit
 
-        A failed check is a ``<failure message=... type="BudgetExceeded">`` (or
-        ``BaselineRegression``), a baseline check without a baseline value a
-        ``<skipped>``. Times are 0: the gate measures energy, not time.
-        """
-        root = ET.Element("testsuites")
-        suites: dict[str, list[Check]] = {}
-        for c in self.checks:
-            suites.setdefault(c.run, []).append(c)
-        for run in [*self.runs] if self.budget.aggregate == "per_run" else ["fleet"]:
-            if run not in suites:
-                suites.setdefault(run, [])
-        for run, checks in suites.items():
-            suite = ET.SubElement(root, "testsuite")
-            suite.set("name", f"pocli gate: {run}")
-            suite.set("tests", str(len(checks)))
-            suite.set("failures", str(sum(c.status == "fail" for c in checks)))
-            suite.set("errors", "0")
-            suite.set("skipped", str(sum(c.status == "skip" for c in checks)))
-            suite.set("time", "0")
-            # CI viewers split classname at dots: the run's file name without its suffix, dots as '_'
-            stem = "fleet" if run == "fleet" else Path(run).stem.replace(".", "_")
-            for c in checks:
-                case = ET.SubElement(suite, "testcase")
-                case.set("name", c.name)
-                case.set("classname", f"pocli.gate.{stem}")
-                case.set("time", "0")
-                if c.status == "fail":
-                    fail = ET.SubElement(case, "failure")
-                    fail.set("message", c.message)
-                    fail.set("type", "BaselineRegression" if c.kind == "baseline" else "BudgetExceeded")
-                    fail.text = f"{c.rule} in {self.budget.source}\n{c.message}\n"
-                elif c.status == "skip":
-                    skip = ET.SubElement(case, "skipped")
-                    skip.set("message", c.message)
-        root.set("name", "pocli gate")
-        root.set("tests", str(len(self.checks)))
-        root.set("failures", str(len(self.failures)))
-        root.set("errors", "0")
-        root.set("skipped", str(sum(c.status == "skip" for c in self.checks)))
-        root.set("time", "0")
-        ET.indent(root)
-        return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+        return gate_junit(self)
 
     def to_markdown(self) -> str:
-        """A Markdown summary for CI step summaries (GitHub ``$GITHUB_STEP_SUMMARY``): failures first."""
-        n, f = len(self.checks), len(self.failures)
-        skipped = sum(c.status == "skip" for c in self.checks)
-        head = "passed" if self.passed else "FAILED"
-        icon = "✅" if self.passed else "❌"
-        base = f", baseline `{_md(self.baseline_source)}`" if self.baseline_source else ""
-        lines = [
-            f"## {icon} pocli gate {head}: {n - f - skipped} of {n} checks hold, {f} failed, {skipped} skipped",
-            "",
-            f"Budget `{_md(self.budget.source)}`, {len(self.runs)} run(s), "
-            f"{'fleet-wide (worst run)' if self.budget.aggregate == 'fleet' else 'per run'}{base}.",
-            "",
-            "| | run | block | figure | value | limit / baseline | note |",
-            "|---|---|---|---|---:|---:|---|",
-        ]
-        order = {"fail": 0, "skip": 1, "pass": 2}
-        for c in sorted(self.checks, key=lambda c: order[c.status]):
-            mark = {"fail": "❌", "skip": "➖", "pass": "✅"}[c.status]
-            run = c.run if c.run != "fleet" else f"fleet (worst: {c.worst_run})"
-            if c.kind == "baseline":
-                limit = f"baseline {_fmt(c.baseline)}"
-            else:
-                limit = (">= " if FIGURES[c.figure][0] == "lower" else "<= ") + _fmt(c.limit)
-            note = c.message if c.status != "pass" else ""
-            lines.append(
-                f"| {mark} | {_md(run)} | {_md(c.subject or '(run)')} | {c.figure} | {_fmt(c.value)} | "
-                f"{limit} | {_md(note)} |"
-            )
-        return "\n".join(lines) + "\n"
+        """A Markdown summary for CI step summaries: :func:`pocli.report.markdown.gate_markdown`."""
+        from pocli.report.markdown import gate_markdown
+
+        return gate_markdown(self)
 
 
-def _md(text: str) -> str:
-    """Escape a log-derived string for a Markdown table cell (GitHub renders inline HTML)."""
-    return text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;").replace("|", "\\|").replace("\n", " ")
+# what evaluate() takes: result objects, their to_dict() documents, or documents loaded by pocli.results
+Result: TypeAlias = "AuditResult | ReplayResult | Mapping[str, Any] | Document"
 
 
 def evaluate(
-    results: Sequence[AuditResult | Mapping[str, Any]],
+    results: Sequence[Result],
     budget: Budget,
-    baseline: Sequence[AuditResult | Mapping[str, Any]] | None = None,
+    baseline: Sequence[Result] | None = None,
     *,
     baseline_source: str = "",
 ) -> GateResult:
@@ -725,7 +724,8 @@ def evaluate(
         documents (``to_dict()``; a ``{"runs": [...]}`` document counts as its
         runs), and replays (:class:`~pocli.replay.ReplayResult` or ``pocli
         replay --json`` documents) for ``pc_force_peak_N``: a replay joins the
-        audit of the same run (a ReplayResult brings its own audit).
+        audit of the same run (a ReplayResult brings its own audit). Every
+        document is read through :func:`pocli.results.load_documents`.
     budget
         From :func:`load_budget`.
     baseline
@@ -736,28 +736,30 @@ def evaluate(
     Raises
     ------
     GateError
-        No runs, a ``[[block]]`` that matches no block of any run, or a
-        ``pc_force_peak_N`` limit without a replay of its variant.
+        No runs; a document with an unknown ``schema_version`` or a figure that
+        is missing, null, a string, a boolean or not finite; a failed run; a
+        ``[[block]]`` that matches no block of any run; a ``pc_force_peak_N``
+        limit on a run without a replay of its variant.
     """
-    raw: list[dict[str, Any]] = []
+    raw: list[AuditDoc | ReplayDoc] = []
     for i, r in enumerate(results):
         raw.extend(_docs(r, f"result #{i + 1}"))
     docs = _attach_replays(raw, "")
     if not docs:
         raise GateError(f"budget file {budget.source!r}: no runs to check; give at least one run or audit JSON")
-    runs = [str(d["source"]) for d in docs]
+    runs = [d.source for d in docs]
     for run in runs:
         if runs.count(run) > 1:
             raise GateError(f"the run {run!r} is given twice; each run is checked once")
     table = _collect(budget, docs, "", strict=True)
     checks = _budget_checks(budget, table, runs)
     if baseline is not None:
-        base_raw: list[dict[str, Any]] = []
+        base_raw: list[AuditDoc | ReplayDoc] = []
         for i, r in enumerate(baseline):
             base_raw.extend(_docs(r, f"baseline #{i + 1}"))
         base_docs = _attach_replays(base_raw, " in the baseline")
         base_table = _collect(budget, base_docs, " in the baseline", strict=False)
-        checks += _baseline_checks(budget, table, base_table, runs, [str(d["source"]) for d in base_docs])
+        checks += _baseline_checks(budget, table, base_table, runs, [d.source for d in base_docs])
     return GateResult(budget, runs, checks, baseline_source)
 
 
@@ -767,15 +769,30 @@ def gate_files(
     baseline: str | Path | None = None,
     *,
     network: str | Path | None = None,
+    ports: list[str] | None = None,
+    joint_ports: list[str] | None = None,
+    time_source: str | None = None,
+    time_column: str | None = None,
+    time_unit: str | None = None,
 ) -> GateResult:
     """What ``pocli gate FILES... --budget B [--baseline prev.json]`` does.
 
-    ``files`` are runs (audited with their sidecar network, or ``network``),
-    audit JSON files or replay JSON files (``pocli replay --json``, for
-    ``pc_force_peak_N``); ``baseline`` is an audit JSON file (with replays: a
-    ``{"runs": [...]}`` document may hold both).
+    ``files`` are runs (audited as ``pocli audit`` does: with ``network``, else
+    the ``ports``/``joint_ports`` specs, else the sidecar network; ``time_*``
+    as for :func:`pocli.auditing.audit_file`), audit JSON files or replay JSON
+    files (``pocli replay --json``, for ``pc_force_peak_N``); ``baseline`` is
+    an audit JSON file (with replays: a ``{"runs": [...]}`` document may hold
+    both).
     """
     spec = load_budget(budget)
-    docs = load_results(files, network)
+    docs = load_results(
+        files,
+        network,
+        ports,
+        joint_ports=joint_ports,
+        time_source=time_source,
+        time_column=time_column,
+        time_unit=time_unit,
+    )
     base = _read_json(Path(baseline), "baseline") if baseline is not None else None
     return evaluate(docs, spec, base, baseline_source=str(baseline) if baseline is not None else "")

@@ -140,12 +140,10 @@ def test_fleet_aggregation_takes_the_worst_run(runs: dict[str, Path], tmp_path: 
 
 
 def test_active_fraction_definition() -> None:
-    fig = {
-        "active_intervals": [{"start_s": 1.0, "end_s": 2.0}, {"start_s": 1.5, "end_s": 3.0}, {"start_s": 8, "end_s": 9}]
-    }
-    assert active_fraction(fig, 10.0) == pytest.approx(0.3)  # [1, 3] and [8, 9]: overlaps counted once
-    assert active_fraction({"active_intervals": []}, 10.0) == 0.0
-    assert active_fraction(fig, 0.0) == 0.0
+    intervals = [(1.0, 2.0), (1.5, 3.0), (8.0, 9.0)]
+    assert active_fraction(intervals, 10.0) == pytest.approx(0.3)  # [1, 3] and [8, 9]: overlaps counted once
+    assert active_fraction([], 10.0) == 0.0
+    assert active_fraction(intervals, 0.0) == 0.0
 
 
 def test_budget_naming_a_missing_block_is_bad_input(runs: dict[str, Path], tmp_path: Path) -> None:
@@ -196,7 +194,13 @@ def test_missing_budget_and_baseline_files(runs: dict[str, Path], tmp_path: Path
         gate_files([junk], budget)
     other = tmp_path / "other.json"
     other.write_text('{"hello": 1}', encoding="utf-8")
-    with pytest.raises(GateError, match=r"is not an audit result"):
+    with pytest.raises(GateError, match=r"other\.json' has no schema_version; this pocli reads schema_version 1"):
+        gate_files([other], budget)
+    other.write_text('{"schema_version": 1, "hello": 1}', encoding="utf-8")
+    with pytest.raises(GateError, match=r"other\.json' is not an audit result: it has no 'blocks' or 'source'"):
+        gate_files([other], budget)
+    other.write_text("[1, 2]", encoding="utf-8")
+    with pytest.raises(GateError, match=r"other\.json' is not an audit result"):
         gate_files([other], budget)
 
 
