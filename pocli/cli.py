@@ -328,12 +328,16 @@ examples:
   pocli gate sample_logs/excalibur-contact-pc.csv --budget budget.toml --junit gate.xml
   pocli gate runs/ --budget budget.toml --baseline main.audit.json --markdown "$GITHUB_STEP_SUMMARY"
   pocli gate run.audit.json run.replay.json --budget budget.toml
+  pocli gate run.csv --port ve=f_ve,v --time-unit ms --budget budget.toml
 
-FILE... are runs (audited with their sidecar networks), audit JSON from
+FILE... are runs (audited as pocli audit does: --network, else --port or
+--joint-ports specs, else their sidecar networks), audit JSON from
 `pocli audit --json`, or replay JSON from `pocli replay --json` (for
 pc_force_peak_N). The budget file is described in docs/gate.md. Exit status: 0
 every budget holds, 1 a budget is exceeded or a figure regressed against the
-baseline, 2 bad input (a missing file, a budget naming a block no run has).
+baseline, 2 bad input (a missing file, a budget naming a block no run has, a
+JSON figure that is missing, null, not a number or not finite, an unknown
+schema_version, a run that failed): the gate fails closed.
 """
 
 
@@ -349,6 +353,21 @@ def _add_gate(sub: Any) -> None:
     p.add_argument("--budget", required=True, metavar="BUDGET.toml", help="the budget file (docs/gate.md)")
     p.add_argument("--baseline", metavar="PREV.json", help="a previous audit JSON to compare against")
     p.add_argument("--network", "-n", metavar="NET.toml", help="network for runs without a sidecar")
+    p.add_argument(
+        "--port",
+        action="append",
+        metavar="NAME=FORCE,VELOCITY",
+        help="quick one-port block without a network file (repeatable), as for pocli audit",
+    )
+    p.add_argument(
+        "--joint-ports",
+        action="append",
+        metavar="TOPIC[:out]",
+        help="one block per joint of a JointState topic (effort, velocity), as for pocli audit",
+    )
+    p.add_argument("--time-source", choices=("header", "log"), help="message logs: header.stamp or log time")
+    p.add_argument("--time-column", metavar="COL", help="the CSV column holding time (default: inferred)")
+    p.add_argument("--time-unit", choices=("s", "ms", "us", "ns"), help="unit of the time column")
     p.add_argument("--junit", metavar="OUT.xml", help="write a JUnit XML file (one test case per budget per run)")
     p.add_argument("--markdown", metavar="OUT.md", help="write a Markdown summary (for CI step summaries)")
     p.add_argument("--quiet", "-q", action="store_true", help="print nothing but errors")
@@ -362,7 +381,17 @@ def _cmd_gate(args: argparse.Namespace) -> int:
     for name in args.files:
         path = Path(name)
         files.extend([path] if path.suffix == ".json" else _expand([name]))
-    result = gate_files(files, args.budget, args.baseline, network=args.network)
+    result = gate_files(
+        files,
+        args.budget,
+        args.baseline,
+        network=args.network,
+        ports=args.port,
+        joint_ports=args.joint_ports,
+        time_source=args.time_source,
+        time_column=args.time_column,
+        time_unit=args.time_unit,
+    )
     if args.junit:
         _write_text(args.junit, result.to_junit())
     if args.markdown:
