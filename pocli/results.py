@@ -214,8 +214,9 @@ def _document(doc: Mapping[str, Any], where: str, error: Error) -> AuditDoc | Re
 
 def load_audit(doc: Mapping[str, Any], where: str, error: Error = ResultFileError) -> AuditDoc:
     """One audit document (``AuditResult.to_dict()``) as an :class:`AuditDoc`; its version is checked by the caller."""
-    v = _fields(doc, AUDIT_FIELDS, where, error)
-    ctx = f"{where}, run {v['source']!r}"
+    source = _fields(doc, [f for f in AUDIT_FIELDS if f.key == "source"], where, error)["source"]
+    ctx = f"{where}, run {source!r}"
+    v = _fields(doc, AUDIT_FIELDS, ctx, error)
     blocks = tuple(_subject(b, ctx, "block", i, error) for i, b in enumerate(v["blocks"]))
     links = tuple(_subject(b, ctx, "link", i, error) for i, b in enumerate(v["links"]))
     seen: set[str] = set()
@@ -242,8 +243,9 @@ def _subject(raw: Any, run: str, role: str, index: int, error: Error) -> Subject
 
 
 def _replay(doc: Mapping[str, Any], where: str, error: Error) -> ReplayDoc:
-    v = _fields(doc, REPLAY_FIELDS, where, error)
-    ctx = f"{where}, replay of {v['source']!r}"
+    source = _fields(doc, [f for f in REPLAY_FIELDS if f.key == "source"], where, error)["source"]
+    ctx = f"{where}, replay of {source!r}"
+    v = _fields(doc, REPLAY_FIELDS, ctx, error)
     blocks = v["blocks"]
     if not blocks or not all(isinstance(b, str) and b for b in blocks):
         raise error(f"{ctx}: 'blocks' must be a non-empty list of block names, not {blocks!r}")

@@ -22,6 +22,8 @@ from pocli.gate import (
     gate_files,
     load_budget,
 )
+from pocli.report.junit import gate_junit
+from pocli.report.markdown import gate_markdown
 
 WALL_NET = """
 [recording]
@@ -327,7 +329,9 @@ def _check_shape(el: ET.Element) -> None:
 
 def test_junit_xml_has_the_schema_shape(runs: dict[str, Path], tmp_path: Path) -> None:
     res = gate_files(list(runs.values()), _budget(tmp_path, BUDGET))
-    root = ET.fromstring(res.to_junit())
+    text = gate_junit(res)
+    assert text == res.to_junit()  # the method is the report writer's
+    root = ET.fromstring(text)
     assert root.tag == "testsuites"
     _check_shape(root)
     suites = root.findall("testsuite")
@@ -348,7 +352,8 @@ def test_markdown_summary_escapes_and_lists_failures_first(tmp_path: Path, runs:
     doc = audit_file(runs["active"]).to_dict()
     doc["source"] = "logs/<b>|run</b>.csv"
     res = evaluate([doc], Budget.from_dict({"block": [{"name": "wall", "generated_max_J": 0.01}]}, "b.toml"))
-    md = res.to_markdown()
+    md = gate_markdown(res)
+    assert md == res.to_markdown()
     lines = md.splitlines()
     assert lines[0] == "## ❌ pocli gate FAILED: 0 of 1 checks hold, 1 failed, 0 skipped"
     row = next(line for line in lines if line.startswith("| ❌"))
