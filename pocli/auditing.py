@@ -12,7 +12,7 @@ import numpy as np
 from pocli.errors import NetworkFileError, RecordingError, UsageError
 from pocli.findings import Finding, diagnose
 from pocli.io import ReadOptions, read
-from pocli.network import BoundNetwork, Network, sidecar_for
+from pocli.network import BoundNetwork, Network, NetworkOrigin, sidecars_for
 from pocli.observer import Figures, Observation, Tolerances, observe
 from pocli.recording import Recording
 
@@ -88,6 +88,7 @@ class AuditResult:
             "source": self.source,
             "format": self.recording.metadata.get("format", ""),
             "network_source": self.network.source,
+            "network_origin": network_origin(self.network),
             "verdict": self.verdict,
             "duration_s": self.duration_s,
             "samples": self.samples,
@@ -200,24 +201,41 @@ def resolve_network(
     joint_ports: list[str] | None = None,
     time_source: str | None = None,
 ) -> Network:
-    """The network for ``path``: ``--network``, else ``--port``/``--joint-ports`` specs, else the sidecar file."""
+    """The network for ``path``: ``--network``, else ``--port``/``--joint-ports`` specs, else the sidecar file.
+
+    The network's :attr:`~pocli.network.Network.origin` says which, and which other
+    sidecar files beside the run were passed over (``RUN.csv.pocli.toml`` wins over
+    ``RUN.pocli.toml``).
+    """
     if network is not None and (ports or joint_ports):
         raise UsageError("give either --network or --port/--joint-ports, not both")
     if network is not None:
-        return Network.from_toml(network)
+        net = Network.from_toml(network)
+        net.origin = NetworkOrigin(str(Path(network)), "--network")
+        return net
     if ports or joint_ports:
         specs = list(ports or [])
         if joint_ports:
             specs += joint_port_specs(path, joint_ports, time_source)
-        return Network.from_port_specs(specs)
-    side = sidecar_for(path)
-    if side is None:
+        net = Network.from_port_specs(specs)
+        net.origin = NetworkOrigin(None, "--joint-ports" if joint_ports else "--port")
+        return net
+    found = sidecars_for(path)
+    if not found:
         stem = path.name[: -len(path.suffix)] if path.suffix else path.name
         raise NetworkFileError(
             f"{str(path)!r} has no network description: pass --network NET.toml or --port NAME=FORCE,VELOCITY, "
             f"or put {stem}.pocli.toml beside it"
         )
-    return Network.from_toml(side)
+    net = Network.from_toml(found[0])
+    net.origin = NetworkOrigin(str(found[0]), "sidecar", tuple(str(p) for p in found[1:]))
+    return net
+
+
+def network_origin(network: Network) -> dict[str, Any]:
+    """The JSON ``network_origin`` object: ``path``, ``how``, ``ignored`` (docs/schema.md)."""
+    origin = network.origin or NetworkOrigin(network.source, "inline")
+    return origin.to_dict()
 
 
 def audit_file(

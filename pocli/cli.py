@@ -44,13 +44,13 @@ def _at_least_one(text: str) -> int:
 
 
 def _positive(text: str) -> float:
+    from pocli._values import finite_number
+
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
-    return value
+    return finite_number(value, repr(text), argparse.ArgumentTypeError, minimum=0)
 
 
 AUDIT_EPILOG = """\

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import fnmatch
 import json
-import math
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -39,6 +38,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from pocli._toml import read_toml
+from pocli._values import finite_number
 from pocli.errors import PocliError
 
 if TYPE_CHECKING:
@@ -179,16 +179,11 @@ def _near(name: str, options: Any) -> str:
 
 
 def _number(where: str, what: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(float(value)):
-        raise GateError(f"{where}: {what} must be a finite number, not {value!r}")
-    return float(value)
+    return finite_number(value, f"{where}: {what}", GateError)
 
 
 def _nonneg(where: str, what: str, value: Any) -> float:
-    x = _number(where, what, value)
-    if x < 0:
-        raise GateError(f"{where}: {what} must be >= 0, not {value!r}")
-    return x
+    return finite_number(value, f"{where}: {what}", GateError, minimum=0)
 
 
 def _limit(where: str, what: str, figure: str, value: Any) -> float:

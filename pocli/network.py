@@ -22,7 +22,9 @@ import numpy as np
 import numpy.typing as npt
 
 from pocli._toml import read_toml
+from pocli._values import finite_number
 from pocli.errors import NetworkFileError, UsageError
+from pocli.io.msgpath import split_topic
 from pocli.recording import DataIssue, Recording, Signal
 from pocli.units import parse_unit
 
@@ -34,9 +36,11 @@ __all__ = [
     "Connection",
     "DerivedSignal",
     "Network",
+    "NetworkOrigin",
     "Port",
     "parse_port_spec",
     "sidecar_for",
+    "sidecars_for",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -55,6 +59,16 @@ BLOCK_KINDS = (
 )
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
+
+# The numbers of [audit] and their bounds (pocli._values.finite_number keywords). Every [audit]
+# number is checked by _audit_number against this table, so a new setting is one line here.
+AUDIT_NUMBERS: dict[str, dict[str, Any]] = {
+    "tol_abs_J": {"minimum": 0.0},
+    "tol_rel": {"minimum": 0.0},
+    "tol_residual_rel": {"minimum": 0.0},
+}
+_AUDIT_KEYS = ("clock", *AUDIT_NUMBERS)
+_RECORDING_KEYS = ("time_column", "time_unit", "units")
 
 
 @dataclass(frozen=True)
@@ -126,6 +140,35 @@ class Connection:
         return f"{self.a}~{self.b}"
 
 
+@dataclass(frozen=True)
+class NetworkOrigin:
+    """Where a network came from: the JSON ``network_origin`` object (docs/schema.md).
+
+    ``how`` is ``"sidecar"`` (found beside the run), ``"--network"`` (named by the
+    user), ``"--port"`` or ``"--joint-ports"`` (built from specs, ``path`` None),
+    ``"file"`` (:meth:`Network.from_toml` called directly) or ``"inline"``
+    (:meth:`Network.from_dict`). ``ignored`` lists the other sidecar files beside
+    the run that were not used (the more specific name wins, docs/network.md).
+    """
+
+    path: str | None
+    how: str
+    ignored: tuple[str, ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"path": self.path, "how": self.how, "ignored": list(self.ignored)}
+
+    def note(self) -> str:
+        """One sentence for the terminal when another sidecar was passed over, else ``""``."""
+        if not self.ignored:
+            return ""
+        others = ", ".join(self.ignored)
+        return (
+            f"network: used the sidecar {self.path} and ignored {others} beside the same run "
+            "(the full name RUN.EXT.pocli.toml wins over RUN.pocli.toml); delete or rename the one you do not mean"
+        )
+
+
 @dataclass
 class Network:
     """A network description, before it meets a recording."""
@@ -137,6 +180,12 @@ class Network:
     settings: dict[str, Any] = field(default_factory=dict)
     recording_options: dict[str, Any] = field(default_factory=dict)
     source: str = "<inline>"
+    origin: NetworkOrigin | None = None
+
+    def __post_init__(self) -> None:
+        if self.origin is None:
+            self.origin = NetworkOrigin(None if self.source.startswith("<") else self.source, "inline")
+        _check_derived_graph(f"network {self.source!r}", self.derived)
 
     # ---- construction -------------------------------------------------
 
@@ -144,7 +193,9 @@ class Network:
     def from_toml(cls, path: str | Path) -> Network:
         """Load a network file (docs/network.md)."""
         data = read_toml(path, "network file", NetworkFileError)
-        return cls.from_dict(data, source=str(Path(path)))
+        net = cls.from_dict(data, source=str(Path(path)))
+        net.origin = NetworkOrigin(str(Path(path)), "file")
+        return net
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "<inline>") -> Network:
@@ -157,6 +208,7 @@ class Network:
                 also = f" (did you mean {hint[0]!r}?)" if hint else ""
                 raise NetworkFileError(f"{where}: unknown table [{key}]{also}; known: {', '.join(sorted(known))}")
         derived = {name: _derived(where, name, spec) for name, spec in _table(where, data, "signals").items()}
+        _check_derived_graph(where, derived)
         blocks_raw = data.get("block", [])
         if not isinstance(blocks_raw, list) or not blocks_raw:
             raise NetworkFileError(f"{where}: no [[block]] tables; describe at least one block with a port")
@@ -173,7 +225,10 @@ class Network:
                     )
         ports = {p.key for b in blocks for p in b.ports}
         connections = []
-        for i, c in enumerate(data.get("connection", [])):
+        connections_raw = data.get("connection", [])
+        if not isinstance(connections_raw, list):
+            raise NetworkFileError(f'{where}: connection must be [[connection]] tables with between = ["a.p", "b.q"]')
+        for i, c in enumerate(connections_raw):
             between = c.get("between") if isinstance(c, dict) else None
             if not (isinstance(between, list) and len(between) == 2 and all(isinstance(x, str) for x in between)):
                 raise NetworkFileError(f'{where}: [[connection]] #{i + 1} needs between = ["block.port", "block.port"]')
@@ -194,21 +249,18 @@ class Network:
             if used.count(e) > 1:
                 raise NetworkFileError(f"{where}: the port {e!r} is in more than one [[connection]]")
         audit = _table(where, data, "audit")
-        settings = dict(audit)
-        clock = settings.pop("clock", None)
-        for key, value in settings.items():
-            if key not in ("tol_abs_J", "tol_rel", "tol_residual_rel"):
+        settings: dict[str, Any] = {}
+        clock = audit.get("clock")
+        if clock is not None and not (isinstance(clock, str) and clock):
+            raise NetworkFileError(f'{where}: [audit] clock must be a signal name such as clock = "v", not {clock!r}')
+        for key, value in audit.items():
+            if key not in _AUDIT_KEYS:
                 raise NetworkFileError(
-                    f"{where}: unknown key {key!r} in [audit]; known: clock, tol_abs_J, tol_rel, tol_residual_rel"
+                    f"{where}: unknown key {key!r} in [audit]{_near(key, _AUDIT_KEYS)}; known: {', '.join(_AUDIT_KEYS)}"
                 )
-            if not isinstance(value, (int, float)) or value < 0:
-                raise NetworkFileError(f"{where}: [audit] {key} must be a number >= 0")
-        recording = _table(where, data, "recording")
-        for key in recording:
-            if key not in ("time_column", "time_unit", "units"):
-                raise NetworkFileError(
-                    f"{where}: unknown key {key!r} in [recording]; known: time_column, time_unit, units"
-                )
+            if key != "clock":
+                settings[key] = _audit_number(where, key, value)
+        recording = _recording(where, _table(where, data, "recording"))
         return cls(blocks, connections, derived, clock, settings, recording, source)
 
     @classmethod
@@ -219,7 +271,7 @@ class Network:
         for n in names:
             if names.count(n) > 1:
                 raise UsageError(f"--port: the block name {n!r} is given twice; names must be unique")
-        return cls(blocks, source="--port")
+        return cls(blocks, source="--port", origin=NetworkOrigin(None, "--port"))
 
     # ---- queries --------------------------------------------------------
 
@@ -244,7 +296,7 @@ class Network:
         out: list[str] = []
 
         def need(name: str) -> None:
-            if name in self.derived:
+            if name in self.derived:  # acyclic: checked when the network was built
                 for s in self.derived[name].sources:
                     need(s)
             elif name not in out:
@@ -262,13 +314,13 @@ class Network:
     def bind(self, recording: Recording) -> BoundNetwork:
         """Resolve every port's signals in ``recording`` onto one clock."""
         where = f"network {self.source!r}"
+        _check_derived_graph(where, self.derived)
+        _check_shadowing(where, self.derived, recording)
         cache: dict[str, Signal] = {}
 
         def get(name: str, trail: tuple[str, ...] = ()) -> Signal:
             if name in cache:
                 return cache[name]
-            if name in trail:
-                raise NetworkFileError(f"{where}: the derived signal {name!r} refers to itself")
             if name in self.derived:
                 sig = _compute_derived(
                     where, self.derived[name], [get(s, (*trail, name)) for s in self.derived[name].sources]
@@ -425,6 +477,74 @@ class BoundNetwork:
 # ---- helpers ------------------------------------------------------------
 
 
+def _audit_number(where: str, key: str, value: Any) -> float:
+    """An ``[audit]`` number, checked against its bounds in :data:`AUDIT_NUMBERS`."""
+    return finite_number(value, f"{where}: [audit] {key}", NetworkFileError, **AUDIT_NUMBERS[key])
+
+
+def _recording(where: str, table: dict[str, Any]) -> dict[str, Any]:
+    for key, value in table.items():
+        if key not in _RECORDING_KEYS:
+            raise NetworkFileError(
+                f"{where}: unknown key {key!r} in [recording]{_near(key, _RECORDING_KEYS)}; "
+                f"known: {', '.join(_RECORDING_KEYS)}"
+            )
+        if key == "units":
+            if not isinstance(value, dict) or not all(isinstance(u, str) and u for u in value.values()):
+                raise NetworkFileError(f'{where}: [recording] units must be a table of unit names, e.g. {{ x = "mm" }}')
+            for column, unit in value.items():
+                try:
+                    parse_unit(unit)
+                except UsageError as err:
+                    raise NetworkFileError(f"{where}: [recording] units, {column!r}: {err}") from err
+        elif not (isinstance(value, str) and value):
+            example = 'time_unit = "ms"' if key == "time_unit" else 'time_column = "t"'
+            raise NetworkFileError(f"{where}: [recording] {key} must be a non-empty string such as {example}")
+    return table
+
+
+def _check_derived_graph(where: str, derived: dict[str, DerivedSignal]) -> None:
+    """Refuse a derived signal that needs itself, directly or through others (a -> b -> a)."""
+    done: set[str] = set()
+
+    def visit(name: str, trail: list[str]) -> None:
+        if name in trail:
+            cycle = [*trail[trail.index(name) :], name]
+            if len(cycle) == 2:
+                raise NetworkFileError(
+                    f"{where}: [signals.{name}] is computed from itself; a derived signal cannot have the "
+                    f"name of its source: rename it (e.g. [signals.{name}_derived]) and use that name in the ports"
+                )
+            raise NetworkFileError(
+                f"{where}: the derived signals form a cycle {' -> '.join(cycle)}; each must come, in the end, "
+                "from recorded signals: point one of them at a recorded signal"
+            )
+        if name in done or name not in derived:
+            return
+        for s in derived[name].sources:
+            visit(s, [*trail, name])
+        done.add(name)
+
+    for name in derived:
+        visit(name, [])
+
+
+def _check_shadowing(where: str, derived: dict[str, DerivedSignal], recording: Recording) -> None:
+    """Refuse a derived signal named like a signal of the recording (it would hide the recorded one)."""
+    topics = [k[len("type:") :] for k in recording.metadata if k.startswith("type:")]
+    for name in derived:
+        if name in recording.signals:
+            hidden = f"the signal {name!r} of {recording.source!r}"
+        elif split_topic(name, topics) is not None:
+            hidden = f"a message path of {recording.source!r}"
+        else:
+            continue
+        raise NetworkFileError(
+            f"{where}: [signals.{name}] has the name of {hidden} and would hide it; rename the derived signal "
+            f"(e.g. [signals.{name.replace('.', '_').strip('/')}_derived]) and use the new name in the ports"
+        )
+
+
 def _table(where: str, data: dict[str, Any], key: str) -> dict[str, Any]:
     value = data.get(key, {})
     if not isinstance(value, dict):
@@ -444,23 +564,32 @@ def _derived(where: str, name: str, spec: Any) -> DerivedSignal:
     ctx = f"{where}: [signals.{name}]"
     if not isinstance(spec, dict):
         raise NetworkFileError(f'{ctx} must be a table such as {{ derive = "velocity", from = "x" }}')
+    unknown = sorted(set(spec) - {"derive", "from", "columns", "scale", "unit"})
+    if unknown:
+        raise NetworkFileError(
+            f"{ctx} has unknown key(s) {', '.join(map(repr, unknown))}; known: derive, from, columns, scale, unit"
+        )
     unit = spec.get("unit", "")
+    if not isinstance(unit, str):
+        raise NetworkFileError(f'{ctx}: unit must be a unit name such as unit = "N", not {unit!r}')
     if unit:
         try:
-            parse_unit(str(unit))
+            parse_unit(unit)
         except UsageError as err:
             raise NetworkFileError(f"{ctx}: {err}") from err
-    scale = spec.get("scale", 1.0)
-    if not isinstance(scale, (int, float)):
-        raise NetworkFileError(f"{ctx}: scale must be a number")
+    scale = finite_number(spec.get("scale", 1.0), f"{ctx} scale", NetworkFileError)
+    if scale == 0:
+        raise NetworkFileError(f"{ctx}: scale = 0 would make the signal zero; give the factor (-1 flips a sign)")
     if "columns" in spec:
-        return DerivedSignal(name, "stack", _names(ctx, "columns", spec["columns"]), float(scale), str(unit))
+        if "from" in spec or "derive" in spec:
+            raise NetworkFileError(f"{ctx}: columns = [...] stacks signals as they are; remove from and derive")
+        return DerivedSignal(name, "stack", _names(ctx, "columns", spec["columns"]), scale, unit)
     if "from" not in spec:
         raise NetworkFileError(f'{ctx} needs from = "signal" (or columns = [...] to stack axes)')
     derive = spec.get("derive", "scale")
     if derive not in ("velocity", "scale"):
         raise NetworkFileError(f'{ctx}: derive = {derive!r} is not one of "velocity", "scale"')
-    return DerivedSignal(name, str(derive), _names(ctx, "from", spec["from"]), float(scale), str(unit))
+    return DerivedSignal(name, str(derive), _names(ctx, "from", spec["from"]), scale, unit)
 
 
 def _block(where: str, i: int, raw: Any) -> Block:
@@ -489,10 +618,9 @@ def _block(where: str, i: int, raw: Any) -> Block:
         if "controls" not in raw:
             raise NetworkFileError(f'{where}: block {name!r} needs controls = ["block", ...] with its beta')
         controls = _names(f"{where}: block {name!r}", "controls", raw["controls"])
-        beta = raw.get("beta", 0.0)
-        if isinstance(beta, bool) or not isinstance(beta, (int, float)) or beta < 0:
-            raise NetworkFileError(f"{where}: block {name!r}: beta must be a number >= 0 (N*s/m)")
-        beta = float(beta)
+        beta = finite_number(
+            raw.get("beta", 0.0), f"{where}: block {name!r}: beta (N*s/m)", NetworkFileError, minimum=0
+        )
     ports_raw = raw.get("port", [])
     if not isinstance(ports_raw, list) or not ports_raw:
         raise NetworkFileError(f"{where}: block {name!r} has no [[block.port]]; give it at least one port")
@@ -565,18 +693,25 @@ def parse_port_spec(spec: str) -> Block:
     return Block(name, "other", (Port(name, "p1", force, velocity, direction),))
 
 
-def sidecar_for(path: Path) -> Path | None:
-    """The network file beside a run: ``run.csv.pocli.toml``, else ``run.pocli.toml``.
+def sidecars_for(path: Path) -> list[Path]:
+    """The network files beside a run, the one pocli uses first: ``run.csv.pocli.toml``, ``run.pocli.toml``.
 
     The full name wins, so ``run.csv`` and ``run.mcap`` of the same run can each
     have their own (their signals are named differently).
     """
     base = path.name.rstrip("/")
     stem = base[: -len(path.suffix)] if path.suffix else base
+    out: list[Path] = []
     for cand in (path.with_name(base + ".pocli.toml"), path.with_name(stem + ".pocli.toml")):
-        if cand.is_file():
-            return cand
-    return None
+        if cand.is_file() and cand not in out:
+            out.append(cand)
+    return out
+
+
+def sidecar_for(path: Path) -> Path | None:
+    """The network file beside a run that pocli uses (the first of :func:`sidecars_for`), or None."""
+    found = sidecars_for(path)
+    return found[0] if found else None
 
 
 def _near(name: str, options: Any) -> str:

@@ -23,7 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pocli._toml import read_toml
-from pocli.auditing import SCHEMA_VERSION, AuditResult, audit_file
+from pocli.auditing import SCHEMA_VERSION, AuditResult, audit_file, network_origin
 from pocli.controller import PCTrace, PCVariant, run
 from pocli.errors import UsageError
 from pocli.observer import Figures, figures, flow
@@ -134,6 +134,7 @@ class ReplayResult:
             "kind": "replay",
             "source": self.audit.source,
             "network_source": self.audit.network.source,
+            "network_origin": network_origin(self.audit.network),
             "open_loop": True,
             "note": "open-loop replay: the recorded motion does not respond to the PC force",
             "blocks": list(self.blocks),

@@ -48,7 +48,7 @@ def test_unknown_signal_names_the_signal_and_near_matches() -> None:
         (one_port("a", "f", "v", kind="virtual_env"), r"kind 'virtual_env' \(did you mean 'virtual_environment'"),
         (one_port("a", "f", "v") + one_port("a", "g", "v"), "used twice"),
         (one_port("a", "f", "v") + '[[connection]]\nbetween = ["a.p1", "b.p1"]\n', "'b.p1', which no block has"),
-        (one_port("a", "f", "v") + "[audit]\ntol_rel = -1\n", r"tol_rel must be a number >= 0"),
+        (one_port("a", "f", "v") + "[audit]\ntol_rel = -1\n", r"\[audit\] tol_rel must be >= 0, not -1"),
         (one_port("a", "f", "v") + "[blocks]\n", r"unknown table \[blocks\] \(did you mean 'block'"),
         (one_port("a", "f", "v") + '[signals.v2]\nderive = "acc"\nfrom = "v"\n', "derive = 'acc' is not one of"),
     ],

@@ -60,6 +60,7 @@ def audit_summary(result: AuditResult, max_findings: int = 8) -> str:
         f"{len(net.connections)} connection{'s' if len(net.connections) != 1 else ''}); "
         f"overall verdict: {result.verdict.upper()}"
     )
+    lines.extend(_origin_note(result))
     lines.append("")
     rows = [_COLUMNS] + [_row(f) for f in result.blocks + result.links]
     lines.extend(_table(rows))
@@ -79,6 +80,11 @@ def audit_summary(result: AuditResult, max_findings: int = 8) -> str:
     return "\n".join(lines)
 
 
+def _origin_note(result: AuditResult) -> list[str]:
+    origin = result.network.origin
+    return [origin.note()] if origin is not None and origin.note() else []
+
+
 def replay_summary(result: ReplayResult) -> str:
     """The table `pocli replay` prints: one row per variant, the best marked."""
     from pocli.replay import BEST_RULE
@@ -88,6 +94,7 @@ def replay_summary(result: ReplayResult) -> str:
     lines = [
         f"pocli replay: {result.audit.source}, PC at port {result.port} of {', '.join(result.blocks)} "
         f"({result.audit.duration_s:.6g} s, {result.audit.samples} samples)",
+        *_origin_note(result.audit),
         "open-loop: the recorded motion does not respond to the PC force; the figures say what each variant "
         "would have done on this trajectory",
         f"without PC: {b.verdict.upper() if b.verdict == 'active' else b.verdict}, PO min {b.energy_min_J:.6g} J "
