@@ -30,6 +30,7 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
+from pocli._values import finite_number
 from pocli.errors import UsageError
 
 __all__ = [
@@ -79,6 +80,7 @@ _CHOICE_FIELDS = {
     "reset": _RESETS,
 }
 _OPTIONAL = frozenset({"f_max", "alpha_max", "v_max", "g_max", "z_ref", "f_free", "t_free", "window_s"})
+_NON_NEGATIVE = frozenset({"beta", "v_min", "f_min", "t_free"})  # the others, when set, must be > 0
 
 
 def _fmt(x: float) -> str:
@@ -178,6 +180,11 @@ class PCVariant:
     def _fail(self, what: str) -> UsageError:
         return UsageError(f"variant {self._label()!r}: {what}")
 
+    def _fail_hint(self, key: str) -> Callable[[str], UsageError]:
+        """:meth:`_fail`, with the way to say "no limit" for an optional setting."""
+        hint = " (leave it out for no limit)" if key in _OPTIONAL else ""
+        return lambda what: self._fail(what + hint)
+
     def _validate(self) -> None:
         for key, choices in _CHOICE_FIELDS.items():
             value = getattr(self, key)
@@ -189,20 +196,15 @@ class PCVariant:
                 if key not in _OPTIONAL:
                     raise self._fail(f"{key} must be a number")
                 continue
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise self._fail(f"{key} must be a number, not {value!r}")
-            if not math.isfinite(value):
-                raise self._fail(f"{key} must be finite (leave it out for no limit)")
+            finite_number(
+                value,
+                key,
+                self._fail_hint(key),
+                minimum=0.0 if key in _NON_NEGATIVE else None,
+                positive=key not in _NON_NEGATIVE,
+            )
         if not isinstance(self.name, str):
             raise self._fail("name must be a string")
-        for key in ("beta", "v_min", "f_min", "t_free"):
-            value = getattr(self, key)
-            if value is not None and value < 0:
-                raise self._fail(f"{key} must be >= 0")
-        for key in ("f_max", "alpha_max", "v_max", "g_max", "z_ref", "f_free", "window_s"):
-            value = getattr(self, key)
-            if value is not None and value <= 0:
-                raise self._fail(f"{key} must be > 0 (leave it out for no limit)")
         if self.causality == "series":
             self._reject_parallel_options()
         if self.causality == "parallel":
@@ -302,12 +304,16 @@ class PCVariant:
             )
         kwargs: dict[str, Any] = {"causality": causality, "name": text}
         known = {f.name for f in fields(cls)} - {"causality"}
+        given: set[str] = set()
         for item in filter(None, (s.strip() for s in rest.split(","))):
             key, eq, raw = (s.strip() for s in item.partition("="))
             if not eq or not key or not raw:
                 raise UsageError(f"variant {text!r}: {item!r} must have the form key=value")
             if key not in known:
                 raise UsageError(f"variant {text!r}: unknown key {key!r}; known keys are {', '.join(sorted(known))}")
+            if key in given:
+                raise UsageError(f"variant {text!r}: {key} is given twice; give each key once")
+            given.add(key)
             if key in _FLOAT_FIELDS:
                 if raw.lower() == "none":
                     kwargs[key] = None

@@ -130,26 +130,28 @@ class InspectResult:
         """A network-file (TOML) snippet with one block per candidate port.
 
         The direction of power cannot be read from a log: every port is written
-        ``direction = "into"`` with a comment asking to check it.
+        ``direction = "into"`` with a comment asking to check it. Every name
+        taken from the log is written by a TOML writer (tomli-w), so a topic
+        with quotes, brackets, ``#`` or a newline stays one string value.
         """
+        import json
+
+        import tomli_w
+
+        def body(table: dict[str, str]) -> list[str]:
+            return tomli_w.dumps(table, multiline_strings=False).rstrip("\n").split("\n")
+
+        run = json.dumps(Path(self.source).name)  # a TOML basic string: no newline can end the comment early
         out = [
-            f"# Candidate ports pocli found in {Path(self.source).name} (pocli inspect).",
+            f"# Candidate ports pocli found in {run} (pocli inspect).",
             '# CHECK each direction: "into" if the force is the one applied TO the block',
             '# (p = f.v > 0 means power flows into it), "out" if the block applies it.',
             "",
         ]
         for p in self.ports:
-            out += [
-                "[[block]]",
-                f'name = "{p.name}"',
-                'kind = "device"',
-                "  [[block.port]]",
-                f'  name = "{p.name}"',
-                f'  force = "{p.force}"',
-                f'  velocity = "{p.velocity}"',
-                '  direction = "into"   # CHECK',
-                "",
-            ]
+            out += ["[[block]]", *body({"name": p.name, "kind": "device"}), "", "[[block.port]]"]
+            out += body({"name": p.name, "force": p.force, "velocity": p.velocity})
+            out += ['direction = "into"   # CHECK', ""]
         if not self.ports:
             out.append("# (no candidate ports: see the notes of `pocli inspect`)")
         return "\n".join(out)

@@ -571,14 +571,14 @@ def test_spec_dict_and_toml_round_trips() -> None:
 @pytest.mark.parametrize(
     ("spec", "match"),
     [
-        ("series:beta=-1", r"^variant 'series:beta=-1': beta must be >= 0$"),
+        ("series:beta=-1", r"^variant 'series:beta=-1': beta must be >= 0, not -1.0$"),
         ("damper:beta=1", r"must start with one of series, parallel, hybrid"),
         ("series:beta", r"'beta' must have the form key=value"),
         ("series:bta=3", r"unknown key 'bta'; known keys are"),
         ("series:beta=lots", r"beta must be a number, not 'lots'"),
-        ("series:f_max=0", r"f_max must be > 0 \(leave it out for no limit\)"),
-        ("series:f_max=inf", r"f_max must be finite"),
-        ("series:alpha_max=nan", r"alpha_max must be finite"),
+        ("series:f_max=0", r"f_max must be > 0, not 0.0 \(leave it out for no limit\)"),
+        ("series:f_max=inf", r"f_max must be a finite number, not inf \(leave it out for no limit\)"),
+        ("series:alpha_max=nan", r"alpha_max must be a finite number, not nan"),
         ("series:v_min=-1", r"v_min must be >= 0"),
         ("series:f_max_mode=max", r"f_max_mode must be one of norm, per_axis, not 'max'"),
         ("series:axes=x", r"axes must be one of total, per_axis"),
@@ -605,9 +605,9 @@ def test_bad_variant_specs_raise_usage_errors(spec: str, match: str) -> None:
 def test_bad_variant_tables_raise_usage_errors() -> None:
     with pytest.raises(UsageError, match=r"variant 'stiff': unknown key 'fmax'; known keys are"):
         PCVariant.from_dict({"name": "stiff", "fmax": 20})
-    with pytest.raises(UsageError, match=r"variant 'stiff': beta must be a number, not '35'"):
+    with pytest.raises(UsageError, match=r"variant 'stiff': beta must be a finite number, not '35'"):
         PCVariant.from_dict({"name": "stiff", "beta": "35"})
-    with pytest.raises(UsageError, match=r"beta must be a number, not True"):
+    with pytest.raises(UsageError, match=r"beta must be a finite number, not True"):
         PCVariant.from_dict({"beta": True})
     with pytest.raises(UsageError, match=r"causality must be one of"):
         PCVariant.from_dict({"causality": 3})

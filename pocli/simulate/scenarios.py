@@ -24,6 +24,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pocli._toml import read_toml
+from pocli._values import finite_number
 from pocli.controller import PCVariant
 from pocli.errors import UsageError
 from pocli.simulate.models import (
@@ -113,9 +114,7 @@ def _build(cls: type, table: Mapping[str, Any], where: str) -> Any:
             if isinstance(value, bool) or not isinstance(value, int):
                 raise UsageError(f"{where}: {key} must be an integer, not {value!r}")
         elif isinstance(default, float):
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise UsageError(f"{where}: {key} must be a number, not {value!r}")
-            value = float(value)
+            value = finite_number(value, f"{where}: {key}", UsageError)
         elif isinstance(default, tuple):
             if not (isinstance(value, list | tuple) and all(isinstance(v, str) for v in value)):
                 raise UsageError(f"{where}: {key} must be a list of strings, not {value!r}")
@@ -174,15 +173,13 @@ class Scenario:
         pc = data.get("pc")
         if pc is not None:
             PCVariant.from_spec(str(pc))  # fail early on a bad spec
-        duration = data.get("duration_s", 2.0)
-        if isinstance(duration, bool) or not isinstance(duration, int | float) or duration <= 0:
-            raise UsageError(f"{where}: duration_s must be a number > 0")
+        duration = finite_number(data.get("duration_s", 2.0), f"{where}: duration_s", UsageError, positive=True)
         return cls(
             name=str(data.get("name", Path(source).stem)),
             description=str(data.get("description", "")),
             figures=str(data.get("figures", "")),
             kind=str(kind),
-            duration_s=float(duration),
+            duration_s=duration,
             pc=None if pc is None else str(pc),
             source=source,
             **parts,
