@@ -57,7 +57,7 @@ def test_bad_pc_spec_duration_and_override_are_usage_errors() -> None:
         simulate("haptic-delay", overrides={"device.mass": 1.0})
     with pytest.raises(UsageError, match=r"must be SECTION\.KEY"):
         simulate("haptic-delay", overrides={"mass": 1.0})
-    with pytest.raises(UsageError, match="must be a number"):
+    with pytest.raises(UsageError, match=r"override \[device\]: mass_kg must be a finite number, not .heavy."):
         simulate("haptic-delay", overrides={"device.mass_kg": "heavy"})
 
 
