@@ -246,14 +246,14 @@ def load_variants(path: str | Path) -> list[PCVariant]:
     """Read ``[[variant]]`` tables from a TOML file."""
     p = Path(path)
     data = read_toml(p, "variants file", UsageError)
+    tables = data.get("variant")
+    if not isinstance(tables, list) or not tables or not all(isinstance(t, dict) for t in tables):
+        raise UsageError(f'variants file {str(p)!r} has no [[variant]] tables, e.g. [[variant]] causality = "series"')
     unknown = sorted(set(data) - {"variant"})
     if unknown:
         raise UsageError(
             f"variants file {str(p)!r} has the unknown table or key {unknown[0]!r}; it holds [[variant]] tables only"
         )
-    tables = data.get("variant")
-    if not isinstance(tables, list) or not tables or not all(isinstance(t, dict) for t in tables):
-        raise UsageError(f'variants file {str(p)!r} has no [[variant]] tables, e.g. [[variant]] causality = "series"')
     out = []
     for i, t in enumerate(tables):
         try:
