@@ -293,10 +293,11 @@ class Network:
 
     def signal_names(self) -> list[str]:
         """Names of the recorded signals the network needs (derived ones resolved)."""
+        _check_derived_graph(f"network {self.source!r}", self.derived)  # self.derived may have been edited
         out: list[str] = []
 
         def need(name: str) -> None:
-            if name in self.derived:  # acyclic: checked when the network was built
+            if name in self.derived:
                 for s in self.derived[name].sources:
                     need(s)
             elif name not in out:

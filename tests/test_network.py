@@ -224,6 +224,13 @@ def test_a_network_built_in_python_is_checked_for_cycles_too() -> None:
         Network(
             base.blocks, derived={"a": DerivedSignal("a", "scale", ("b",)), "b": DerivedSignal("b", "scale", ("a",))}
         )
+    # a network edited after it was built: listing its signals must not recurse without end
+    base.derived["a"] = DerivedSignal("a", "scale", ("a",))
+    with pytest.raises(NetworkFileError, match=r"network 'net.toml': \[signals.a\] is computed from itself"):
+        base.signal_names()
+    t = np.arange(3) * 1_000_000
+    with pytest.raises(NetworkFileError, match=r"\[signals.a\] is computed from itself"):
+        base.bind(_rec(v=(t, np.ones(3))))
 
 
 def test_a_chain_of_derived_signals_is_fine() -> None:
