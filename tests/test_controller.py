@@ -8,6 +8,7 @@ open-loop, a dual admittance example and a trajectory that stops.
 from __future__ import annotations
 
 import math
+import re
 import subprocess
 import sys
 import tomllib
@@ -613,6 +614,50 @@ def test_bad_variant_tables_raise_usage_errors() -> None:
         PCVariant.from_dict({"causality": 3})
     with pytest.raises(UsageError, match=r"name must be a string"):
         PCVariant.from_dict({"name": 3})
+
+
+@pytest.mark.parametrize("key", controller._FLOAT_FIELDS)
+@pytest.mark.parametrize("value", [True, False, math.nan, math.inf, -math.inf, "1", [1.0]])
+def test_every_variant_number_refuses_what_is_not_a_finite_number(key: str, value: object) -> None:
+    with pytest.raises(UsageError, match=rf"^variant 'v': {key} must be a finite number, not {re.escape(repr(value))}"):
+        PCVariant.from_dict({"name": "v", key: value})
+
+
+@pytest.mark.parametrize(
+    ("spec", "key"),
+    [
+        ("series:beta=1,beta=2", "beta"),
+        ("series:beta=1,beta=1", "beta"),  # even the same value: one of them is a typo
+        ("series:name=a,f_max=2,name=b", "name"),
+        ("hybrid:z_ref=5, z_ref = none", "z_ref"),
+        ("series:axes=total,axes=per_axis", "axes"),
+    ],
+)
+def test_a_key_given_twice_in_a_spec_is_refused(spec: str, key: str) -> None:
+    with pytest.raises(
+        UsageError, match=rf"^variant {re.escape(repr(spec))}: {key} is given twice; give each key once$"
+    ):
+        PCVariant.from_spec(spec)
+
+
+_SPEC_WORDS = st.sampled_from(
+    ["series", "parallel", "hybrid", ":", ",", "=", "beta", "f_max", "z_ref", "name", "reset", "free_motion",
+     "nan", "inf", "-inf", "none", "1", "0", "-1", "1e999", "true", "f_free", "t_free", "axes", "per_axis", " "]
+)  # fmt: skip
+
+
+@settings(max_examples=400, deadline=None)
+@given(spec=st.one_of(st.text(max_size=30), st.lists(_SPEC_WORDS, max_size=12).map("".join)))
+def test_any_spec_is_a_variant_or_a_usage_error(spec: str) -> None:
+    try:
+        v = PCVariant.from_spec(spec)
+    except UsageError as err:
+        assert str(err).startswith("variant ")
+        return
+    for key in controller._FLOAT_FIELDS:
+        value = getattr(v, key)
+        assert value is None or (type(value) is float and math.isfinite(value))
+    assert PCVariant.from_spec(v.to_spec()) == v
 
 
 def test_bad_run_inputs_raise_usage_errors(monkeypatch: pytest.MonkeyPatch) -> None:
