@@ -16,8 +16,17 @@ __all__ = ["finite_number", "is_finite_number"]
 
 
 def is_finite_number(value: Any) -> bool:
-    """Whether ``value`` is an int or float (not a bool) with a finite value."""
-    return not isinstance(value, bool) and isinstance(value, int | float) and math.isfinite(float(value))
+    """Whether ``value`` is an int or float (not a bool) with a finite value.
+
+    An int too large for a float (``10**400``, which JSON and Python allow) is not:
+    as a float it would be infinite.
+    """
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False
 
 
 def finite_number(

@@ -32,3 +32,16 @@ def test_bounds_are_inclusive_and_positive_is_strict() -> None:
         finite_number(0, "x", UsageError, positive=True)
     with pytest.raises(UsageError, match=r"x must be <= 1, not 1.5"):
         finite_number(1.5, "x", UsageError, maximum=1)
+
+
+@pytest.mark.parametrize("huge", [10**400, -(10**309), 2**1024])
+def test_an_int_too_large_for_a_float_is_refused_not_an_overflow(huge: int) -> None:
+    assert not is_finite_number(huge)
+    with pytest.raises(UsageError, match=r"^budget: limit must be a finite number, not -?\d{300,}$"):
+        finite_number(huge, "budget: limit", UsageError)
+
+
+def test_the_largest_int_a_float_holds_passes() -> None:
+    big = int(1.7976931348623157e308)  # the largest finite float, as an int
+    assert is_finite_number(big)
+    assert finite_number(big, "x", UsageError) == 1.7976931348623157e308
