@@ -34,7 +34,6 @@ raises :class:`GateError`, which the CLI turns into exit 2.
 from __future__ import annotations
 
 import fnmatch
-import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from difflib import get_close_matches
@@ -42,6 +41,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeAlias
 
 from pocli._toml import read_toml
+from pocli._values import finite_number
 from pocli.errors import PocliError
 from pocli.results import (
     AuditDoc,
@@ -194,16 +194,11 @@ def _near(name: str, options: Any) -> str:
 
 
 def _number(where: str, what: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(float(value)):
-        raise GateError(f"{where}: {what} must be a finite number, not {value!r}")
-    return float(value)
+    return finite_number(value, f"{where}: {what}", GateError)
 
 
 def _nonneg(where: str, what: str, value: Any) -> float:
-    x = _number(where, what, value)
-    if x < 0:
-        raise GateError(f"{where}: {what} must be >= 0, not {value!r}")
-    return x
+    return finite_number(value, f"{where}: {what}", GateError, minimum=0)
 
 
 def _limit(where: str, what: str, figure: str, value: Any) -> float:
