@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from pocli.errors import PocliError, UsageError
+from pocli.outputs import Input, atomic_write, guarded_stdout, refuse_overwriting, run_inputs
 
 __all__ = ["EXIT_INPUT", "EXIT_OK", "build_parser", "main"]
 
@@ -129,11 +130,24 @@ def _expand(files: Sequence[str]) -> list[Path]:
     return out
 
 
+def _option_files(**options: str | None) -> list[Input]:
+    """``(path, what)`` of the input files given by options: ``network="x.toml"`` is "the --network file"."""
+    return [(Path(v), f"the --{k.replace('_', '-')} file") for k, v in options.items() if v]
+
+
+def _runs_inputs(paths: Sequence[Path], *, sidecars: bool = True) -> list[Input]:
+    return [item for path in paths for item in run_inputs(path, sidecars=sidecars)]
+
+
 def _cmd_audit(args: argparse.Namespace) -> int:
     from pocli.auditing import audit_file
     from pocli.report.terminal import audit_summary
 
     paths = _expand(args.files)
+    refuse_overwriting(
+        {"--json": args.json, "--html": args.html, "--emit-mcap": args.emit_mcap},
+        _runs_inputs(paths) + _option_files(network=args.network),
+    )
     for option, value in (("--html", args.html), ("--emit-mcap", args.emit_mcap)):
         if value and len(paths) > 1:
             raise UsageError(f"{option} writes one run's output; give one FILE (got {len(paths)} runs)")
@@ -157,6 +171,8 @@ def _cmd_audit(args: argparse.Namespace) -> int:
                 raise
             _error(str(err))
             status = EXIT_INPUT
+            # Recorded, not dropped: a reader of the JSON sees which runs were not audited and why.
+            docs.append({"source": str(path), "error": str(err)})
             continue
         docs.append(result.to_dict())
         if args.html:
@@ -175,7 +191,7 @@ def _cmd_audit(args: argparse.Namespace) -> int:
         from pocli.auditing import SCHEMA_VERSION
 
         doc: dict[str, Any] = docs[0] if len(paths) == 1 else {"schema_version": SCHEMA_VERSION, "runs": docs}
-        _write_text(args.json, json.dumps(doc, indent=2, allow_nan=False))
+        _write_text(args.json, json.dumps(doc, indent=2, allow_nan=False), "--json")
     return status
 
 
@@ -231,13 +247,17 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from pocli.replay import load_variants, replay_file
     from pocli.report.terminal import replay_summary
 
+    refuse_overwriting(
+        {"--json": args.json, "--html": args.html, "--emit-mcap": args.emit_mcap},
+        run_inputs(Path(args.file)) + _option_files(network=args.network, variants=args.variants),
+    )
     variants = [PCVariant.from_spec(s) for s in args.variant]
     if args.variants:
         variants.extend(load_variants(args.variants))
     blocks = [b.strip() for item in args.block for b in item.split(",") if b.strip()]
     result = replay_file(args.file, blocks, variants, args.network, args.port)
     if args.json:
-        _write_text(args.json, result.to_json(series=args.series))
+        _write_text(args.json, result.to_json(series=args.series), "--json")
     if args.html:
         from pocli.report.html import write_replay_html
 
@@ -251,14 +271,12 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _write_text(target: str, text: str) -> None:
+def _write_text(target: str, text: str, option: str) -> None:
+    """``text`` and a newline to ``target`` atomically (pocli.outputs), or to stdout for ``-``."""
     if target == "-":
         print(text)
         return
-    try:
-        Path(target).write_text(text + "\n", encoding="utf-8")
-    except OSError as err:
-        raise UsageError(f"{target!r} cannot be written: {err.strerror}") from err
+    atomic_write(target, text + "\n", what=option)
 
 
 SIMULATE_EPILOG = """\
@@ -304,19 +322,27 @@ def _add_simulate(sub: Any) -> None:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from pocli.simulate import SCENARIO_DEFAULT, simulate
+    from pocli.simulate import SCENARIO_DEFAULT, log_sidecar_path, scenario_path, simulate
 
+    refuse_overwriting(
+        {
+            "--out": args.out,
+            "the sidecar of --out": log_sidecar_path(args.out, args.format) if args.out else None,
+            "--plot": args.plot,
+            "--json": args.json,
+        },
+        [(scenario_path(args.scenario), "the scenario file")],
+    )
     pc = None if args.no_pc else (args.pc or SCENARIO_DEFAULT)
     result = simulate(args.scenario, pc=pc, duration_s=args.duration, seed=args.seed)
     summary = result.summary()
     if args.out:
         path = result.to_log(args.out, args.format)
-        side = f"{path.stem}.pocli.toml" if args.format == "csv" else f"{path.name}.pocli.toml"
-        print(f"wrote {path} and {side}")
+        print(f"wrote {path} and {log_sidecar_path(path, args.format).name}")
     if args.plot:
         print(f"wrote {result.plot(args.plot)}")
     if args.json:
-        _write_text(args.json, json.dumps(summary, indent=2, allow_nan=False))
+        _write_text(args.json, json.dumps(summary, indent=2, allow_nan=False), "--json")
     if args.json != "-":
         for key, value in summary.items():
             print(f"  {key}: {value}")
@@ -359,14 +385,25 @@ def _cmd_gate(args: argparse.Namespace) -> int:
     from pocli.gate import gate_files
 
     files: list[str | Path] = []
+    inputs: list[Input] = []
     for name in args.files:
         path = Path(name)
-        files.extend([path] if path.suffix == ".json" else _expand([name]))
+        if path.suffix == ".json":
+            files.append(path)
+            inputs.append((path, "the result JSON"))
+        else:
+            runs = _expand([name])
+            files.extend(runs)
+            inputs.extend(_runs_inputs(runs))
+    refuse_overwriting(
+        {"--junit": args.junit, "--markdown": args.markdown},
+        inputs + _option_files(budget=args.budget, baseline=args.baseline, network=args.network),
+    )
     result = gate_files(files, args.budget, args.baseline, network=args.network)
     if args.junit:
-        _write_text(args.junit, result.to_junit())
+        _write_text(args.junit, result.to_junit(), "--junit")
     if args.markdown:
-        _write_text(args.markdown, result.to_markdown())
+        _write_text(args.markdown, result.to_markdown(), "--markdown")
     if not args.quiet:
         print(result.summary())
     return result.exit_code
@@ -404,14 +441,18 @@ def _add_inspect(sub: Any) -> None:
 def _cmd_inspect(args: argparse.Namespace) -> int:
     from pocli.inspect import inspect
 
+    # --emit-network's usual target is the run's sidecar, which inspect does not read.
+    refuse_overwriting(
+        {"--emit-network": args.emit_network, "--json": args.json}, run_inputs(Path(args.file), sidecars=False)
+    )
     result = inspect(args.file, time_source=args.time_source)
     if args.emit_network:
         target = Path(args.emit_network)
         if target.exists():
             raise UsageError(f"--emit-network {args.emit_network!r} exists; pocli does not overwrite it")
-        _write_text(args.emit_network, result.network_snippet().rstrip("\n"))
+        _write_text(args.emit_network, result.network_snippet().rstrip("\n"), "--emit-network")
     if args.json:
-        _write_text(args.json, json.dumps(result.to_dict(), indent=2, allow_nan=False))
+        _write_text(args.json, json.dumps(result.to_dict(), indent=2, allow_nan=False), "--json")
     if args.json != "-":
         print(result.to_text())
     return EXIT_OK
@@ -442,16 +483,25 @@ def _error(message: str) -> None:
     print(f"pocli: error: {message}", file=sys.stderr)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``pocli`` console script; returns the exit status."""
+def _run(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     handler: Handler | None = getattr(args, "handler", None)
     if handler is None:
         parser.print_help()
         return EXIT_INPUT
+    return handler(args)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``pocli`` console script; returns the exit status.
+
+    Standard output is guarded (pocli.outputs.guarded_stdout): a closed pipe
+    ends output quietly and the command finishes; a full disk is exit 2.
+    """
     try:
-        return handler(args)
+        with guarded_stdout():
+            return _run(argv)
     except PocliError as err:
         _error(str(err))
         return EXIT_INPUT

@@ -138,7 +138,12 @@ def test_directory_audits_each_run_and_reports_bad_ones(
     out = tmp_path / "all.json"
     assert main(["audit", str(tmp_path), "--json", str(out), "-q"]) == 2
     doc = json.loads(out.read_text())
-    assert [Path(r["source"]).name for r in doc["runs"]] == ["a.csv", "b.csv"]
+    assert [Path(r["source"]).name for r in doc["runs"]] == ["a.csv", "b.csv", "c.csv"]
+    # The failed run is recorded with exactly its source and the error, not dropped (docs/schema.md).
+    failed = doc["runs"][2]
+    assert set(failed) == {"source", "error"}
+    assert "has no network description" in failed["error"]
+    assert all("blocks" in r for r in doc["runs"][:2])
     assert "c.csv" in _err(capsys)
 
 

@@ -10,6 +10,10 @@ what pocli reads is what a robot would have recorded:
 - ROS 2 bags (SQLite3 ``.db3`` or MCAP storage, with ``metadata.yaml``) through
   ``rosbags.rosbag2.Writer``.
 
+Every log is written atomically (pocli.outputs): a file to a temporary name
+beside it, a bag directory to a temporary directory, renamed into place once
+complete. An existing log is never replaced.
+
 Message types: ``geometry_msgs/msg/WrenchStamped``, ``TwistStamped``,
 ``PoseStamped`` and ``sensor_msgs/msg/JointState``. Each topic is a
 :class:`TopicSeries`; build one with :func:`wrench_series`,
@@ -28,6 +32,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pocli.errors import UsageError
+from pocli.outputs import atomic_dir, atomic_path
 
 __all__ = [
     "TopicSeries",
@@ -275,7 +280,7 @@ def write_mcap(path: str | Path, series: Sequence[TopicSeries], chunk_size: int 
     p = Path(path)
     _check(p, series)
     store = get_typestore(Stores.ROS2_HUMBLE)
-    with p.open("wb") as fh:
+    with atomic_path(p) as tmp, tmp.open("wb") as fh:
         writer = Writer(fh, chunk_size=chunk_size)
         schemas = {}
         for s in series:
@@ -317,22 +322,29 @@ def write_rosbag1(path: str | Path, series: Sequence[TopicSeries], compression: 
     p = Path(path)
     _check(p, series)
     store = get_typestore(Stores.ROS1_NOETIC)
-    writer = Writer(p)
-    if compression:
-        writer.set_compression(Writer.CompressionFormat[compression.upper()])
-    with writer:
-        conns = [writer.add_connection(s.topic, s.msgtype, typestore=store) for s in series]
-        for log_t, k, i in _in_log_order(series):
-            s = series[k]
-            msg = _rosbags_message(store, s.msgtype, s.message(i))
-            writer.write(conns[k], log_t, store.serialize_ros1(msg, s.msgtype))
+    with atomic_path(p) as tmp:
+        tmp.unlink()  # rosbags' Writer creates its file and refuses an existing one
+        writer = Writer(tmp)
+        if compression:
+            writer.set_compression(Writer.CompressionFormat[compression.upper()])
+        with writer:
+            conns = [writer.add_connection(s.topic, s.msgtype, typestore=store) for s in series]
+            for log_t, k, i in _in_log_order(series):
+                s = series[k]
+                msg = _rosbags_message(store, s.msgtype, s.message(i))
+                writer.write(conns[k], log_t, store.serialize_ros1(msg, s.msgtype))
     return p
 
 
 def write_rosbag2(
     path: str | Path, series: Sequence[TopicSeries], storage: Literal["sqlite3", "mcap"] = "sqlite3"
 ) -> Path:
-    """Write ``series`` as a ROS 2 bag directory (``.db3`` or MCAP storage) with rosbags."""
+    """Write ``series`` as a ROS 2 bag directory (``.db3`` or MCAP storage) with rosbags.
+
+    The bag is written to a temporary directory beside ``path`` and renamed to
+    ``path`` when complete; its storage file is named after ``path``
+    (``run/run_0.db3``), as ``ros2 bag record`` names it.
+    """
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -340,7 +352,7 @@ def write_rosbag2(
     _check(p, series)
     store = get_typestore(Stores.ROS2_HUMBLE)
     plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
-    with Writer(p, version=9, storage_plugin=plugin) as writer:
+    with atomic_dir(p) as tmp, Writer(tmp, version=9, storage_plugin=plugin) as writer:
         conns = [writer.add_connection(s.topic, s.msgtype, typestore=store) for s in series]
         for log_t, k, i in _in_log_order(series):
             s = series[k]

@@ -32,6 +32,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pocli.errors import UsageError
+from pocli.outputs import atomic_path
 
 if TYPE_CHECKING:
     from pocli.auditing import AuditResult
@@ -162,11 +163,8 @@ def emit_mcap(
         if arr.shape[0] != n:
             raise UsageError(f"--emit-mcap: the PC force of variant {name!r} has {arr.shape[0]} samples, the run {n}")
         forces[name] = arr.reshape(n, -1)
-    try:
-        fh = p.open("wb")
-    except OSError as err:
-        raise UsageError(f"--emit-mcap {str(p)!r} cannot be written: {err.strerror}") from err
-    with fh:
+    # A temporary file renamed over ``path`` once the summary is written (pocli.outputs).
+    with atomic_path(p, what="--emit-mcap") as tmp, tmp.open("wb") as fh:
         # Chunk indexes but no per-message indexes: a quarter of the file size, still seekable by chunk.
         writer = Writer(
             fh,

@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
-from pocli.errors import UsageError
+from pocli.outputs import atomic_write
 from pocli.report.plots import DEFAULT_BINS, Panel, PlotSpec, RenderedPlot, Series, render
 from pocli.report.svg import network_svg
 
@@ -727,11 +727,7 @@ def write_audit_html(
     """Write :func:`audit_report_html` to ``path`` (what ``pocli audit FILE --html PATH`` does)."""
     p = Path(path)
     text = audit_report_html(result, bins=bins, replay=replay)
-    try:
-        p.write_text(text, encoding="utf-8")
-    except OSError as err:
-        raise UsageError(f"--html {str(p)!r} cannot be written: {err.strerror}") from err
-    return p
+    return atomic_write(p, text, what="--html")
 
 
 def replay_report_html(replay: ReplayResult, *, bins: int = DEFAULT_BINS) -> str:
@@ -743,8 +739,4 @@ def write_replay_html(replay: ReplayResult, path: str | Path, *, bins: int = DEF
     """Write :func:`replay_report_html` to ``path``."""
     p = Path(path)
     text = replay_report_html(replay, bins=bins)
-    try:
-        p.write_text(text, encoding="utf-8")
-    except OSError as err:
-        raise UsageError(f"--html {str(p)!r} cannot be written: {err.strerror}") from err
-    return p
+    return atomic_write(p, text, what="--html")

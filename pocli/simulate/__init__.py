@@ -16,7 +16,9 @@ from pocli.simulate.scenarios import (
     Scenario,
     SimResult,
     load_scenario,
+    log_sidecar_path,
     plot_comparison,
+    scenario_path,
     simulate,
 )
 
@@ -26,6 +28,8 @@ __all__ = [
     "Scenario",
     "SimResult",
     "load_scenario",
+    "log_sidecar_path",
     "plot_comparison",
+    "scenario_path",
     "simulate",
 ]

@@ -26,6 +26,7 @@ import numpy.typing as npt
 from pocli._toml import read_toml
 from pocli.controller import PCVariant
 from pocli.errors import UsageError
+from pocli.outputs import atomic_path
 from pocli.simulate.models import (
     Device,
     HapticController,
@@ -43,7 +44,9 @@ __all__ = [
     "Scenario",
     "SimResult",
     "load_scenario",
+    "log_sidecar_path",
     "plot_comparison",
+    "scenario_path",
     "simulate",
 ]
 
@@ -226,15 +229,26 @@ def load_scenario(name: str) -> Scenario:
     UsageError
         If there is no such scenario or the file is malformed.
     """
-    path = SCENARIO_DIR / f"{name}.toml"
-    if name not in SCENARIO_NAMES:
-        candidate = Path(name)
-        if candidate.suffix == ".toml" and candidate.is_file():
-            path = candidate
-        else:
-            raise UsageError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIO_NAMES)}")
+    path = scenario_path(name)
+    if name not in SCENARIO_NAMES and not (path.suffix == ".toml" and path.is_file()):
+        raise UsageError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIO_NAMES)}")
     data = read_toml(path, "scenario file", UsageError)
     return Scenario.from_dict(data, source=str(path))
+
+
+def scenario_path(name: str) -> Path:
+    """The file :func:`load_scenario` reads for ``name``: the packaged scenario, else ``name`` as a path."""
+    return SCENARIO_DIR / f"{name}.toml" if name in SCENARIO_NAMES else Path(name)
+
+
+def log_sidecar_path(path: str | Path, fmt: str) -> Path:
+    """The sidecar network :meth:`SimResult.to_log` writes beside ``path``.
+
+    ``run.pocli.toml`` beside a CSV; the full name (``run.mcap.pocli.toml``)
+    beside a message log, so a CSV of the same run keeps its own sidecar.
+    """
+    p = Path(path)
+    return p.with_name(f"{p.stem}.pocli.toml" if fmt == "csv" else f"{p.name}.pocli.toml")
 
 
 def _descriptions() -> dict[str, str]:
@@ -471,7 +485,9 @@ class SimResult:
 
         The sidecar is ``<stem>.pocli.toml`` beside the CSV, so ``pocli audit
         PATH`` finds the network. The text is deterministic (fixed formats),
-        so the same run gives the same bytes.
+        so the same run gives the same bytes. Both files are written
+        atomically (pocli.outputs), and neither replaces its old version
+        unless both were written.
 
         Returns
         -------
@@ -488,11 +504,9 @@ class SimResult:
         matrix[matrix == 0.0] = 0.0
         row = ",".join(fmt)
         text = header + "\n" + "\n".join(row % tuple(r) for r in matrix.tolist()) + "\n"
-        try:
-            p.write_text(text, encoding="utf-8")
-            p.with_name(f"{p.stem}.pocli.toml").write_text(self.network_toml(), encoding="utf-8")
-        except OSError as err:
-            raise UsageError(f"{str(p)!r} cannot be written: {err.strerror}") from err
+        with atomic_path(p) as tmp, atomic_path(log_sidecar_path(p, "csv")) as tmp_side:
+            tmp.write_text(text, encoding="utf-8")
+            tmp_side.write_text(self.network_toml(), encoding="utf-8")
         return p
 
     def _topic_paths(self) -> dict[str, tuple[str, str, str]]:
@@ -539,16 +553,14 @@ class SimResult:
             series.append(maker(topic, t_ns, vec, frame_id="device"))
         if p.exists():
             raise UsageError(f"{str(p)!r} exists; pocli does not overwrite a log, remove it or pick another name")
-        try:
+        text = self.network_toml()
+        for col, (_, _, msg) in paths.items():
+            text = text.replace(f'"{col}"', f'"{msg}"')
+        text = text.replace('[recording]\ntime_column = "t"\ntime_unit = "s"\n\n', "")
+        # The sidecar is renamed into place only once the log (written atomically by write_log) stands.
+        with atomic_path(log_sidecar_path(p, fmt)) as tmp_side:
+            tmp_side.write_text(text, encoding="utf-8")
             write_log(p, series, fmt)  # type: ignore[arg-type]
-            text = self.network_toml()
-            for col, (_, _, msg) in paths.items():
-                text = text.replace(f'"{col}"', f'"{msg}"')
-            text = text.replace('[recording]\ntime_column = "t"\ntime_unit = "s"\n\n', "")
-            # run.mcap.pocli.toml: the full name, so a CSV of the same run keeps its own sidecar.
-            p.with_name(f"{p.name}.pocli.toml").write_text(text, encoding="utf-8")
-        except OSError as err:
-            raise UsageError(f"{str(p)!r} cannot be written: {err.strerror}") from err
         return p
 
     def plot(self, path: str | Path) -> Path:
@@ -599,10 +611,14 @@ def plot_comparison(results: Sequence[SimResult], path: str | Path, *, title: st
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     p = Path(path)
+    # The temporary file ends in .part, so the format comes from the target's suffix (PNG by default).
+    fmt = p.suffix[1:].lower() or "png"
+    if fmt not in fig.canvas.get_supported_filetypes():
+        plt.close(fig)
+        raise UsageError(f"--plot {str(p)!r}: matplotlib cannot write {fmt!r} files; use .png, .svg or .pdf")
     try:
-        fig.savefig(p, dpi=110)
-    except OSError as err:
-        raise UsageError(f"{str(p)!r} cannot be written: {err.strerror}") from err
+        with atomic_path(p, what="--plot") as tmp:
+            fig.savefig(tmp, dpi=110, format=fmt)
     finally:
         plt.close(fig)
     return p
