@@ -302,14 +302,18 @@ def refuse_overwriting(
                 "pocli never writes over its inputs: choose another output path"
             )
         for other, other_path, other_resolved in seen:
-            if (
-                _inside(resolved, other_resolved)
-                or _inside(other_resolved, resolved)
-                or (ident is not None and ident == _identity(Path(other_path)))
-            ):
+            if resolved == other_resolved or (ident is not None and ident == _identity(Path(other_path))):
                 raise UsageError(
                     f"{other} {other_path!r} and {option} {str(out)!r} are the same file; give each output its own path"
                 )
+            for (a, a_path, a_res), (b, b_path, b_res) in (
+                ((option, str(out), resolved), (other, other_path, other_resolved)),
+                ((other, other_path, other_resolved), (option, str(out), resolved)),
+            ):
+                if _inside(a_res, b_res):
+                    raise UsageError(
+                        f"{a} {a_path!r} lies inside the output {b} {b_path!r}; give each output its own path"
+                    )
         seen.append((option, str(out), resolved))
 
 
