@@ -67,3 +67,101 @@ def test_a_new_file_gets_the_usual_permissions(tmp_path: Path) -> None:
     finally:
         os.umask(umask)
     assert path.stat().st_mode & 0o777 == 0o644
+
+
+def test_atomic_dir_moves_a_complete_directory_into_place(tmp_path: Path) -> None:
+    from pocli.outputs import atomic_dir
+
+    target = tmp_path / "bag"
+    with atomic_dir(target) as tmp:
+        assert tmp.name == "bag" and not tmp.exists()  # writers name their files after the directory
+        tmp.mkdir()
+        (tmp / "bag.db3").write_bytes(b"db")
+        assert not target.exists()
+    assert (target / "bag.db3").read_bytes() == b"db"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bag"]
+
+
+def test_atomic_dir_failing_half_way_leaves_nothing(tmp_path: Path) -> None:
+    from pocli.outputs import atomic_dir
+
+    with pytest.raises(RuntimeError, match="half"), atomic_dir(tmp_path / "bag") as tmp:
+        tmp.mkdir()
+        (tmp / "metadata.yaml").write_text("half")
+        raise RuntimeError("half")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_atomic_dir_never_replaces_a_directory(tmp_path: Path) -> None:
+    from pocli.outputs import atomic_dir
+
+    (tmp_path / "bag").mkdir()
+    (tmp_path / "bag" / "mine").write_text("keep")
+    exists = r"--out '.*bag' exists already; pocli does not replace a directory"
+    with pytest.raises(UsageError, match=exists), atomic_dir(tmp_path / "bag", what="--out"):
+        pass
+    # Appearing while the bag is written is refused too, and the new bag is removed.
+    with pytest.raises(UsageError, match="exists already"), atomic_dir(tmp_path / "late") as tmp:
+        tmp.mkdir()
+        (tmp_path / "late").mkdir()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bag", "late"]
+    assert (tmp_path / "bag" / "mine").read_text() == "keep"
+
+
+def test_atomic_write_follows_a_symlink_and_writes_devices_in_place(tmp_path: Path) -> None:
+    import os
+
+    (tmp_path / "real.json").write_text("old")
+    (tmp_path / "link.json").symlink_to("real.json")
+    atomic_write(tmp_path / "link.json", "new")
+    assert (tmp_path / "link.json").is_symlink() and (tmp_path / "real.json").read_text() == "new"
+    assert atomic_write(os.devnull, "discarded") == Path(os.devnull)
+    assert Path(os.devnull).is_char_device()
+    with pytest.raises(UsageError, match=r"--json '/dev/full' cannot be written: No space left on device"):
+        atomic_write("/dev/full", "x" * 10_000, what="--json")
+    with pytest.raises(UsageError, match="cannot be written: Is a directory"):
+        atomic_write(tmp_path, "x")
+
+
+class _Failing:
+    """A stream whose writes fail with ``err``."""
+
+    def __init__(self, err: OSError) -> None:
+        self.err = err
+        self.encoding = "utf-8"
+
+    def write(self, s: str) -> int:
+        raise self.err
+
+    def flush(self) -> None:
+        raise self.err
+
+    def fileno(self) -> int:
+        import io
+
+        raise io.UnsupportedOperation("no descriptor")
+
+    def isatty(self) -> bool:
+        return False
+
+
+def test_guarded_stdout_full_disk_and_closed_pipe(monkeypatch: pytest.MonkeyPatch) -> None:
+    import errno
+    import os
+
+    from pocli.outputs import StdoutError, guarded_stdout
+
+    full = _Failing(OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)))
+    monkeypatch.setattr(sys, "stdout", full)
+    full_disk = r"^cannot write to standard output: No space left on device$"
+    with pytest.raises(StdoutError, match=full_disk), guarded_stdout():
+        print("x")
+    assert sys.stdout is full
+    closed = _Failing(BrokenPipeError(errno.EPIPE, os.strerror(errno.EPIPE)))
+    monkeypatch.setattr(sys, "stdout", closed)
+    done = []
+    with guarded_stdout():
+        print("lost")
+        print("lost too")  # after the pipe closed, output is dropped and the command goes on
+        done.append(True)
+    assert done == [True] and sys.stdout is closed

@@ -51,17 +51,18 @@ def _write_bag(path: Path) -> Path:
     return write_rosbag2(path, series)
 
 
-@pytest.fixture
-def ws(tmp_path: Path) -> Path:
-    """run.csv with its sidecar, a network, a variants file, a budget, an audit JSON and a split ROS 2 bag."""
-    _write_csv(tmp_path / "run.csv")
-    (tmp_path / "run.pocli.toml").write_text(NET)
-    (tmp_path / "net.toml").write_text(NET)
-    (tmp_path / "variants.toml").write_text('[[variant]]\ncausality = "series"\n')
-    (tmp_path / "budget.toml").write_text('[[block]]\nname = "ve"\ngenerated_max_J = 10.0\n')
-    (tmp_path / "prev.json").write_text('{"schema_version": 1, "source": "run.csv", "blocks": []}\n')
-    (tmp_path / "s.pocli.toml").write_text((ROOT / "pocli/simulate/scenarios/wall-sine.toml").read_text())
-    bag = _write_bag(tmp_path / "bag")
+@pytest.fixture(scope="module")
+def template(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """run.csv with its sidecar, a network, a variants file, a budget, an audit JSON and ROS 2 bags (built once)."""
+    d = tmp_path_factory.mktemp("template")
+    _write_csv(d / "run.csv")
+    (d / "run.pocli.toml").write_text(NET)
+    (d / "net.toml").write_text(NET)
+    (d / "variants.toml").write_text('[[variant]]\ncausality = "series"\n')
+    (d / "budget.toml").write_text('[[block]]\nname = "ve"\ngenerated_max_J = 10.0\n')
+    (d / "prev.json").write_text('{"schema_version": 1, "source": "run.csv", "blocks": []}\n')
+    (d / "s.pocli.toml").write_text((ROOT / "pocli/simulate/scenarios/wall-sine.toml").read_text())
+    bag = _write_bag(d / "bag")
     # Make it a split bag: two storage files listed in metadata.yaml (the second a copy).
     db3 = next(bag.glob("*.db3"))
     db3.rename(bag / "bag_0.db3")
@@ -69,15 +70,23 @@ def ws(tmp_path: Path) -> Path:
     meta = (bag / "metadata.yaml").read_text()
     assert f"- {db3.name}" in meta
     (bag / "metadata.yaml").write_text(meta.replace(f"- {db3.name}", "- bag_0.db3\n  - bag_1.db3"))
-    (tmp_path / "bag.pocli.toml").write_text(BAG_NET)
-    _write_bag(tmp_path / "single")
-    (tmp_path / "single.pocli.toml").write_text(BAG_NET)
-    (tmp_path / "runs").mkdir()
-    _write_csv(tmp_path / "runs" / "a.csv")
-    (tmp_path / "runs" / "a.pocli.toml").write_text(NET)
-    (tmp_path / "link.json").symlink_to(tmp_path / "run.csv")
-    os.link(tmp_path / "run.pocli.toml", tmp_path / "hard.toml")
-    return tmp_path
+    (d / "bag.pocli.toml").write_text(BAG_NET)
+    _write_bag(d / "single")
+    (d / "single.pocli.toml").write_text(BAG_NET)
+    (d / "runs").mkdir()
+    _write_csv(d / "runs" / "a.csv")
+    (d / "runs" / "a.pocli.toml").write_text(NET)
+    return d
+
+
+@pytest.fixture
+def ws(template: Path, tmp_path: Path) -> Path:
+    """A fresh copy of the template, with a symlink to the run and a hard link to its sidecar."""
+    d = tmp_path / "ws"
+    shutil.copytree(template, d)
+    (d / "link.json").symlink_to(d / "run.csv")
+    os.link(d / "run.pocli.toml", d / "hard.toml")
+    return d
 
 
 def _snapshot(root: Path) -> dict[str, bytes]:
