@@ -381,24 +381,28 @@ def _add_gate(sub: Any) -> None:
     p.set_defaults(handler=_cmd_gate)
 
 
-def _cmd_gate(args: argparse.Namespace) -> int:
-    from pocli.gate import gate_files
-
-    files: list[str | Path] = []
+def _refuse_gate_outputs(args: argparse.Namespace) -> None:
     inputs: list[Input] = []
     for name in args.files:
         path = Path(name)
         if path.suffix == ".json":
-            files.append(path)
             inputs.append((path, "the result JSON"))
         else:
-            runs = _expand([name])
-            files.extend(runs)
-            inputs.extend(_runs_inputs(runs))
+            inputs.extend(_runs_inputs(_expand([name])))
     refuse_overwriting(
         {"--junit": args.junit, "--markdown": args.markdown},
         inputs + _option_files(budget=args.budget, baseline=args.baseline, network=args.network),
     )
+
+
+def _cmd_gate(args: argparse.Namespace) -> int:
+    from pocli.gate import gate_files
+
+    _refuse_gate_outputs(args)
+    files: list[str | Path] = []
+    for name in args.files:
+        path = Path(name)
+        files.extend([path] if path.suffix == ".json" else _expand([name]))
     result = gate_files(files, args.budget, args.baseline, network=args.network)
     if args.junit:
         _write_text(args.junit, result.to_junit(), "--junit")
