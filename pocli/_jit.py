@@ -9,15 +9,39 @@ the tests compare against. numba is imported only on the first call.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Callable
 from typing import Any, TypeVar
 
 F = TypeVar("F", bound=Callable[..., Any])
 
-__all__ = ["compiled"]
+__all__ = ["compiled", "njit_cached"]
 
 _CACHE: dict[Callable[..., Any], Callable[..., Any]] = {}
+
+
+def njit_cached(fn: F, **options: Any) -> F:
+    """``numba.njit(cache=True, nogil=True, **options)(fn)``, whose cache file is optional.
+
+    numba writes its cache file after compiling and adding the code; on a full
+    disk (or a file-size limit, a read-only install) that write raises and the
+    call fails although the compiled code is ready. Here a failed cache write
+    only means the next run compiles again.
+    """
+    import numba
+
+    dispatcher = numba.njit(cache=True, nogil=True, **options)(fn)
+    cache = getattr(dispatcher, "_cache", None)
+    save = getattr(cache, "save_overload", None)
+    if save is not None:
+
+        def save_or_skip(sig: Any, data: Any) -> None:
+            with contextlib.suppress(OSError):
+                save(sig, data)
+
+        cache.save_overload = save_or_skip  # type: ignore[union-attr]
+    return dispatcher  # type: ignore[no-any-return]
 
 
 def compiled(fn: F) -> F:
@@ -27,10 +51,10 @@ def compiled(fn: F) -> F:
     out: Callable[..., Any] = fn
     if not os.environ.get("POCLI_NO_JIT"):
         try:
-            import numba
+            import numba  # noqa: F401
         except ImportError:
             pass
         else:
-            out = numba.njit(cache=True, nogil=True)(fn)
+            out = njit_cached(fn)
     _CACHE[fn] = out
     return out  # type: ignore[return-value]

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from pocli.errors import PocliError, UsageError
-from pocli.outputs import Input, atomic_write, guarded_stdout, refuse_overwriting, run_inputs
+from pocli.outputs import Input, atomic_write, guarded_stdout, refuse_overwriting, run_inputs, silence_stream
 
 __all__ = ["EXIT_INPUT", "EXIT_OK", "build_parser", "main"]
 
@@ -484,7 +484,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _error(message: str) -> None:
-    print(f"pocli: error: {message}", file=sys.stderr)
+    try:
+        print(f"pocli: error: {message}", file=sys.stderr, flush=True)
+    except OSError:
+        # stderr itself cannot be written (redirected to a full disk): the exit status still tells.
+        silence_stream(sys.stderr)
 
 
 def _run(argv: Sequence[str] | None) -> int:

@@ -971,11 +971,13 @@ def _compiled_kernel() -> Callable[..., int] | None:
     if _COMPILED:
         return _COMPILED[0]
     try:
-        import numba
+        import numba  # noqa: F401
     except ImportError:
         return None
+    from pocli._jit import njit_cached
+
     # error_model="numpy": every division is guarded, so skip numba's checks.
-    fn: Callable[..., int] = numba.njit(cache=True, nogil=True, error_model="numpy")(_pc_kernel)
+    fn: Callable[..., int] = njit_cached(_pc_kernel, error_model="numpy")
     _COMPILED.append(fn)
     return fn
 

@@ -41,6 +41,7 @@ __all__ = [
     "guarded_stdout",
     "refuse_overwriting",
     "run_inputs",
+    "silence_stream",
 ]
 
 # (path, what it is to the command: "the run", "the --network file", ...)
@@ -324,8 +325,11 @@ class StdoutError(UsageError):
     """Standard output cannot be written (a full disk, an I/O error)."""
 
 
-def _silence(stream: TextIO) -> bool:
-    """Point ``stream``'s file descriptor at /dev/null (so later flushes, at exit too, succeed)."""
+def silence_stream(stream: TextIO) -> bool:
+    """Point ``stream``'s file descriptor at /dev/null (so later flushes, at exit too, succeed).
+
+    Returns whether it could (a stream without a descriptor, as under pytest, cannot).
+    """
     try:
         fd = stream.fileno()
         devnull = os.open(os.devnull, os.O_WRONLY)
@@ -352,9 +356,9 @@ class _GuardedStdout(io.TextIOBase):
         if isinstance(err, BrokenPipeError) or err.errno == errno.EPIPE:
             # The reader went away (`| head`): what it did not want is dropped, the command goes on.
             self.closed_pipe = True
-            _silence(self.inner)
+            silence_stream(self.inner)
             return
-        _silence(self.inner)
+        silence_stream(self.inner)
         reason = err.strerror or type(err).__name__
         raise StdoutError(f"cannot write to standard output: {reason}") from err
 

@@ -505,3 +505,43 @@ def test_a_reader_that_stops_early_ends_quietly(ws: Path) -> None:
         [sys.executable, "-m", "pocli", *argv.split()], capture_output=True, env=_env(), check=True, timeout=300
     )
     assert len(full.stdout) > 256 * 1024
+
+
+def test_an_error_with_stderr_on_a_full_disk_still_exits_2(ws: Path) -> None:
+    with open("/dev/full", "w") as full:
+        done = _run(["audit", str(ws / "missing.csv")], stdout=subprocess.PIPE, stderr=full)
+    assert done.returncode == 2
+    # stdout and stderr both files on a disk that fills up at 64 bytes: the output error is still exit 2.
+    log = ws / "err.log"
+    with log.open("w") as err:
+        done = _run(
+            ["simulate", "wall-sine", "--duration", "0.1", "--json", str(ws / "sim.json")],
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+            preexec_fn=_fsize_limit(64),
+        )
+    assert done.returncode == 2
+    assert log.stat().st_size == 64  # the message, cut off where the disk was full
+    assert log.read_text().startswith("pocli: error: --json ")
+    assert not (ws / "sim.json").exists()
+
+
+def test_a_failed_numba_cache_write_does_not_fail_the_call(monkeypatch: pytest.MonkeyPatch) -> None:
+    pytest.importorskip("numba")
+    from numba.core import caching
+
+    from pocli._jit import njit_cached
+
+    def full_disk(self: object, key: object, data: object) -> None:
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(caching.IndexDataCacheFile, "save", full_disk)
+    fn = njit_cached(_triangle)
+    assert fn(np.arange(5.0)) == 10.0
+
+
+def _triangle(a: np.ndarray) -> float:
+    total = 0.0
+    for x in a:
+        total += x
+    return total
