@@ -7,15 +7,24 @@ line on stderr and exit code 2, in :func:`main` only.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar, cast
 
 from pocli.errors import PocliError, UsageError
-from pocli.outputs import Input, atomic_write, guarded_stdout, refuse_overwriting, run_inputs, silence_stream
+from pocli.outputs import (
+    Input,
+    StdoutError,
+    atomic_write,
+    guarded_stdout,
+    refuse_overwriting,
+    run_inputs,
+    silence_stream,
+)
 
 __all__ = ["EXIT_INPUT", "EXIT_OK", "build_parser", "main"]
 
@@ -24,6 +33,7 @@ EXIT_INPUT = 2
 EXIT_INTERNAL = 70
 
 Handler = Callable[[argparse.Namespace], int]
+_Main = TypeVar("_Main", bound=Callable[..., int])
 
 
 class _Parser(argparse.ArgumentParser):
@@ -491,25 +501,37 @@ def _error(message: str) -> None:
         silence_stream(sys.stderr)
 
 
-def _run(argv: Sequence[str] | None) -> int:
+def _stdout_guarded(fn: _Main) -> _Main:
+    """``fn`` with standard output guarded (pocli.outputs.guarded_stdout) from argument parsing to the last flush.
+
+    A closed pipe ends output quietly and the command finishes; a full disk is
+    exit 2 with one line (raised inside ``fn`` it is a PocliError like any other;
+    this catches the one from the final flush).
+    """
+
+    @functools.wraps(fn)
+    def guarded(argv: Sequence[str] | None = None) -> int:
+        try:
+            with guarded_stdout():
+                return fn(argv)
+        except StdoutError as err:
+            _error(str(err))
+            return EXIT_INPUT
+
+    return cast(_Main, guarded)
+
+
+@_stdout_guarded
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``pocli`` console script; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
     handler: Handler | None = getattr(args, "handler", None)
     if handler is None:
         parser.print_help()
         return EXIT_INPUT
-    return handler(args)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``pocli`` console script; returns the exit status.
-
-    Standard output is guarded (pocli.outputs.guarded_stdout): a closed pipe
-    ends output quietly and the command finishes; a full disk is exit 2.
-    """
     try:
-        with guarded_stdout():
-            return _run(argv)
+        return handler(args)
     except PocliError as err:
         _error(str(err))
         return EXIT_INPUT
