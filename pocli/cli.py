@@ -459,11 +459,10 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
     refuse_overwriting(
         {"--emit-network": args.emit_network, "--json": args.json}, run_inputs(Path(args.file), sidecars=False)
     )
+    if args.emit_network and Path(args.emit_network).exists():
+        raise UsageError(f"--emit-network {args.emit_network!r} exists; pocli does not overwrite it")
     result = inspect(args.file, time_source=args.time_source)
     if args.emit_network:
-        target = Path(args.emit_network)
-        if target.exists():
-            raise UsageError(f"--emit-network {args.emit_network!r} exists; pocli does not overwrite it")
         _write_text(args.emit_network, result.network_snippet().rstrip("\n"), "--emit-network")
     if args.json:
         _write_text(args.json, json.dumps(result.to_dict(), indent=2, allow_nan=False), "--json")

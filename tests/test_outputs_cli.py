@@ -545,3 +545,13 @@ def _triangle(a: np.ndarray) -> float:
     for x in a:
         total += x
     return total
+
+
+def test_emit_network_onto_an_existing_file_is_refused_before_the_log_is_read(
+    ws: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # run.txt is not a log pocli can read: the refusal must come first.
+    (ws / "run.txt").write_text("not a log")
+    assert main(["inspect", str(ws / "run.txt"), "--emit-network", str(ws / "net.toml")]) == 2
+    assert f"--emit-network {str(ws / 'net.toml')!r} exists; pocli does not overwrite it" in _err(capsys)
+    assert (ws / "net.toml").read_text() == NET
