@@ -196,8 +196,8 @@ _METADATA_MAX_BYTES = 16 * 1024 * 1024
 def _bag_members(bag: Path) -> list[Input]:
     """metadata.yaml, the files it lists and the storage files the bag directory holds."""
     where = str(bag)
-    out: list[Input] = [(bag / "metadata.yaml", f"the metadata of the ROS 2 bag {where!r},")]
-    role = f"a file of the ROS 2 bag {where!r},"
+    out: list[Input] = [(bag / "metadata.yaml", f"the metadata of the ROS 2 bag {where!r}")]
+    role = f"a file of the ROS 2 bag {where!r}"
     names: list[str] = []
     with contextlib.suppress(Exception):  # a broken metadata.yaml is the reader's to report
         with (bag / "metadata.yaml").open("rb") as fh:
@@ -279,7 +279,7 @@ def refuse_overwriting(
     by_path: dict[str, tuple[str, str]] = {}
     by_inode: dict[tuple[int, int], tuple[str, str]] = {}
     for item in inputs:
-        path, role = (Path(item[0]), item[1]) if isinstance(item, tuple) else (Path(item), "the input")
+        path, role = (Path(item[0]), item[1]) if isinstance(item, tuple) else (Path(item), "")
         entry = (str(path), role)
         by_path.setdefault(os.path.realpath(path), entry)
         ident = _identity(path)
@@ -297,10 +297,10 @@ def refuse_overwriting(
             hit = by_inode.get(ident)
         if hit is not None:
             name, role = hit
-            verb = "is" if os.path.abspath(out) == os.path.abspath(name) else "resolves to"
+            what = f"{role}, an input of this command" if role else "an input of this command"
+            verb = "is" if os.path.abspath(out) == os.path.abspath(name) else f"resolves to {name!r},"
             raise UsageError(
-                f"{option} {str(out)!r} {verb} {role} {name!r}, an input of this command; "
-                "pocli never writes over its inputs: choose another output path"
+                f"{option} {str(out)!r} {verb} {what}; pocli never writes over its inputs: choose another output path"
             )
         for other, other_path, other_resolved in seen:
             if resolved == other_resolved or (ident is not None and ident == _identity(Path(other_path))):

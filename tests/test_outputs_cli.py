@@ -58,8 +58,8 @@ def template(tmp_path_factory: pytest.TempPathFactory) -> Path:
     _write_csv(d / "run.csv")
     (d / "run.pocli.toml").write_text(NET)
     (d / "net.toml").write_text(NET)
-    (d / "variants.toml").write_text('[[variant]]\ncausality = "series"\n')
-    (d / "budget.toml").write_text('[[block]]\nname = "ve"\ngenerated_max_J = 10.0\n')
+    (d / "v.toml").write_text('[[variant]]\ncausality = "series"\n')
+    (d / "b.toml").write_text('[[block]]\nname = "ve"\ngenerated_max_J = 10.0\n')
     (d / "prev.json").write_text('{"schema_version": 1, "source": "run.csv", "blocks": []}\n')
     (d / "s.pocli.toml").write_text((ROOT / "pocli/simulate/scenarios/wall-sine.toml").read_text())
     bag = _write_bag(d / "bag")
@@ -98,6 +98,8 @@ def _err(capsys: pytest.CaptureFixture[str]) -> str:
 
 
 # (argv with {d} for the workspace, the output option, the input named in the message)
+MEMBER = "a file of the ROS 2 bag '{d}/bag'"
+METADATA = "the metadata of the ROS 2 bag '{d}/bag'"
 ONTO_INPUT = [
     # audit: the run, its sidecars, --network, links, a run of a directory, a bag's members
     ("audit {d}/run.csv --json {d}/run.csv", "--json", "the run"),
@@ -106,37 +108,37 @@ ONTO_INPUT = [
     ("audit {d}/run.csv --json {d}/run.pocli.toml", "--json", "the sidecar network"),
     ("audit {d}/run.csv --json {d}/run.csv.pocli.toml", "--json", "the sidecar network"),
     ("audit {d}/run.csv --json {d}/hard.toml", "--json", "the sidecar network"),
-    ("audit {d}/run.csv --json {d}/link.json", "--json", "resolves to the run"),
+    ("audit {d}/run.csv --json {d}/link.json", "--json", "the run"),
     ("audit {d}/run.csv --network {d}/net.toml --html {d}/net.toml", "--html", "the --network file"),
     ("audit {d}/runs --json {d}/runs/a.csv", "--json", "the run"),
     ("audit {d}/runs {d}/run.csv --json {d}/runs/a.pocli.toml", "--json", "the sidecar network"),
-    ("audit {d}/bag --json {d}/bag/bag_1.db3", "--json", "a file of the ROS 2 bag"),
-    ("audit {d}/bag --emit-mcap {d}/bag/metadata.yaml", "--emit-mcap", "the metadata of the ROS 2 bag"),
-    ("audit {d}/bag/bag_0.db3 --html {d}/bag/bag_1.db3", "--html", "a file of the ROS 2 bag"),
+    ("audit {d}/bag --json {d}/bag/bag_1.db3", "--json", MEMBER),
+    ("audit {d}/bag --emit-mcap {d}/bag/metadata.yaml", "--emit-mcap", METADATA),
+    ("audit {d}/bag/bag_0.db3 --html {d}/bag/bag_1.db3", "--html", MEMBER),
     ("audit {d}/bag --json {d}/bag.pocli.toml", "--json", "the sidecar network"),
     # replay
     ("replay {d}/run.csv --block ve --variant series --json {d}/run.csv", "--json", "the run"),
     ("replay {d}/run.csv --block ve --variant series --html {d}/run.pocli.toml", "--html", "the sidecar network"),
-    ("replay {d}/run.csv --block ve --variant series --emit-mcap {d}/link.json", "--emit-mcap", "resolves to"),
-    ("replay {d}/run.csv --block ve --variants {d}/variants.toml --json {d}/variants.toml", "--json", "--variants"),
-    ("replay {d}/run.csv --block ve -n {d}/net.toml --variant series --json {d}/net.toml", "--json", "--network"),
-    ("replay {d}/bag --block ve --variant series --json {d}/bag/bag_0.db3", "--json", "a file of the ROS 2 bag"),
+    ("replay {d}/run.csv --block ve --variant series --emit-mcap {d}/link.json", "--emit-mcap", "the run"),
+    ("replay {d}/run.csv --block ve --variants {d}/v.toml --json {d}/v.toml", "--json", "the --variants file"),
+    ("replay {d}/run.csv -b ve -n {d}/net.toml --variant series --json {d}/net.toml", "--json", "the --network file"),
+    ("replay {d}/bag --block ve --variant series --json {d}/bag/bag_0.db3", "--json", MEMBER),
     # gate
-    ("gate {d}/prev.json --budget {d}/budget.toml --junit {d}/prev.json", "--junit", "the result JSON"),
-    ("gate {d}/run.csv --budget {d}/budget.toml --markdown {d}/budget.toml", "--markdown", "the --budget file"),
-    ("gate {d}/run.csv --budget {d}/budget.toml --baseline {d}/prev.json --junit {d}/prev.json", "--junit", "--base"),
-    ("gate {d}/run.csv --budget {d}/budget.toml --markdown {d}/run.csv", "--markdown", "the run"),
-    ("gate {d}/runs --budget {d}/budget.toml --junit {d}/runs/a.pocli.toml", "--junit", "the sidecar network"),
-    ("gate {d}/run.csv -n {d}/net.toml --budget {d}/budget.toml --junit {d}/net.toml", "--junit", "--network"),
+    ("gate {d}/prev.json --budget {d}/b.toml --junit {d}/prev.json", "--junit", "the result JSON"),
+    ("gate {d}/run.csv --budget {d}/b.toml --markdown {d}/b.toml", "--markdown", "the --budget file"),
+    ("gate {d}/run.csv --budget {d}/b.toml --baseline {d}/prev.json --junit {d}/prev.json", "--junit", "baseline file"),
+    ("gate {d}/run.csv --budget {d}/b.toml --markdown {d}/run.csv", "--markdown", "the run"),
+    ("gate {d}/runs --budget {d}/b.toml --junit {d}/runs/a.pocli.toml", "--junit", "the sidecar network"),
+    ("gate {d}/run.csv -n {d}/net.toml --budget {d}/b.toml --junit {d}/net.toml", "--junit", "the --network file"),
     # simulate: the scenario file, also through the sidecar --out writes beside the log
     ("simulate {d}/s.pocli.toml --duration 0.1 --out {d}/s.pocli.toml", "--out", "the scenario file"),
     ("simulate {d}/s.pocli.toml --duration 0.1 --out {d}/s.csv", "the sidecar of --out", "the scenario file"),
     ("simulate {d}/s.pocli.toml --duration 0.1 --plot {d}/s.pocli.toml", "--plot", "the scenario file"),
     ("simulate {d}/s.pocli.toml --duration 0.1 --json {d}/s.pocli.toml", "--json", "the scenario file"),
     # inspect
-    ("inspect {d}/bag --json {d}/bag/bag_1.db3", "--json", "a file of the ROS 2 bag"),
-    ("inspect {d}/bag --emit-network {d}/bag/metadata.yaml", "--emit-network", "the metadata of the ROS 2 bag"),
-    ("inspect {d}/run.csv --json {d}/link.json", "--json", "resolves to the run"),
+    ("inspect {d}/bag --json {d}/bag/bag_1.db3", "--json", MEMBER),
+    ("inspect {d}/bag --emit-network {d}/bag/metadata.yaml", "--emit-network", METADATA),
+    ("inspect {d}/run.csv --json {d}/link.json", "--json", "the run"),
 ]
 
 
@@ -149,7 +151,9 @@ def test_an_output_onto_an_input_is_refused_before_anything_is_read(
     err = _err(capsys)
     assert err.count("\n") == 1, err
     assert err.startswith(f"pocli: error: {option} ")
-    assert named in err and "an input of this command; pocli never writes over its inputs" in err
+    assert f"{named.format(d=ws)}, an input of this command; pocli never writes over its inputs" in err
+    if "link" in argv.rsplit(maxsplit=1)[-1]:
+        assert f"resolves to {str(ws / 'run.csv')!r}, the run" in err
     assert _snapshot(ws) == before
 
 
@@ -157,7 +161,7 @@ CLASHING = [
     ("audit {d}/run.csv --json {d}/o.json --html {d}/o.json", "--json", "--html"),
     ("audit {d}/run.csv --html {d}/o.html --emit-mcap {d}/./o.html", "--html", "--emit-mcap"),
     ("replay {d}/run.csv --block ve --variant series --json {d}/o --emit-mcap {d}/o", "--json", "--emit-mcap"),
-    ("gate {d}/run.csv --budget {d}/budget.toml --junit {d}/o --markdown {d}/o", "--junit", "--markdown"),
+    ("gate {d}/run.csv --budget {d}/b.toml --junit {d}/o --markdown {d}/o", "--junit", "--markdown"),
     ("simulate wall-sine --duration 0.1 --out {d}/x.csv --json {d}/x.pocli.toml", "the sidecar of --out", "--json"),
     ("simulate wall-sine --duration 0.1 --plot {d}/p --json {d}/p", "--plot", "--json"),
     ("inspect {d}/run.csv --json {d}/o --emit-network {d}/o", "--emit-network", "--json"),
@@ -203,7 +207,7 @@ def test_inspect_may_write_the_sidecar_it_does_not_read(ws: Path, capsys: pytest
 def test_run_inputs_of_a_split_bag_and_a_csv(ws: Path) -> None:
     bag = {p.name: what for p, what in run_inputs(ws / "bag")}
     assert set(bag) == {"bag", "metadata.yaml", "bag_0.db3", "bag_1.db3", "bag.pocli.toml"}
-    assert bag["bag_1.db3"].startswith("a file of the ROS 2 bag")
+    assert bag["bag_1.db3"] == MEMBER.format(d=ws)
     # A member listed in metadata.yaml but missing is an input too (writing it would complete the bag).
     (ws / "bag" / "bag_1.db3").unlink()
     assert (ws / "bag" / "bag_1.db3") in {p for p, _ in run_inputs(ws / "bag")}
@@ -225,11 +229,11 @@ def test_refuse_overwriting_plain_paths_and_skips(tmp_path: Path) -> None:
     src.write_text("t\n")
     refuse_overwriting({"--json": "-", "--html": None, "--plot": ""}, [src])
     refuse_overwriting({"--json": tmp_path / "other.json"}, [src])
-    with pytest.raises(UsageError, match=r"--json '.*in\.csv' is the input '.*in\.csv', an input of this command"):
+    with pytest.raises(UsageError, match=r"^--json '.*in\.csv' is an input of this command; pocli never writes over"):
         refuse_overwriting({"--json": tmp_path / "sub" / ".." / "in.csv"}, [src])
     (tmp_path / "sub").mkdir()
     (tmp_path / "sub" / "l").symlink_to("../in.csv")
-    with pytest.raises(UsageError, match=r"--json '.*sub/l' resolves to the run"):
+    with pytest.raises(UsageError, match=r"--json '.*sub/l' resolves to '.*in\.csv', the run, an input of this"):
         refuse_overwriting({"--json": tmp_path / "sub" / "l"}, run_inputs(src))
 
 
