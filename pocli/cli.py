@@ -7,14 +7,24 @@ line on stderr and exit code 2, in :func:`main` only.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar, cast
 
 from pocli.errors import PocliError, UsageError
+from pocli.outputs import (
+    Input,
+    StdoutError,
+    atomic_write,
+    guarded_stdout,
+    refuse_overwriting,
+    run_inputs,
+    silence_stream,
+)
 
 __all__ = ["EXIT_INPUT", "EXIT_OK", "build_parser", "main"]
 
@@ -23,6 +33,7 @@ EXIT_INPUT = 2
 EXIT_INTERNAL = 70
 
 Handler = Callable[[argparse.Namespace], int]
+_Main = TypeVar("_Main", bound=Callable[..., int])
 
 
 class _Parser(argparse.ArgumentParser):
@@ -44,13 +55,13 @@ def _at_least_one(text: str) -> int:
 
 
 def _positive(text: str) -> float:
+    from pocli._values import finite_number
+
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
-    return value
+    return finite_number(value, repr(text), argparse.ArgumentTypeError, minimum=0)
 
 
 AUDIT_EPILOG = """\
@@ -129,11 +140,24 @@ def _expand(files: Sequence[str]) -> list[Path]:
     return out
 
 
+def _option_files(**options: str | None) -> list[Input]:
+    """``(path, what)`` of the input files given by options: ``network="x.toml"`` is "the --network file"."""
+    return [(Path(v), f"the --{k.replace('_', '-')} file") for k, v in options.items() if v]
+
+
+def _runs_inputs(paths: Sequence[Path], *, sidecars: bool = True) -> list[Input]:
+    return [item for path in paths for item in run_inputs(path, sidecars=sidecars)]
+
+
 def _cmd_audit(args: argparse.Namespace) -> int:
     from pocli.auditing import audit_file
     from pocli.report.terminal import audit_summary
 
     paths = _expand(args.files)
+    refuse_overwriting(
+        {"--json": args.json, "--html": args.html, "--emit-mcap": args.emit_mcap},
+        _runs_inputs(paths) + _option_files(network=args.network),
+    )
     for option, value in (("--html", args.html), ("--emit-mcap", args.emit_mcap)):
         if value and len(paths) > 1:
             raise UsageError(f"{option} writes one run's output; give one FILE (got {len(paths)} runs)")
@@ -157,6 +181,8 @@ def _cmd_audit(args: argparse.Namespace) -> int:
                 raise
             _error(str(err))
             status = EXIT_INPUT
+            # Recorded, not dropped: a reader of the JSON sees which runs were not audited and why.
+            docs.append({"source": str(path), "error": str(err)})
             continue
         docs.append(result.to_dict())
         if args.html:
@@ -175,7 +201,7 @@ def _cmd_audit(args: argparse.Namespace) -> int:
         from pocli.auditing import SCHEMA_VERSION
 
         doc: dict[str, Any] = docs[0] if len(paths) == 1 else {"schema_version": SCHEMA_VERSION, "runs": docs}
-        _write_text(args.json, json.dumps(doc, indent=2, allow_nan=False))
+        _write_text(args.json, json.dumps(doc, indent=2, allow_nan=False), "--json")
     return status
 
 
@@ -231,13 +257,17 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from pocli.replay import load_variants, replay_file
     from pocli.report.terminal import replay_summary
 
+    refuse_overwriting(
+        {"--json": args.json, "--html": args.html, "--emit-mcap": args.emit_mcap},
+        run_inputs(Path(args.file)) + _option_files(network=args.network, variants=args.variants),
+    )
     variants = [PCVariant.from_spec(s) for s in args.variant]
     if args.variants:
         variants.extend(load_variants(args.variants))
     blocks = [b.strip() for item in args.block for b in item.split(",") if b.strip()]
     result = replay_file(args.file, blocks, variants, args.network, args.port)
     if args.json:
-        _write_text(args.json, result.to_json(series=args.series))
+        _write_text(args.json, result.to_json(series=args.series), "--json")
     if args.html:
         from pocli.report.html import write_replay_html
 
@@ -251,14 +281,12 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _write_text(target: str, text: str) -> None:
+def _write_text(target: str, text: str, option: str) -> None:
+    """``text`` and a newline to ``target`` atomically (pocli.outputs), or to stdout for ``-``."""
     if target == "-":
         print(text)
         return
-    try:
-        Path(target).write_text(text + "\n", encoding="utf-8")
-    except OSError as err:
-        raise UsageError(f"{target!r} cannot be written: {err.strerror}") from err
+    atomic_write(target, text + "\n", what=option)
 
 
 SIMULATE_EPILOG = """\
@@ -304,19 +332,27 @@ def _add_simulate(sub: Any) -> None:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from pocli.simulate import SCENARIO_DEFAULT, simulate
+    from pocli.simulate import SCENARIO_DEFAULT, log_sidecar_path, scenario_path, simulate
 
+    refuse_overwriting(
+        {
+            "--out": args.out,
+            "the sidecar of --out": log_sidecar_path(args.out, args.format) if args.out else None,
+            "--plot": args.plot,
+            "--json": args.json,
+        },
+        [(scenario_path(args.scenario), "the scenario file")],
+    )
     pc = None if args.no_pc else (args.pc or SCENARIO_DEFAULT)
     result = simulate(args.scenario, pc=pc, duration_s=args.duration, seed=args.seed)
     summary = result.summary()
     if args.out:
         path = result.to_log(args.out, args.format)
-        side = f"{path.stem}.pocli.toml" if args.format == "csv" else f"{path.name}.pocli.toml"
-        print(f"wrote {path} and {side}")
+        print(f"wrote {path} and {log_sidecar_path(path, args.format).name}")
     if args.plot:
         print(f"wrote {result.plot(args.plot)}")
     if args.json:
-        _write_text(args.json, json.dumps(summary, indent=2, allow_nan=False))
+        _write_text(args.json, json.dumps(summary, indent=2, allow_nan=False), "--json")
     if args.json != "-":
         for key, value in summary.items():
             print(f"  {key}: {value}")
@@ -328,12 +364,16 @@ examples:
   pocli gate sample_logs/excalibur-contact-pc.csv --budget budget.toml --junit gate.xml
   pocli gate runs/ --budget budget.toml --baseline main.audit.json --markdown "$GITHUB_STEP_SUMMARY"
   pocli gate run.audit.json run.replay.json --budget budget.toml
+  pocli gate run.csv --port ve=f_ve,v --time-unit ms --budget budget.toml
 
-FILE... are runs (audited with their sidecar networks), audit JSON from
+FILE... are runs (audited as pocli audit does: --network, else --port or
+--joint-ports specs, else their sidecar networks), audit JSON from
 `pocli audit --json`, or replay JSON from `pocli replay --json` (for
 pc_force_peak_N). The budget file is described in docs/gate.md. Exit status: 0
 every budget holds, 1 a budget is exceeded or a figure regressed against the
-baseline, 2 bad input (a missing file, a budget naming a block no run has).
+baseline, 2 bad input (a missing file, a budget naming a block no run has, a
+JSON figure that is missing, null, not a number or not finite, an unknown
+schema_version, a run that failed): the gate fails closed.
 """
 
 
@@ -349,24 +389,64 @@ def _add_gate(sub: Any) -> None:
     p.add_argument("--budget", required=True, metavar="BUDGET.toml", help="the budget file (docs/gate.md)")
     p.add_argument("--baseline", metavar="PREV.json", help="a previous audit JSON to compare against")
     p.add_argument("--network", "-n", metavar="NET.toml", help="network for runs without a sidecar")
+    p.add_argument(
+        "--port",
+        action="append",
+        metavar="NAME=FORCE,VELOCITY",
+        help="quick one-port block without a network file (repeatable), as for pocli audit",
+    )
+    p.add_argument(
+        "--joint-ports",
+        action="append",
+        metavar="TOPIC[:out]",
+        help="one block per joint of a JointState topic (effort, velocity), as for pocli audit",
+    )
+    p.add_argument("--time-source", choices=("header", "log"), help="message logs: header.stamp or log time")
+    p.add_argument("--time-column", metavar="COL", help="the CSV column holding time (default: inferred)")
+    p.add_argument("--time-unit", choices=("s", "ms", "us", "ns"), help="unit of the time column")
     p.add_argument("--junit", metavar="OUT.xml", help="write a JUnit XML file (one test case per budget per run)")
     p.add_argument("--markdown", metavar="OUT.md", help="write a Markdown summary (for CI step summaries)")
     p.add_argument("--quiet", "-q", action="store_true", help="print nothing but errors")
     p.set_defaults(handler=_cmd_gate)
 
 
+def _refuse_gate_outputs(args: argparse.Namespace) -> None:
+    inputs: list[Input] = []
+    for name in args.files:
+        path = Path(name)
+        if path.suffix == ".json":
+            inputs.append((path, "the result JSON"))
+        else:
+            inputs.extend(_runs_inputs(_expand([name])))
+    refuse_overwriting(
+        {"--junit": args.junit, "--markdown": args.markdown},
+        inputs + _option_files(budget=args.budget, baseline=args.baseline, network=args.network),
+    )
+
+
 def _cmd_gate(args: argparse.Namespace) -> int:
     from pocli.gate import gate_files
 
+    _refuse_gate_outputs(args)
     files: list[str | Path] = []
     for name in args.files:
         path = Path(name)
         files.extend([path] if path.suffix == ".json" else _expand([name]))
-    result = gate_files(files, args.budget, args.baseline, network=args.network)
+    result = gate_files(
+        files,
+        args.budget,
+        args.baseline,
+        network=args.network,
+        ports=args.port,
+        joint_ports=args.joint_ports,
+        time_source=args.time_source,
+        time_column=args.time_column,
+        time_unit=args.time_unit,
+    )
     if args.junit:
-        _write_text(args.junit, result.to_junit())
+        _write_text(args.junit, result.to_junit(), "--junit")
     if args.markdown:
-        _write_text(args.markdown, result.to_markdown())
+        _write_text(args.markdown, result.to_markdown(), "--markdown")
     if not args.quiet:
         print(result.summary())
     return result.exit_code
@@ -404,14 +484,17 @@ def _add_inspect(sub: Any) -> None:
 def _cmd_inspect(args: argparse.Namespace) -> int:
     from pocli.inspect import inspect
 
+    # --emit-network's usual target is the run's sidecar, which inspect does not read.
+    refuse_overwriting(
+        {"--emit-network": args.emit_network, "--json": args.json}, run_inputs(Path(args.file), sidecars=False)
+    )
+    if args.emit_network and Path(args.emit_network).exists():
+        raise UsageError(f"--emit-network {args.emit_network!r} exists; pocli does not overwrite it")
     result = inspect(args.file, time_source=args.time_source)
     if args.emit_network:
-        target = Path(args.emit_network)
-        if target.exists():
-            raise UsageError(f"--emit-network {args.emit_network!r} exists; pocli does not overwrite it")
-        _write_text(args.emit_network, result.network_snippet().rstrip("\n"))
+        _write_text(args.emit_network, result.network_snippet().rstrip("\n"), "--emit-network")
     if args.json:
-        _write_text(args.json, json.dumps(result.to_dict(), indent=2, allow_nan=False))
+        _write_text(args.json, json.dumps(result.to_dict(), indent=2, allow_nan=False), "--json")
     if args.json != "-":
         print(result.to_text())
     return EXIT_OK
@@ -439,9 +522,34 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _error(message: str) -> None:
-    print(f"pocli: error: {message}", file=sys.stderr)
+    try:
+        print(f"pocli: error: {message}", file=sys.stderr, flush=True)
+    except OSError:
+        # stderr itself cannot be written (redirected to a full disk): the exit status still tells.
+        silence_stream(sys.stderr)
 
 
+def _stdout_guarded(fn: _Main) -> _Main:
+    """``fn`` with standard output guarded (pocli.outputs.guarded_stdout) from argument parsing to the last flush.
+
+    A closed pipe ends output quietly and the command finishes; a full disk is
+    exit 2 with one line (raised inside ``fn`` it is a PocliError like any other;
+    this catches the one from the final flush).
+    """
+
+    @functools.wraps(fn)
+    def guarded(argv: Sequence[str] | None = None) -> int:
+        try:
+            with guarded_stdout():
+                return fn(argv)
+        except StdoutError as err:
+            _error(str(err))
+            return EXIT_INPUT
+
+    return cast(_Main, guarded)
+
+
+@_stdout_guarded
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``pocli`` console script; returns the exit status."""
     parser = build_parser()

@@ -23,7 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pocli._toml import read_toml
-from pocli.auditing import SCHEMA_VERSION, AuditResult, audit_file
+from pocli.auditing import SCHEMA_VERSION, AuditResult, audit_file, network_origin
 from pocli.controller import PCTrace, PCVariant, run
 from pocli.errors import UsageError
 from pocli.observer import Figures, figures, flow
@@ -134,6 +134,7 @@ class ReplayResult:
             "kind": "replay",
             "source": self.audit.source,
             "network_source": self.audit.network.source,
+            "network_origin": network_origin(self.audit.network),
             "open_loop": True,
             "note": "open-loop replay: the recorded motion does not respond to the PC force",
             "blocks": list(self.blocks),
@@ -248,6 +249,11 @@ def load_variants(path: str | Path) -> list[PCVariant]:
     tables = data.get("variant")
     if not isinstance(tables, list) or not tables or not all(isinstance(t, dict) for t in tables):
         raise UsageError(f'variants file {str(p)!r} has no [[variant]] tables, e.g. [[variant]] causality = "series"')
+    unknown = sorted(set(data) - {"variant"})
+    if unknown:
+        raise UsageError(
+            f"variants file {str(p)!r} has the unknown table or key {unknown[0]!r}; it holds [[variant]] tables only"
+        )
     out = []
     for i, t in enumerate(tables):
         try:

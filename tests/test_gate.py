@@ -22,6 +22,8 @@ from pocli.gate import (
     gate_files,
     load_budget,
 )
+from pocli.report.junit import gate_junit
+from pocli.report.markdown import gate_markdown
 
 WALL_NET = """
 [recording]
@@ -140,12 +142,10 @@ def test_fleet_aggregation_takes_the_worst_run(runs: dict[str, Path], tmp_path: 
 
 
 def test_active_fraction_definition() -> None:
-    fig = {
-        "active_intervals": [{"start_s": 1.0, "end_s": 2.0}, {"start_s": 1.5, "end_s": 3.0}, {"start_s": 8, "end_s": 9}]
-    }
-    assert active_fraction(fig, 10.0) == pytest.approx(0.3)  # [1, 3] and [8, 9]: overlaps counted once
-    assert active_fraction({"active_intervals": []}, 10.0) == 0.0
-    assert active_fraction(fig, 0.0) == 0.0
+    intervals = [(1.0, 2.0), (1.5, 3.0), (8.0, 9.0)]
+    assert active_fraction(intervals, 10.0) == pytest.approx(0.3)  # [1, 3] and [8, 9]: overlaps counted once
+    assert active_fraction([], 10.0) == 0.0
+    assert active_fraction(intervals, 0.0) == 0.0
 
 
 def test_budget_naming_a_missing_block_is_bad_input(runs: dict[str, Path], tmp_path: Path) -> None:
@@ -196,7 +196,13 @@ def test_missing_budget_and_baseline_files(runs: dict[str, Path], tmp_path: Path
         gate_files([junk], budget)
     other = tmp_path / "other.json"
     other.write_text('{"hello": 1}', encoding="utf-8")
-    with pytest.raises(GateError, match=r"is not an audit result"):
+    with pytest.raises(GateError, match=r"other\.json' has no schema_version; this pocli reads schema_version 1"):
+        gate_files([other], budget)
+    other.write_text('{"schema_version": 1, "hello": 1}', encoding="utf-8")
+    with pytest.raises(GateError, match=r"other\.json' is not an audit result: it has no 'blocks' or 'source'"):
+        gate_files([other], budget)
+    other.write_text("[1, 2]", encoding="utf-8")
+    with pytest.raises(GateError, match=r"other\.json' is not an audit result"):
         gate_files([other], budget)
 
 
@@ -323,7 +329,9 @@ def _check_shape(el: ET.Element) -> None:
 
 def test_junit_xml_has_the_schema_shape(runs: dict[str, Path], tmp_path: Path) -> None:
     res = gate_files(list(runs.values()), _budget(tmp_path, BUDGET))
-    root = ET.fromstring(res.to_junit())
+    text = gate_junit(res)
+    assert text == res.to_junit()  # the method is the report writer's
+    root = ET.fromstring(text)
     assert root.tag == "testsuites"
     _check_shape(root)
     suites = root.findall("testsuite")
@@ -344,7 +352,8 @@ def test_markdown_summary_escapes_and_lists_failures_first(tmp_path: Path, runs:
     doc = audit_file(runs["active"]).to_dict()
     doc["source"] = "logs/<b>|run</b>.csv"
     res = evaluate([doc], Budget.from_dict({"block": [{"name": "wall", "generated_max_J": 0.01}]}, "b.toml"))
-    md = res.to_markdown()
+    md = gate_markdown(res)
+    assert md == res.to_markdown()
     lines = md.splitlines()
     assert lines[0] == "## ❌ pocli gate FAILED: 0 of 1 checks hold, 1 failed, 0 skipped"
     row = next(line for line in lines if line.startswith("| ❌"))
