@@ -213,7 +213,8 @@ def _gate_json_cases() -> list[Case]:
                 7400,
                 files,
                 ("gate", "run.audit.json", "--budget", "budget.toml", "-q"),
-                "error",
+                # a block's verdict is no figure a budget uses: the gate may ignore it (docs/reliability.md)
+                "any" if tag == "verdict-null" else "error",
                 result=None,
                 exit_ok=(0, 1),
                 tags=FAST if tag in ("figure-null", "schema-unknown") else frozenset(),
