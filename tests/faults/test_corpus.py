@@ -1,9 +1,9 @@
 """Regression files kept by the atheris harness (tests/faults/fuzz/harness.py): each must end cleanly.
 
-Every file under ``corpus/mcap`` and ``corpus/rosbag`` is read by the real
-reader in one subprocess under the suite's address-space cap; each must give a
-Recording or a ``PocliError``, never another exception (the file name says
-which exception and where the fuzzer first met it).
+Every file under ``corpus/mcap`` and ``corpus/rosbag`` is read by
+:func:`pocli.io.read` (the reader its suffix selects) in one subprocess under
+the suite's address-space cap; each must give a Recording or a ``PocliError``,
+never another exception (the file name says which exception and where the fuzzer first met it).
 """
 
 from __future__ import annotations
@@ -23,15 +23,13 @@ FILES = sorted(p for p in CORPUS.glob("*/*") if p.suffix in (".mcap", ".bag"))
 _READ_ALL = """
 import json, sys
 from pocli.errors import PocliError
-from pocli.io import ReadOptions
-from pocli.io.mcap import read_mcap
-from pocli.io.rosbag import read_rosbag1
+from pocli.io import read
 from pathlib import Path
 out = {}
 for name in sys.argv[1:]:
     p = Path(name)
     try:
-        (read_mcap if p.suffix == ".mcap" else read_rosbag1)(p, ReadOptions())
+        read(p)
         out[name] = "ok"
     except PocliError as err:
         out[name] = "error: " + str(err)[:200]

@@ -3,9 +3,9 @@
     PYTHONPATH=. timeout 300 python tests/faults/fuzz/harness.py mcap -max_total_time=280
     PYTHONPATH=. timeout 300 python tests/faults/fuzz/harness.py rosbag -max_total_time=280
 
-The target writes the fuzzed bytes to a file in /dev/shm and reads it with the
-real reader (``read_mcap`` / ``read_rosbag1``: record parsing, decompression,
-CDR / ROS 1 decoding, the Recording). A ``PocliError`` is a clean outcome; any
+The target writes the fuzzed bytes to a ``.mcap`` or ``.bag`` file in /dev/shm
+and reads it with :func:`pocli.io.read` (the MCAP or ROS 1 reader: record
+parsing, decompression, CDR / ROS 1 decoding, the Recording). A ``PocliError`` is a clean outcome; any
 other exception is a crash: the input is kept under ``tests/faults/corpus/
 <parser>/`` (one file per exception type and place, inputs under 64 KiB) and
 fuzzing goes on. ``test_corpus.py`` replays every kept file.
@@ -24,14 +24,11 @@ import atheris
 
 with atheris.instrument_imports(include=["pocli"]):
     from pocli.errors import PocliError
-    from pocli.io import ReadOptions
-    from pocli.io.mcap import read_mcap
-    from pocli.io.rosbag import read_rosbag1
+    from pocli.io import read
 
 HERE = Path(__file__).resolve().parent
 CORPUS = HERE.parent / "corpus"
 SUFFIX = {"mcap": ".mcap", "rosbag": ".bag"}
-READER = {"mcap": read_mcap, "rosbag": read_rosbag1}
 seen: set[str] = set()
 
 
@@ -44,7 +41,7 @@ def _place(err: BaseException) -> str:
 
 def main() -> None:
     parser = sys.argv.pop(1)
-    suffix, reader = SUFFIX[parser], READER[parser]
+    suffix = SUFFIX[parser]
     keep = CORPUS / parser
     keep.mkdir(parents=True, exist_ok=True)
     seen.update(old.name.split("-", 1)[0] for old in keep.glob(f"*{suffix}"))
@@ -54,7 +51,7 @@ def main() -> None:
     def target(data: bytes) -> None:
         path.write_bytes(data)
         try:
-            reader(path, ReadOptions())
+            read(path)
         except PocliError:
             return
         except Exception as err:  # a crash: keep the input, go on
