@@ -13,7 +13,9 @@ fuzzing goes on. ``test_corpus.py`` replays every kept file.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import importlib
 import os
 import sys
 import tempfile
@@ -22,9 +24,25 @@ from pathlib import Path
 
 import atheris
 
+# pocli.io imports its readers lazily: import them here, inside the instrumented block, or the fuzzer sees
+# no coverage of them.
+READER_MODULES = (
+    "pocli.io.mcap",
+    "pocli.io.rosbag",
+    "pocli.io.cdr",
+    "pocli.io.msgpath",
+    "pocli.io.pipeline",
+    "pocli.io.compression",
+    "pocli.io.buffers",
+    "pocli.recording",
+)
 with atheris.instrument_imports(include=["pocli"]):
     from pocli.errors import PocliError
     from pocli.io import read
+
+    for _name in READER_MODULES:
+        with contextlib.suppress(ModuleNotFoundError):
+            importlib.import_module(_name)
 
 HERE = Path(__file__).resolve().parent
 CORPUS = HERE.parent / "corpus"
