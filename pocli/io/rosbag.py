@@ -17,6 +17,7 @@ back to rosbags' standard typestore (ROS 1 Noetic, ROS 2 Humble) with a
 from __future__ import annotations
 
 import struct
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -26,6 +27,7 @@ import numpy.typing as npt
 from pocli.errors import RecordingError
 from pocli.io import ReadOptions
 from pocli.io.cdr import RawMessages, TopicData, build_recording, error_text, select_topics
+from pocli.io.compression import DEFAULT_MAX_CHUNK_BYTES, ChunkError, decompress
 from pocli.io.mcap import _rows, _untyped
 from pocli.io.msgpath import split_topic
 from pocli.recording import DataIssue, Recording
@@ -95,102 +97,460 @@ class _Conn(NamedTuple):
 
 
 class _UnsupportedError(Exception):
-    """The fast ROS 1 parser does not handle this bag; rosbags will."""
+    """The indexed ROS 1 reader cannot use this bag; walk it record by record."""
+
+
+class _MalformedError(_UnsupportedError):
+    """A record's lengths or fields do not parse."""
+
+
+class _IndexMismatchError(_UnsupportedError):
+    """An index record disagrees with the records it points at."""
 
 
 def _fields(buf: Any, pos: int, end: int) -> dict[str, bytes]:
+    """The ``key=value`` fields of a record header spanning ``buf[pos:end]``."""
     out: dict[str, bytes] = {}
     while pos < end:
+        if pos + 4 > end:
+            raise _MalformedError("a header field length runs past the header")
         (n,) = struct.unpack_from("<I", buf, pos)
+        if pos + 4 + n > end:
+            raise _MalformedError("a header field runs past the header")
         item = bytes(buf[pos + 4 : pos + 4 + n])
-        key, _, value = item.partition(b"=")
+        key, sep, value = item.partition(b"=")
+        if not sep:
+            raise _MalformedError("a header field has no '='")
         out[key.decode("latin-1")] = value
         pos += 4 + n
     return out
 
 
-def _record(buf: Any, pos: int) -> tuple[dict[str, bytes], int, int, int]:
-    """(header fields, data start, data length, next record) of the record at ``pos``."""
+def _record(buf: Any, pos: int, end: int | None = None) -> tuple[dict[str, bytes], int, int, int]:
+    """(header fields, data start, data length, next record) of the record at ``pos``.
+
+    Raises ``_MalformedError`` when a length runs past ``end`` (default: the buffer's end).
+    """
+    end = len(buf) if end is None else end
+    if pos < 0 or pos + 4 > end:
+        raise _MalformedError("a record starts past the end")
     (hl,) = struct.unpack_from("<I", buf, pos)
-    header = _fields(buf, pos + 4, pos + 4 + hl)
-    (dl,) = struct.unpack_from("<I", buf, pos + 4 + hl)
-    start = pos + 8 + hl
-    if start + dl > len(buf):
-        raise _UnsupportedError("record runs past the end of the file")
+    hend = pos + 4 + hl
+    if hend + 4 > end:
+        raise _MalformedError("a record header runs past the end")
+    header = _fields(buf, pos + 4, hend)
+    if "op" not in header:
+        raise _MalformedError("a record header has no op field")
+    (dl,) = struct.unpack_from("<I", buf, hend)
+    start = hend + 4
+    if start + dl > end:
+        raise _MalformedError("a record runs past the end")
     return header, start, dl, start + dl
 
 
-def _ros1_fast(path: Path, wanted: tuple[str, ...] | None) -> tuple[list[_Conn], dict[int, RawMessages]]:
+def _u32(h: dict[str, bytes], key: str) -> int:
+    value = h.get(key)
+    if value is None or len(value) != 4:
+        raise _MalformedError(f"a record has no 4-byte {key!r} field")
+    return int.from_bytes(value, "little")
+
+
+def _u64(h: dict[str, bytes], key: str) -> int:
+    value = h.get(key)
+    if value is None or len(value) != 8:
+        raise _MalformedError(f"a record has no 8-byte {key!r} field")
+    return int.from_bytes(value, "little")
+
+
+def _stamp(h: dict[str, bytes]) -> int:
+    value = h.get("time")
+    if value is None or len(value) != 8:
+        raise _MalformedError("a message record has no 8-byte 'time' field")
+    sec, nsec = struct.unpack("<II", value)
+    return sec * 1_000_000_000 + nsec
+
+
+def _connection(h: dict[str, bytes], body: Any) -> _Conn:
+    """A connection record (op 0x07) as a ``_Conn`` (its count still 0)."""
+    try:
+        info = _fields(body, 0, len(body))
+        topic = h["topic"].decode()
+        msgtype = _normalize(info["type"].decode())
+        text = info.get("message_definition", b"").decode("utf-8", "replace")
+    except (KeyError, UnicodeDecodeError, ValueError, TypeError) as err:
+        raise _MalformedError(f"a connection record is malformed ({error_text(err)})") from err
+    return _Conn(_u32(h, "conn"), topic, msgtype, _Def(text), 0)
+
+
+# The header of a message data record as every ROS 1 writer lays it out: three
+# fields op (=0x02), conn (uint32) and time (2 x uint32), in some fixed order
+# (rosbag's C++ writer sorts them, rosbags and the Python writer keep op first).
+# Record = u32 header length (38) + the fields + u32 data length: 46 bytes.
+_MSG_HEAD = 46
+_MSG_FIELDS = {"op": (b"op=", 1), "conn": (b"conn=", 4), "time": (b"time=", 8)}
+
+
+class _Layout(NamedTuple):
+    dtype: np.dtype[Any]
+    constants: tuple[tuple[str, int], ...]
+
+
+def _layouts() -> list[_Layout]:
+    import itertools
+
+    out = []
+    for order in itertools.permutations(_MSG_FIELDS):
+        expect = bytearray(_MSG_HEAD)
+        fixed = [False] * _MSG_HEAD
+
+        def put(at: int, raw: bytes, expect: bytearray = expect, fixed: list[bool] = fixed) -> None:
+            expect[at : at + len(raw)] = raw
+            fixed[at : at + len(raw)] = [True] * len(raw)
+
+        put(0, struct.pack("<I", _MSG_HEAD - 8))
+        pos, where = 4, {}
+        for name in order:
+            key, size = _MSG_FIELDS[name]
+            put(pos, struct.pack("<I", len(key) + size) + key)
+            where[name] = pos + 4 + len(key)
+            pos = where[name] + size
+        put(where["op"], b"\x02")
+        names, formats, offsets = ["conn", "sec", "nsec", "dl"], ["<u4"] * 4, [where["conn"], where["time"]]
+        offsets += [where["time"] + 4, pos]
+        constants = []
+        at = 0
+        while at < _MSG_HEAD:  # cover the constant bytes with as few wide integers as fit
+            if not fixed[at]:
+                at += 1
+                continue
+            for width, fmt in ((8, "<u8"), (4, "<u4"), (1, "u1")):
+                if all(fixed[at : at + width]) and at + width <= _MSG_HEAD:
+                    name = f"c{at}"
+                    names.append(name)
+                    formats.append(fmt)
+                    offsets.append(at)
+                    constants.append((name, int.from_bytes(bytes(expect[at : at + width]), "little")))
+                    at += width
+                    break
+        dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": _MSG_HEAD})
+        out.append(_Layout(dtype, tuple(constants)))
+    return out
+
+
+_LAYOUTS = _layouts()
+
+
+def _layout_of(buf: npt.NDArray[np.uint8], at: int) -> _Layout | None:
+    row = buf[at : at + _MSG_HEAD]
+    for layout in _LAYOUTS:
+        rec = row.view(layout.dtype)[0]
+        if all(int(rec[name]) == value for name, value in layout.constants):
+            return layout
+    return None
+
+
+class _ChunkIndex(NamedTuple):
+    """The IndexData records that follow one chunk: per connection, (sec, nsec, offset) rows."""
+
+    pos: int
+    header: dict[str, bytes]
+    start: int
+    length: int
+    entries: dict[int, npt.NDArray[np.uint32]]
+
+
+def _index_layout(mm: Any, size: int) -> tuple[dict[int, _Conn], list[_ChunkIndex], int]:
+    """Connections and chunks of an indexed bag, every index record cross-checked.
+
+    The data section is walked chunk by chunk (chunk records and the IndexData
+    records after each, no decompression), so a ChunkInfo that points anywhere
+    else, a chunk no ChunkInfo lists, or per-connection counts that differ
+    between ChunkInfo and IndexData are seen here.
+
+    Raises ``_UnsupportedError`` (unindexed or cut off) or ``_IndexMismatchError``.
+    """
+    header, _, _, first = _record(mm, 13, size)
+    if header.get("op") != b"\x03":
+        raise _MalformedError("the bag header record is missing")
+    index_pos = _u64(header, "index_pos")
+    if index_pos == 0 or index_pos > size:
+        raise _UnsupportedError("the bag has no index (index_pos is 0 or past the end)")
+    # Index section: connection and chunk info records up to the end of the file.
+    conns: dict[int, _Conn] = {}
+    infos: dict[int, dict[int, int]] = {}
+    pos = index_pos
+    while pos < size:
+        h, start, length, pos = _record(mm, pos, size)
+        op = h.get("op")
+        if op == b"\x07":
+            conn = _connection(h, mm[start : start + length])
+            conns.setdefault(conn.id, conn)
+        elif op == b"\x06":
+            (n,) = (_u32(h, "count"),)
+            if length != 8 * n:
+                raise _IndexMismatchError(f"a ChunkInfo record lists {n} connections in {length} bytes")
+            pairs = np.frombuffer(mm[start : start + length], dtype="<u4").reshape(-1, 2)
+            infos[_u64(h, "chunk_pos")] = dict(zip(pairs[:, 0].tolist(), pairs[:, 1].tolist(), strict=True))
+        else:
+            raise _IndexMismatchError(f"the index section holds a record of op {op!r} at byte {pos}")
+    # Data section: chunks, each followed by its IndexData records.
+    chunks: list[_ChunkIndex] = []
+    pos = first
+    while pos < index_pos:
+        h, start, length, nxt = _record(mm, pos, index_pos)
+        op = h.get("op")
+        if op == b"\x05":
+            chunks.append(_ChunkIndex(pos, h, start, length, {}))
+        elif op == b"\x04":
+            if not chunks:
+                raise _IndexMismatchError(f"an IndexData record at byte {pos} follows no chunk")
+            if _u32(h, "ver") != 1:
+                raise _UnsupportedError("an IndexData record of a version other than 1")
+            cid, n = _u32(h, "conn"), _u32(h, "count")
+            if length != 12 * n:
+                raise _IndexMismatchError(f"an IndexData record at byte {pos} lists {n} messages in {length} bytes")
+            if cid not in conns:
+                raise _IndexMismatchError(
+                    f"an IndexData record at byte {pos} indexes connection {cid}, which has no connection record"
+                )
+            if cid in chunks[-1].entries:
+                raise _IndexMismatchError(
+                    f"the chunk at byte {chunks[-1].pos} has two IndexData records for connection {cid}"
+                )
+            chunks[-1].entries[cid] = np.frombuffer(mm[start : start + length], dtype="<u4").reshape(-1, 3)
+        elif op != b"\x07":
+            raise _UnsupportedError(f"the data section holds a record of op {op!r} outside a chunk")
+        pos = nxt
+    if pos != index_pos:
+        raise _IndexMismatchError(f"the data section ends at byte {pos}, not at the index (byte {index_pos})")
+    listed = {c.pos for c in chunks}
+    if listed != set(infos):
+        stray = sorted(set(infos) - listed)
+        detail = (
+            f"a ChunkInfo points at byte {stray[0]}, where no chunk starts"
+            if stray
+            else (f"the chunk at byte {min(listed - set(infos))} has no ChunkInfo")
+        )
+        raise _IndexMismatchError(detail)
+    for c in chunks:
+        counts = {cid: e.shape[0] for cid, e in c.entries.items()}
+        if counts != {k: v for k, v in infos[c.pos].items() if v}:
+            raise _IndexMismatchError(
+                f"the ChunkInfo and IndexData records of the chunk at byte {c.pos} count different messages "
+                f"per connection ({infos[c.pos]} against {counts})"
+            )
+    if _u32(header, "chunk_count") != len(chunks) or _u32(header, "conn_count") != len(conns):
+        raise _IndexMismatchError(
+            f"the bag header counts {_u32(header, 'chunk_count')} chunks and {_u32(header, 'conn_count')} "
+            f"connections, the file holds {len(chunks)} and {len(conns)}"
+        )
+    return conns, chunks, index_pos
+
+
+def _heads(buf: npt.NDArray[np.uint8], offs: npt.NDArray[np.int64], layout: _Layout) -> npt.NDArray[Any]:
+    """The 46-byte heads of the message records at ``offs``, as a structured array.
+
+    Interleaved topics written at fixed rates sit at a constant stride: then the
+    heads are a strided view of the chunk, no copy; otherwise one gather.
+    """
+    n = offs.shape[0]
+    first = int(offs[0])
+    step = (int(offs[-1]) - first) // (n - 1) if n > 1 else _MSG_HEAD
+    if step >= _MSG_HEAD and np.array_equal(offs, first + step * np.arange(n)):
+        return np.ndarray((n,), dtype=layout.dtype, buffer=buf, offset=first, strides=(step,))
+    if not bool(np.all(offs[1:] > offs[:-1])):
+        raise _IndexMismatchError("the IndexData entries of a connection are not in file order")
+    return _rows(buf, offs, _MSG_HEAD).view(layout.dtype)[:, 0]
+
+
+def _check_chunk(
+    chunk: _ChunkIndex, buf: npt.NDArray[np.uint8], conns: dict[int, _Conn]
+) -> dict[int, tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]]:
+    """Verify a decompressed chunk against its IndexData; per connection (data starts, data lengths).
+
+    Every entry must point at a message data record of its connection with its
+    time and a data length that fits, and together with the chunk's other
+    records (connection records) the records must tile the chunk exactly, so no
+    message is left unindexed or read twice. Raises ``_IndexMismatchError``
+    naming the first disagreement.
+    """
+    total = buf.shape[0]
+    where = f"the chunk at byte {chunk.pos}"
+    layout: _Layout | None = None
+    starts, ends = [], []
+    out: dict[int, tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]] = {}
+    for cid, index in chunk.entries.items():
+        offs = index[:, 2].astype(np.int64)
+        if offs.shape[0] == 0:
+            continue
+        if int(offs.min()) < 0 or int(offs.max()) + _MSG_HEAD > total:
+            raise _IndexMismatchError(f"an IndexData entry of connection {cid} points past the end of {where}")
+        if layout is None:
+            layout = _layout_of(buf, int(offs[0]))
+            if layout is None:
+                raise _IndexMismatchError(
+                    f"the IndexData entry of connection {cid} at offset {int(offs[0])} of {where} points at no "
+                    "message data record"
+                )
+        rec = _heads(buf, offs, layout)
+        ok = rec["conn"] == cid
+        ok &= rec["sec"] == index[:, 0]
+        ok &= rec["nsec"] == index[:, 1]
+        for name, value in layout.constants:
+            ok &= rec[name] == value
+        if not ok.all():
+            k = int(np.argmin(ok))
+            at = int(offs[k])
+            if not all(int(rec[name][k]) == value for name, value in layout.constants):
+                detail = "no message data record"
+            elif int(rec["conn"][k]) != cid:
+                detail = f"a message of connection {int(rec['conn'][k])}"
+            else:
+                detail = "a message with another time"
+            raise _IndexMismatchError(
+                f"the IndexData entry of connection {cid} ({conns[cid].topic}) at offset {at} of {where} "
+                f"points at {detail}"
+            )
+        dl = rec["dl"].astype(np.int64)
+        begin = offs + _MSG_HEAD
+        end = begin + dl
+        starts.append(offs)
+        ends.append(end)
+        out[cid] = (begin, dl)
+    _check_tiling(buf, starts, ends, conns, where)
+    return out
+
+
+def _check_tiling(
+    buf: npt.NDArray[np.uint8],
+    starts: list[npt.NDArray[np.int64]],
+    ends: list[npt.NDArray[np.int64]],
+    conns: dict[int, _Conn],
+    where: str,
+) -> None:
+    """The indexed records and the chunk's other records cover it exactly, once.
+
+    In offset order each indexed record must end where the next one starts;
+    where it ends earlier, the bytes between must be records other than
+    messages (connection records, checked against the index section's), ending
+    exactly at the next indexed record. Then no message hides unindexed, none is
+    read twice, and none runs into another.
+    """
+    total = buf.shape[0]
+    s = np.concatenate(starts) if starts else np.empty(0, np.int64)
+    e = np.concatenate(ends) if ends else np.empty(0, np.int64)
+    if len(starts) > 1:
+        order = np.argsort(s, kind="stable")
+        s, e = s[order], e[order]
+    nxt = np.append(s[1:], total)
+    if s.shape[0] and int(e[-1]) > total:
+        raise _IndexMismatchError(f"a message runs past the end of {where}")
+    if bool(np.any(e > nxt)):
+        k = int(np.argmax(e > nxt))
+        raise _IndexMismatchError(f"the message at offset {int(s[k])} of {where} overlaps the next indexed record")
+    gaps = [(0, int(s[0]) if s.shape[0] else total)] if not s.shape[0] or int(s[0]) != 0 else []
+    for k in np.flatnonzero(e < nxt).tolist():
+        gaps.append((int(e[k]), int(nxt[k])))
+    for pos, stop in gaps:
+        while pos < stop:
+            try:
+                h, start, length, after = _record(buf, pos, stop)
+            except _MalformedError as err:
+                raise _IndexMismatchError(
+                    f"{where} holds bytes at offset {pos} that are no record the index accounts for ({err})"
+                ) from err
+            op = h.get("op")
+            if op == b"\x02":
+                raise _IndexMismatchError(f"{where} holds a message at offset {pos} that no IndexData entry lists")
+            if op == b"\x07":
+                conn = _connection(h, buf[start : start + length].tobytes())
+                known = conns.get(conn.id)
+                if known is None or (known.topic, known.msgtype) != (conn.topic, conn.msgtype):
+                    said = f"{known.topic} ({known.msgtype})" if known else "nothing"
+                    raise _IndexMismatchError(
+                        f"{where} defines connection {conn.id} as {conn.topic} ({conn.msgtype}), "
+                        f"the index section as {said}"
+                    )
+            pos = after
+
+
+# A chunk may claim more than _BOMB_BYTES only at a compression ratio recorded
+# data reaches (lz4 cannot exceed about 255:1; bz2 of real messages stays far
+# below 1000:1), so a file of 1 MB never makes pocli allocate more than ~200 MB.
+_BOMB_BYTES = 64 << 20
+_BOMB_RATIO = 1000
+
+
+def _max_chunk_bytes(options: ReadOptions) -> int:
+    return int(getattr(options, "max_chunk_bytes", None) or DEFAULT_MAX_CHUNK_BYTES)
+
+
+def _chunk_data(mm: Any, chunk: _ChunkIndex, limit: int, where: str, partial: bool = False) -> bytes:
+    """The decompressed records of a chunk, bounded by its stated size and ``limit``.
+
+    Raises ``RecordingError`` if the chunk claims more than ``limit`` and
+    ``ChunkError`` if it is corrupt.
+    """
+    compression = chunk.header.get("compression", b"none").decode("latin-1")
+    claimed = _u32(chunk.header, "size")
+    if claimed > limit:
+        raise RecordingError(
+            f"{where!r} has a chunk (at byte {chunk.pos}) that claims {claimed} bytes once decompressed, over the "
+            f"limit of {limit} bytes; raise --max-chunk-bytes if the file is genuine"
+        )
+    if compression != "none" and claimed > _BOMB_BYTES and claimed > _BOMB_RATIO * chunk.length:
+        raise RecordingError(
+            f"{where!r} has a {compression} chunk (at byte {chunk.pos}) that claims {claimed} bytes from "
+            f"{chunk.length} compressed bytes, a ratio over {_BOMB_RATIO}:1 that recorded messages do not reach "
+            "(a decompression bomb or a corrupt size); check the file's origin"
+        )
+    if compression not in ("none", "bz2", "lz4"):
+        raise RecordingError(
+            f"{where!r} uses the chunk compression {compression!r}, which ROS 1 bags do not define; "
+            "re-record or `rosbag compress` the bag with bz2 or lz4"
+        )
+    return decompress(
+        compression, mm[chunk.start : chunk.start + chunk.length], claimed, limit=limit, where=where, partial=partial
+    )
+
+
+def _ros1_fast(
+    path: Path, wanted: tuple[str, ...] | None, limit: int = DEFAULT_MAX_CHUNK_BYTES
+) -> tuple[list[_Conn], dict[int, RawMessages]]:
     """Read an indexed ROS 1 bag with numpy: index records locate every message.
 
-    Raises ``_UnsupportedError`` for anything unusual (unindexed, unknown compression),
-    so the caller falls back to rosbags.
+    The index is a hint: every record it points at is checked (see
+    ``_index_layout`` and ``_check_chunk``). Raises ``_IndexMismatchError`` on
+    any disagreement and ``_UnsupportedError`` for a bag it does not handle
+    (unindexed, cut off, corrupt chunk); the caller then walks the records.
     """
     import mmap
 
+    where = str(path)
     with path.open("rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
         size = len(mm)
-        header, _, _, _ = _record(mm, 13)
-        if header.get("op") != b"\x03":
-            raise _UnsupportedError("no bag header")
-        (index_pos,) = struct.unpack("<Q", header["index_pos"])
-        if index_pos == 0 or index_pos >= size:
-            raise _UnsupportedError("unindexed bag")
-        conns: dict[int, _Conn] = {}
+        conns, chunks, _ = _index_layout(mm, size)
         counts: dict[int, int] = {}
-        chunks: list[int] = []
-        pos = index_pos
-        while pos < size:
-            h, start, length, pos = _record(mm, pos)
-            op = h.get("op")
-            if op == b"\x07":
-                (cid,) = struct.unpack("<I", h["conn"])
-                info = _fields(mm, start, start + length)
-                conns[cid] = _Conn(
-                    cid,
-                    h["topic"].decode(),
-                    _normalize(info["type"].decode()),
-                    _Def(info.get("message_definition", b"").decode("utf-8", "replace")),
-                    0,
-                )
-            elif op == b"\x06":
-                (chunk_pos,) = struct.unpack("<Q", h["chunk_pos"])
-                chunks.append(chunk_pos)
-                for k in range(struct.unpack("<I", h["count"])[0]):
-                    cid, n = struct.unpack_from("<II", mm, start + 8 * k)
-                    counts[cid] = counts.get(cid, 0) + n
+        for c in chunks:
+            for cid, e in c.entries.items():
+                counts[cid] = counts.get(cid, 0) + int(e.shape[0])
         conn_list = [c._replace(msgcount=counts.get(c.id, 0)) for c in conns.values()]
         want = {c.id for c in conn_list if _wanted_topic(c.topic, wanted)}
         out = {cid: RawMessages() for cid in want}
-        for chunk_pos in sorted(chunks):
-            h, start, length, nxt = _record(mm, chunk_pos)
-            if h.get("op") != b"\x05":
-                raise _UnsupportedError("chunk info points at no chunk")
-            # The chunk's index records follow it, one per connection in the chunk.
-            indexes: dict[int, npt.NDArray[np.uint32]] = {}
-            pos = nxt
-            while pos < index_pos:
-                ih, istart, ilen, inext = _record(mm, pos)
-                if ih.get("op") != b"\x04":
-                    break
-                (cid,) = struct.unpack("<I", ih["conn"])
-                if cid in want:
-                    indexes[cid] = np.frombuffer(mm[istart : istart + ilen], dtype="<u4").reshape(-1, 3)
-                pos = inext
-            if not indexes:
+        for chunk in sorted(chunks, key=lambda c: c.pos):
+            if not want.intersection(chunk.entries):
                 continue
-            compression = h.get("compression", b"none").decode()
-            (usize,) = struct.unpack("<I", h["size"])
-            data = _ros1_decompress(compression, mm[start : start + length], usize)
+            try:
+                data = _chunk_data(mm, chunk, limit, where)
+            except ChunkError as err:
+                raise _UnsupportedError(f"the chunk at byte {chunk.pos} is corrupt ({err})") from err
             buf = np.frombuffer(data, dtype=np.uint8)
-            for cid, index in indexes.items():
-                offs = index[:, 2].astype(np.int64)
+            located = _check_chunk(chunk, buf, conns)
+            for cid, (begin, dl) in located.items():
+                if cid not in want:
+                    continue
+                index = chunk.entries[cid]
                 log_ns = index[:, 0].astype(np.int64) * 1_000_000_000 + index[:, 1].astype(np.int64)
-                hl = _u32(buf, offs)
-                dl = _u32(buf, offs + 4 + hl)
-                begin = offs + 8 + hl
-                if int((begin + dl).max()) > buf.shape[0]:
-                    raise _UnsupportedError("index points past the chunk")
                 if np.all(dl == dl[0]):
                     out[cid].pieces.append((log_ns, _rows(buf, begin, int(dl[0]))))
                 else:
@@ -201,120 +561,158 @@ def _ros1_fast(path: Path, wanted: tuple[str, ...] | None) -> tuple[list[_Conn],
         return conn_list, out
 
 
-def _ros1_walk(path: Path, wanted: tuple[str, ...] | None) -> tuple[list[_Conn], dict[int, RawMessages], DataIssue]:
-    """Read a ROS 1 bag record by record, up to its last complete message.
+@dataclass
+class _Walk:
+    """What a record-by-record walk of a ROS 1 bag found."""
 
-    For bags whose index is missing or cut off (a recorder that crashed or was
-    killed): connection records sit in the chunks, so the data section alone
-    is enough. A partly written last chunk gives the messages it completes.
+    conns: dict[int, _Conn] = field(default_factory=dict)
+    counts: dict[int, int] = field(default_factory=dict)
+    out: dict[int, RawMessages] = field(default_factory=dict)
+    messages: int = 0
+    complete: int = 13
+    size: int = 0
+    indexed: bool = False
+    corrupt: list[str] = field(default_factory=list)
+
+
+def _ros1_walk(path: Path, wanted: tuple[str, ...] | None, limit: int = DEFAULT_MAX_CHUNK_BYTES) -> _Walk:
+    """Read a ROS 1 bag record by record, up to its last complete message, trusting no index.
+
+    For bags whose index is missing, cut off or wrong: connection records sit
+    in the chunks, so the data section alone is enough. A partly written last
+    chunk gives the messages it completes; a chunk that does not decompress or
+    whose records do not parse is skipped and listed in ``corrupt``.
     """
-    import bz2
+    import mmap
 
-    data = path.read_bytes()
-    size = len(data)
-    conns: dict[int, _Conn] = {}
-    counts: dict[int, int] = {}
-    out: dict[int, RawMessages] = {}
-    messages = 0
-    pos = 13
+    where = str(path)
+    found = _Walk()
+    # Messages of connections not defined yet (a connection record may follow them).
+    pending: dict[int, RawMessages] = {}
 
-    def add_conn(h: dict[str, bytes], body: bytes) -> None:
-        (cid,) = struct.unpack("<I", h["conn"])
-        info = _fields(body, 0, len(body))
-        if cid not in conns:
-            conns[cid] = _Conn(
-                cid,
-                h["topic"].decode(),
-                _normalize(info["type"].decode()),
-                _Def(info.get("message_definition", b"").decode("utf-8", "replace")),
-                0,
-            )
+    def add_conn(h: dict[str, bytes], body: Any) -> None:
+        conn = _connection(h, body)
+        found.conns.setdefault(conn.id, conn)
 
     def add_message(h: dict[str, bytes], body: bytes) -> None:
-        nonlocal messages
-        (cid,) = struct.unpack("<I", h["conn"])
-        sec, nsec = struct.unpack("<II", h["time"])
-        messages += 1
-        counts[cid] = counts.get(cid, 0) + 1
-        conn = conns.get(cid)
-        if conn is not None and _wanted_topic(conn.topic, wanted):
-            got = out.setdefault(cid, RawMessages())
-            got.logs.append(sec * 1_000_000_000 + nsec)
-            got.raws.append(body)
+        cid = _u32(h, "conn")
+        stamp = _stamp(h)
+        found.messages += 1
+        found.counts[cid] = found.counts.get(cid, 0) + 1
+        conn = found.conns.get(cid)
+        if conn is None:
+            got = pending.setdefault(cid, RawMessages())
+        elif _wanted_topic(conn.topic, wanted):
+            got = found.out.setdefault(cid, RawMessages())
+        else:
+            return
+        got.logs.append(stamp)
+        got.raws.append(body)
 
-    def walk(buf: bytes) -> None:
+    def walk(buf: bytes, at_byte: int, cut: bool) -> None:
         at = 0
-        while at + 4 <= len(buf):
+        while at < len(buf):
             try:
-                h, start, length, at = _record(buf, at)
-            except (_UnsupportedError, struct.error):
+                h, start, length, nxt = _record(buf, at)
+                op = h.get("op")
+                if op == b"\x07":
+                    add_conn(h, buf[start : start + length])
+                elif op == b"\x02":
+                    add_message(h, buf[start : start + length])
+            except _MalformedError as err:
+                if not cut:
+                    found.corrupt.append(
+                        f"the chunk at byte {at_byte} has a malformed record at offset {at} ({err}); "
+                        f"its last {len(buf) - at} bytes were skipped"
+                    )
                 return
-            op = h.get("op")
-            if op == b"\x07":
-                add_conn(h, buf[start : start + length])
-            elif op == b"\x02":
-                add_message(h, buf[start : start + length])
+            at = nxt
 
-    complete = 13
-    while pos + 4 <= size:
-        try:
-            h, start, length, nxt = _record(data, pos)
-        except (_UnsupportedError, struct.error):
-            # The last record is cut off: a chunk gives what it completes.
+    with path.open("rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+        size = found.size = len(mm)
+        pos = 13
+        while pos + 4 <= size:
             try:
-                (hl,) = struct.unpack_from("<I", data, pos)
-                h = _fields(data, pos + 4, pos + 4 + hl)
-                if h.get("op") == b"\x05":
-                    body = data[pos + 8 + hl :]
-                    kind = h.get("compression", b"none").decode()
-                    if kind == "none":
-                        walk(body)
-                    elif kind == "bz2":
-                        walk(bz2.BZ2Decompressor().decompress(body))
-                    elif kind == "lz4":
-                        walk(bytes(_untyped("lz4.frame").LZ4FrameDecompressor().decompress(body)))
-            except (struct.error, OSError, ValueError, RuntimeError, KeyError):
-                pass
-            break
-        op = h.get("op")
-        if op == b"\x05":
-            kind = h.get("compression", b"none").decode()
-            try:
-                walk(_ros1_decompress(kind, data[start : start + length], 0))
-            except (_UnsupportedError, OSError, ValueError, RuntimeError):
+                h, start, length, nxt = _record(mm, pos, size)
+            except _MalformedError:
+                # The last record is cut off: a chunk gives what it completes.
+                try:
+                    (hl,) = struct.unpack_from("<I", mm, pos)
+                    h = _fields(mm, pos + 4, pos + 4 + hl) if pos + 4 + hl <= size else {}
+                    if h.get("op") == b"\x05" and pos + 8 + hl <= size:
+                        body = pos + 8 + hl
+                        chunk = _ChunkIndex(pos, h, body, size - body, {})
+                        walk(_chunk_data(mm, chunk, limit, where, partial=True), pos, True)
+                except (_MalformedError, ChunkError, struct.error):
+                    pass
                 break
-        elif op == b"\x07":
-            add_conn(h, data[start : start + length])
-        elif op == b"\x02":
-            add_message(h, data[start : start + length])
-        pos = complete = nxt
-    conn_list = [c._replace(msgcount=counts.get(c.id, 0)) for c in conns.values()]
-    lost = size - complete
-    issue = DataIssue(
-        "truncated",
-        f"{str(path)!r} has no complete index (the recording was cut off or never closed); pocli "
-        f"recovered {messages} complete messages, and the last {lost} of {size} bytes "
-        f"({100.0 * lost / max(size, 1):.3g}%) are an incomplete record; `rosbag reindex` rebuilds the index",
-        "",
-        messages,
-    )
-    return conn_list, out, issue
+            op = h.get("op")
+            try:
+                if op == b"\x05":
+                    try:
+                        data = _chunk_data(mm, _ChunkIndex(pos, h, start, length, {}), limit, where)
+                    except ChunkError as err:
+                        found.corrupt.append(f"the chunk at byte {pos} does not decompress ({error_text(err)})")
+                    else:
+                        walk(data, pos, False)
+                elif op == b"\x07":
+                    add_conn(h, mm[start : start + length])
+                elif op == b"\x02":
+                    add_message(h, mm[start : start + length])
+                elif op == b"\x03":
+                    found.indexed = _u64(h, "index_pos") != 0
+            except _MalformedError as err:
+                found.corrupt.append(f"the record at byte {pos} is malformed ({err})")
+            pos = found.complete = nxt
+    for cid, got in pending.items():
+        conn = found.conns.get(cid)
+        if conn is not None and _wanted_topic(conn.topic, wanted):
+            mine = found.out.setdefault(cid, RawMessages())
+            mine.logs[:0], mine.raws[:0] = got.logs, got.raws
+    for cid, conn in list(found.conns.items()):
+        found.conns[cid] = conn._replace(msgcount=found.counts.get(cid, 0))
+    return found
 
 
-def _u32(buf: npt.NDArray[np.uint8], offs: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
-    return _rows(buf, offs, 4).view("<u4")[:, 0].astype(np.int64)
-
-
-def _ros1_decompress(compression: str, data: Any, size: int) -> bytes:
-    if compression == "none":
-        return bytes(data)
-    if compression == "bz2":
-        import bz2
-
-        return bz2.decompress(data)
-    if compression == "lz4":
-        return bytes(_untyped("lz4.frame").decompress(bytes(data)))
-    raise _UnsupportedError(f"compression {compression}")
+def _walk_issues(where: str, found: _Walk, reason: _UnsupportedError) -> list[DataIssue]:
+    """The issues of a walked bag: why the index was not used, what was lost."""
+    issues: list[DataIssue] = []
+    lost = found.size - found.complete
+    if isinstance(reason, _IndexMismatchError):
+        issues.append(
+            DataIssue(
+                "index_mismatch",
+                f"{where!r}: the index disagrees with the records ({reason}); pocli ignored the index and read "
+                f"the bag record by record ({found.messages} messages); `rosbag reindex` on a copy rebuilds it",
+                "",
+                found.messages,
+            )
+        )
+    elif lost or not found.indexed:
+        issues.append(
+            DataIssue(
+                "truncated",
+                f"{where!r} has no complete index (the recording was cut off or never closed); pocli "
+                f"recovered {found.messages} complete messages, and the last {lost} of {found.size} bytes "
+                f"({100.0 * lost / max(found.size, 1):.3g}%) are an incomplete record; `rosbag reindex` "
+                "rebuilds the index",
+                "",
+                found.messages,
+            )
+        )
+    for text in found.corrupt:
+        issues.append(DataIssue("corrupt_chunk", f"{where!r}: {text}; the messages in it are lost"))
+    orphans = sum(n for cid, n in found.counts.items() if cid not in found.conns)
+    if orphans:
+        issues.append(
+            DataIssue(
+                "unknown_channel",
+                f"{orphans} messages of {where!r} refer to a connection the bag never defines; pocli skipped them",
+                "",
+                orphans,
+            )
+        )
+    return issues
 
 
 def _normalize(msgtype: str) -> str:
@@ -385,14 +783,17 @@ def _assemble(
 def read_rosbag1(path: Path, options: ReadOptions) -> Recording:
     """Read a ROS 1 bag into a :class:`Recording` keyed by message path.
 
+    The index records locate the messages, and every record they point at is
+    checked; a bag whose index is missing, cut off or wrong is read record by
+    record instead (issues ``truncated``, ``index_mismatch``).
+
     Raises
     ------
     RecordingError
-        If the bag is empty, not a bag, corrupt, holds no messages, or a wanted
-        topic or field does not exist or cannot be decoded.
+        If the bag is empty, not a bag, corrupt, holds no messages, a chunk
+        claims more than ``max_chunk_bytes``, or a wanted topic or field does
+        not exist or cannot be decoded.
     """
-    from rosbags.rosbag1 import Reader, ReaderError
-
     where = str(path)
     if path.is_file() and path.stat().st_size == 0:
         raise RecordingError(f"{where!r} is empty (0 bytes); re-record or re-export it")
@@ -403,61 +804,41 @@ def read_rosbag1(path: Path, options: ReadOptions) -> Recording:
             f"{where!r} cannot be read as a ROS 1 bag (it does not start with '#ROSBAG V2.0'); "
             "check the file or its suffix (ROS 1 bags of format 1.2 need `rosbag fix`)"
         )
+    limit = _max_chunk_bytes(options)
     try:
-        fast_conns, fast = _ros1_fast(path, options.wanted)
-    except (_UnsupportedError, struct.error, KeyError, ValueError, OSError):
-        fast_conns, fast = [], None
-    if fast is not None:
-        if sum(c.msgcount for c in fast_conns) == 0:
-            raise _empty_error(where, "holds no messages")
-        select_topics(options.wanted, sorted({c.topic for c in fast_conns}), where)
-        rec = _assemble(where, list(fast_conns), fast, options, True, "rosbag1", [])
-        rec.metadata["container_reader"] = "pocli (index records, numpy)"
-        return rec
+        fast_conns, fast = _ros1_fast(path, options.wanted, limit)
+    except _UnsupportedError as err:
+        return _read_walked(path, options, limit, err)
+    if sum(c.msgcount for c in fast_conns) == 0:
+        raise _empty_error(where, "holds no messages")
+    select_topics(options.wanted, sorted({c.topic for c in fast_conns}), where)
+    rec = _assemble(where, list(fast_conns), fast, options, True, "rosbag1", [])
+    rec.metadata["container_reader"] = "pocli (index records, verified, numpy)"
+    return rec
+
+
+def _read_walked(path: Path, options: ReadOptions, limit: int, reason: _UnsupportedError) -> Recording:
+    """A Recording from a record-by-record walk of a bag the indexed reader refused."""
+    where = str(path)
     try:
-        with Reader(path) as reader:
-            conns = list(reader.connections)
-            topics = sorted({c.topic for c in conns})
-            if reader.message_count == 0:
-                raise _empty_error(where, "holds no messages")
-            select_topics(options.wanted, topics, where)
-            want = [c for c in conns if _wanted_topic(c.topic, options.wanted)]
-            collected = _collect(reader, want, where)
-    except ReaderError as err:
-        recovered = _recover_ros1(path, options)
-        if recovered is not None:
-            return recovered
-        raise RecordingError(
-            f"{where!r} cannot be read as a ROS 1 bag ({error_text(err)}); check that it is a complete "
-            "ROS 1 bag (rosbag reindex repairs an unindexed one)"
-        ) from err
-    except RecordingError:
-        raise
-    except Exception as err:
-        recovered = _recover_ros1(path, options)
-        if recovered is not None:
-            return recovered
+        found = _ros1_walk(path, options.wanted, limit)
+    except (_MalformedError, OSError) as err:
         raise RecordingError(
             f"{where!r} cannot be read as a ROS 1 bag ({error_text(err)}); the file is corrupt "
             "or cut off, try `rosbag reindex` on a copy"
         ) from err
-    rec = _assemble(where, conns, collected, options, True, "rosbag1", [])
-    rec.metadata["container_reader"] = "rosbags"
-    return rec
-
-
-def _recover_ros1(path: Path, options: ReadOptions) -> Recording | None:
-    """A Recording from the complete messages of a damaged bag, or ``None``."""
-    try:
-        conns, out, issue = _ros1_walk(path, options.wanted)
-    except (OSError, struct.error, KeyError, ValueError):
-        return None
+    issues = _walk_issues(where, found, reason)
+    conns = list(found.conns.values())
     if not any(c.msgcount for c in conns):
-        return None
-    where = str(path)
+        detail = "; ".join(i.message for i in issues)
+        raise RecordingError(
+            f"{where!r} holds no complete message pocli can read"
+            + (f" ({detail})" if detail else "")
+            + "; check that it is a complete ROS 1 bag (`rosbag reindex` repairs an unindexed one)"
+        )
     select_topics(options.wanted, sorted({c.topic for c in conns}), where)
-    rec = _assemble(where, conns, out, options, True, "rosbag1", [issue])
-    rec.metadata["container_reader"] = "pocli (record walk of a damaged bag)"
+    rec = _assemble(where, conns, found.out, options, True, "rosbag1", issues)
+    rec.metadata["container_reader"] = "pocli (record walk)"
     return rec
 
 

@@ -193,14 +193,15 @@ def _both_paths(path: Path, monkeypatch: pytest.MonkeyPatch, options: ReadOption
 
 
 @pytest.mark.parametrize("compression", [None, "bz2", "lz4"])
-def test_rosbag1_fast_container_equals_rosbags(
+def test_rosbag1_index_reader_equals_record_walk(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, compression: str | None
 ) -> None:
     series, _ = _series()
     path = write_rosbag1(tmp_path / "run.bag", series, compression=compression)
     fast, slow = _both_paths(path, monkeypatch, ReadOptions(wanted=WANTED))
-    assert fast.metadata["container_reader"].startswith("pocli")
-    assert slow.metadata["container_reader"] == "rosbags"
+    assert fast.metadata["container_reader"].startswith("pocli (index records")
+    assert slow.metadata["container_reader"] == "pocli (record walk)"
+    assert fast.issues == slow.issues == []
     for name in WANTED:
         assert fast[name].values.tobytes() == slow[name].values.tobytes()
         assert fast[name].t_ns.tobytes() == slow[name].t_ns.tobytes()
