@@ -168,34 +168,31 @@ def _slug(topic: str) -> str:
 
 
 def _summaries(rec: Recording) -> list[TopicSummary]:
-    meta = rec.metadata
-    topics = sorted(k[len("type:") :] for k in meta if k.startswith("type:"))
     out = []
     t0 = int(rec.t0_ns or 0)
-    for topic in topics:
-        names = tuple(n for n in rec.signals if meta.get(f"topic:{n}") == topic)
-        sources: list[str] = []
-        rate = jitter = start = end = None
+    for topic, info in sorted(rec.topics.items()):
+        names = tuple(n for n in rec.signals if (src := rec.signal_sources.get(n)) is not None and src.topic == topic)
+        rate, jitter, start, end = info.rate_hz, None, None, None
+        sources: tuple[str, ...] = ()
         if names:
             s = rec.signals[names[0]]
-            rate, jitter = _step_stats(s.t_ns)
+            step_rate, jitter = _step_stats(s.t_ns)
+            rate = rate if rate is not None else step_rate
             if len(s):
                 start, end = (int(s.t_ns[0]) - t0) * 1e-9, (int(s.t_ns[-1]) - t0) * 1e-9
-            if f"header_log_offset_s:{topic}" in meta:
-                sources.append("header")
-            sources.append("log")
+            sources = info.time_sources or ("log",)
         out.append(
             TopicSummary(
                 topic,
-                meta.get(f"type:{topic}", ""),
-                meta.get(f"encoding:{topic}", ""),
-                int(meta.get(f"count:{topic}", "0") or 0),
+                info.msgtype,
+                info.encoding,
+                info.count,
                 rate,
                 jitter,
                 start,
                 end,
-                tuple(sources),
-                meta.get(f"frame_id:{topic}", ""),
+                sources,
+                info.frame_id,
                 names,
             )
         )

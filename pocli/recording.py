@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["DataIssue", "Recording", "Signal", "clean_clock"]
+__all__ = ["DataIssue", "Recording", "Signal", "SignalSource", "TopicInfo", "clean_clock"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -94,12 +94,68 @@ class DataIssue:
         }
 
 
+@dataclass(frozen=True)
+class TopicInfo:
+    """What a message log says about one topic (all its channels merged).
+
+    Parameters
+    ----------
+    topic, msgtype
+        Topic name and message type as the file names it.
+    encoding
+        Message encoding: ``"cdr"`` (ROS 2), ``"ros1"``, ``"json"`` (or what
+        the file says, when pocli cannot decode it).
+    definition, definition_encoding
+        The message definition stored in the file and its format
+        (``"ros2msg"``, ``"ros2idl"``, ``"ros1msg"``, ``"jsonschema"``; ``""``
+        when the file stores none).
+    count
+        Messages the file holds for the topic (counted from the records read,
+        not from an index).
+    channels
+        How many channels/connections of the file carry the topic.
+    time_sources
+        The clocks its messages offer: ``"header"`` (header.stamp) and ``"log"``.
+    frame_id
+        ``header.frame_id`` of the first message (``""`` if none or not decoded).
+    decoder
+        How its messages were decoded (``""`` if they were not).
+    header_log_offset_s
+        Median of log time minus header.stamp (``None`` unless both exist).
+    rate_hz
+        Message rate, when the container states it (``None`` otherwise).
+    """
+
+    topic: str
+    msgtype: str
+    encoding: str
+    definition: str = ""
+    definition_encoding: str = ""
+    count: int = 0
+    channels: int = 1
+    time_sources: tuple[str, ...] = ()
+    frame_id: str = ""
+    decoder: str = ""
+    header_log_offset_s: float | None = None
+    rate_hz: float | None = None
+
+
+@dataclass(frozen=True)
+class SignalSource:
+    """Where a signal of a message log came from: its topic and the clock used."""
+
+    topic: str
+    time_source: str
+
+
 @dataclass
 class Recording:
     """A recorded run: named signals, where they came from, and what was wrong.
 
     ``t0_ns`` is the time that reports call 0 s (the earliest sample of any
-    signal unless the reader sets it).
+    signal unless the reader sets it). ``metadata`` holds facts about the whole
+    file (``format``, ``time_unit``...); message logs describe each topic in
+    ``topics`` and the origin of each signal in ``signal_sources``.
     """
 
     source: str
@@ -107,6 +163,8 @@ class Recording:
     issues: list[DataIssue] = field(default_factory=list)
     metadata: dict[str, str] = field(default_factory=dict)
     t0_ns: int | None = None
+    topics: dict[str, TopicInfo] = field(default_factory=dict)
+    signal_sources: dict[str, SignalSource] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.t0_ns is None:

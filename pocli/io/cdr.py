@@ -10,6 +10,8 @@ each numeric field of all messages with one numpy view, and checks the result
 against rosbags' own deserializer on the first, middle and last message. A
 topic that fails any check is decoded message by message with rosbags, so the
 values are the same either way (bit for bit: both read the same IEEE bytes).
+A message that rosbags cannot decode either is skipped and reported
+(``message_undecodable``), never a traceback.
 
 CDR rules (OMG DDS-XTypes, XCDR1 as ROS 2 writes it): a 4-byte encapsulation
 header, then each primitive aligned to its size (at most 8) from the end of
@@ -17,9 +19,8 @@ that header; strings and sequences carry a uint32 length (a string's includes
 its NUL); an empty sequence adds no padding. ROS 1 has no header, no
 alignment, and strings without NUL.
 
-This module also holds the part every reader shares: turning the raw messages
-of each topic into :class:`~pocli.recording.Signal` objects keyed by message
-path, choosing the clock (header stamp or log time), and reporting clock issues.
+This module only decodes; :mod:`pocli.io.pipeline` builds the types, merges
+the channels of a topic and assembles the Recording.
 """
 
 from __future__ import annotations
@@ -27,14 +28,13 @@ from __future__ import annotations
 import contextlib
 import json
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 
-from pocli.errors import RecordingError, UsageError
-from pocli.io import ReadOptions
+from pocli.errors import RecordingError
 from pocli.io.msgpath import (
     Element,
     ResolvedPath,
@@ -44,25 +44,29 @@ from pocli.io.msgpath import (
     resolve,
     split_topic,
 )
-from pocli.recording import DataIssue, Recording, Signal, clean_clock
-from pocli.units import parse_unit
+from pocli.recording import DataIssue
 
 __all__ = [
+    "ARRAY",
+    "BASE",
+    "NAME",
+    "SEQUENCE",
+    "Decoded",
     "Layout",
-    "RawMessages",
+    "Plan",
     "TopicData",
-    "build_recording",
     "compute_layout",
     "decode_fixed",
-    "error_text",
-    "select_topics",
+    "decode_topic",
+    "first_frame_id",
+    "has_header",
+    "plans_for",
     "stack_fixed",
 ]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 ByteMatrix = npt.NDArray[np.uint8]
-
 _SIZES: dict[str, int] = {
     "bool": 1,
     "byte": 1,
@@ -95,10 +99,8 @@ _DTYPES: dict[str, str] = {
     "uint64": "u8",
     "float64": "f8",
 }
-_BASE, _NAME, _ARRAY, _SEQUENCE = 1, 2, 3, 4
-
-# Header and log time may differ by transport latency; beyond this it is a finding.
-TIME_SOURCE_TOLERANCE_S = 0.05
+# rosbags field-definition node kinds.
+BASE, NAME, ARRAY, SEQUENCE = 1, 2, 3, 4
 _HEADER_CHAINS: tuple[tuple[Element, ...], tuple[Element, ...]] = (
     ("header", "stamp", "sec"),
     ("header", "stamp", "nanosec"),
@@ -158,47 +160,6 @@ class TopicData:
             raise IndexError("message index out of range")
         assert self.raws is not None
         return bytes(self.raws[i])
-
-
-def error_text(err: BaseException, limit: int = 160) -> str:
-    """The first line of a library's error message, shortened, for one-sentence errors."""
-    text = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-    return text if len(text) <= limit else text[: limit - 3] + "..."
-
-
-@dataclass
-class RawMessages:
-    """The raw messages of one channel or connection, in file order.
-
-    ``pieces`` are ``(log times, messages)`` where messages is an ``(n, size)``
-    byte matrix (equal-sized messages gathered in bulk) or a list of bytes;
-    ``logs``/``raws`` collect message-by-message readers.
-    """
-
-    logs: list[int] = field(default_factory=list)
-    raws: list[bytes | memoryview] = field(default_factory=list)
-    pieces: list[tuple[IntArray, ByteMatrix | list[bytes | memoryview]]] = field(default_factory=list)
-
-    def topic_parts(
-        self,
-    ) -> tuple[npt.NDArray[np.int64], list[bytes | memoryview] | None, list[npt.NDArray[np.uint8]] | None]:
-        """``(log times, messages or None, byte matrices or None)`` in file order."""
-        pieces = list(self.pieces)
-        if self.logs:
-            pieces.append((np.array(self.logs, dtype=np.int64), self.raws))
-        if not pieces:
-            return np.empty(0, np.int64), [], None
-        log_ns = np.concatenate([p[0] for p in pieces])
-        mats = [p[1] for p in pieces if isinstance(p[1], np.ndarray)]
-        if len(mats) == len(pieces) and len({m.shape[1] for m in mats}) == 1:
-            return log_ns, None, mats
-        raws: list[bytes | memoryview] = []
-        for _, msgs in pieces:
-            if isinstance(msgs, np.ndarray):
-                raws.extend(r.tobytes() for r in msgs)
-            else:
-                raws.extend(msgs)
-        return log_ns, raws, None
 
 
 # --------------------------------------------------------------------------
@@ -280,21 +241,21 @@ def compute_layout(raw: bytes, typesdict: Mapping[str, Any], typename: str, enco
     def walk(tname: str, chain: tuple[Element, ...]) -> None:
         for fname, (node, detail) in typesdict[tname][1]:
             here = (*chain, fname)
-            if node == _BASE:
+            if node == BASE:
                 if detail[0] == "string":
                     string(here)
                 else:
                     base(here, detail[0], None)
-            elif node == _NAME:
+            elif node == NAME:
                 walk(detail, here)
             else:
                 sub, length = detail
-                count = int(length) if node == _ARRAY else u32()
-                if sub[0] == _BASE and sub[1][0] != "string":
+                count = int(length) if node == ARRAY else u32()
+                if sub[0] == BASE and sub[1][0] != "string":
                     base(here, sub[1][0], count)
                 else:
                     for i in range(count):
-                        if sub[0] == _BASE:
+                        if sub[0] == BASE:
                             string((*here, i))
                         else:
                             walk(sub[1], (*here, i))
@@ -390,59 +351,49 @@ def _float_row(value: Any, count: int | None) -> Any:
 
 def _decode_each(
     data: TopicData, chains: Sequence[tuple[tuple[Element, ...], int | None]]
-) -> tuple[dict[tuple[Element, ...], list[Any]], list[Any]]:
+) -> tuple[dict[tuple[Element, ...], list[Any]], list[Any], list[int], str]:
+    """Per-message decoding: ``(rows per chain, [first message], messages that fail, first error)``.
+
+    A message that does not decode (a serde error, a JSON message that is not
+    JSON, bytes that do not fit the definition) is left out of every column.
+    """
     decode = _deserializer(data)
     columns: dict[tuple[Element, ...], list[Any]] = {c: [] for c, _ in chains}
     firsts: list[Any] = []
+    failed: list[int] = []
+    first_error = ""
     for i in range(len(data)):
-        msg = decode(data.raw(i))
-        if i == 0:
+        try:
+            msg = decode(data.raw(i))
+        except Exception as err:  # every serde/JSON error means: this message cannot be read
+            if not failed:
+                first_error = f"{type(err).__name__}: {str(err).strip().splitlines()[0] if str(err).strip() else ''}"
+            failed.append(i)
+            continue
+        if not firsts:
             firsts.append(msg)
         for chain, count in chains:
             try:
                 columns[chain].append(_float_row(_get(msg, chain), count))
-            except (IndexError, KeyError, TypeError):
+            except (IndexError, KeyError, TypeError, AttributeError, ValueError):
                 columns[chain].append(None)
-    return columns, firsts
+    return columns, firsts, failed, first_error[:160]
 
 
-# --------------------------------------------------------------------------
-# From topics to a Recording
-
-
-def select_topics(wanted: Sequence[str] | None, topics: Sequence[str], source: str) -> set[str]:
-    """The topics that ``wanted`` message paths need (all when ``wanted`` is None).
-
-    Raises
-    ------
-    RecordingError
-        If a path names no topic of the file (with the near matches).
-    """
-    if wanted is None:
-        return set(topics)
-    out: set[str] = set()
-    for text in wanted:
-        split = split_topic(text, topics)
-        if split is None:
-            parse_message_path(text, topics, source)  # raises with near matches
-        else:
-            out.add(split[0])
-    return out
-
-
-def _has_header(data: TopicData) -> bool:
+def has_header(data: TopicData) -> bool:
+    """Whether the topic's type has a ``header.stamp`` of ``sec``/``nanosec``."""
     if data.encoding == "json":
         return False
     fields = dict(data.typesdict.get(data.typename, ((), ()))[1])
     header = fields.get("header")
-    if header is None or header[0] != _NAME:
+    if header is None or header[0] != NAME:
         return False
-    sub = dict(data.typesdict[header[1]][1])
+    sub = dict(data.typesdict.get(header[1], ((), ()))[1])
     stamp = sub.get("stamp")
     return (
         stamp is not None
-        and stamp[0] == _NAME
-        and [n for n, _ in data.typesdict[stamp[1]][1]]
+        and stamp[0] == NAME
+        and [n for n, _ in data.typesdict.get(stamp[1], ((), ()))[1]]
         == [
             "sec",
             "nanosec",
@@ -450,47 +401,52 @@ def _has_header(data: TopicData) -> bool:
     )
 
 
-def _json_typesdict(sample: Any, typename: str) -> dict[str, Any]:
-    """Field definitions inferred from one JSON message (numbers become float64)."""
-    types: dict[str, Any] = {}
-
-    def struct(obj: dict[str, Any], name: str) -> str:
-        fields: list[tuple[str, Any]] = []
-        for key, value in obj.items():
-            if isinstance(value, bool | int | float):
-                fields.append((key, (_BASE, ("float64", 0))))
-            elif isinstance(value, str):
-                fields.append((key, (_BASE, ("string", 0))))
-            elif isinstance(value, dict):
-                fields.append((key, (_NAME, struct(value, f"{name}/{key}"))))
-            elif isinstance(value, list):
-                if value and isinstance(value[0], dict):
-                    fields.append((key, (_SEQUENCE, ((_NAME, struct(value[0], f"{name}/{key}")), 0))))
-                elif all(isinstance(v, bool | int | float) for v in value):
-                    fields.append((key, (_SEQUENCE, ((_BASE, ("float64", 0)), 0))))
-                else:
-                    fields.append((key, (_SEQUENCE, ((_BASE, ("string", 0)), 0))))
-        types[name] = ([], fields)
-        return name
-
-    struct(sample if isinstance(sample, dict) else {}, typename)
-    return types
-
-
 @dataclass
-class _Plan:
+class Plan:
+    """One signal to make: its name and the message path it resolves to."""
+
     name: str
     resolved: ResolvedPath
 
 
-def _plans(data: TopicData, wanted: Sequence[str] | None, source: str) -> list[_Plan]:
+def first_frame_id(data: TopicData) -> str:
+    """``header.frame_id`` of the first message, or ``""`` (informative only: inspect pairs ports by it)."""
+    with contextlib.suppress(Exception):
+        return str(_get(_deserializer(data)(data.raw(0)), ("header", "frame_id")))
+    return ""
+
+
+@dataclass
+class Decoded:
+    """What :func:`decode_topic` made of a topic.
+
+    ``values`` maps a plan's name to ``(values, axis labels)``; ``data`` is the
+    topic without the messages that could not be decoded (``header_ns`` and
+    ``values`` have its rows).
+    """
+
+    data: TopicData
+    values: dict[str, tuple[FloatArray, tuple[str, ...]]]
+    header_ns: IntArray | None
+    decoder: str
+    issues: list[DataIssue]
+
+
+def plans_for(data: TopicData, wanted: Sequence[str] | None, source: str) -> list[Plan]:
+    """The signals ``wanted`` asks of this topic (every numeric leaf when ``wanted`` is None).
+
+    Raises
+    ------
+    RecordingError
+        If a wanted path names a field the type does not have.
+    """
     if wanted is None:
-        plans: list[_Plan] = []
+        plans: list[Plan] = []
         for chain, _, _ in leaf_paths(data.typesdict, data.typename):
             name = data.topic + chain_text(chain)
             path = parse_message_path(name, [data.topic])
             try:
-                plans.append(_Plan(name, resolve(path, data.typesdict, data.typename)))
+                plans.append(Plan(name, resolve(path, data.typesdict, data.typename)))
             except RecordingError:
                 continue
         return plans
@@ -500,16 +456,20 @@ def _plans(data: TopicData, wanted: Sequence[str] | None, source: str) -> list[_
         if split is None:
             continue
         path = parse_message_path(text, [data.topic], source)
-        out.append(_Plan(text, resolve(path, data.typesdict, data.typename, source)))
+        out.append(Plan(text, resolve(path, data.typesdict, data.typename, source)))
     return out
 
 
-def _decode_topic(
-    data: TopicData, plans: Sequence[_Plan], source: str, strict: bool
-) -> tuple[dict[str, tuple[FloatArray, tuple[str, ...], IntArray | None]], IntArray | None, str, list[DataIssue]]:
-    """Decode the leaves the plans need; returns values per plan, header times, decoder name."""
+def decode_topic(data: TopicData, plans: Sequence[Plan], source: str, strict: bool) -> Decoded:
+    """Decode the leaves the plans need, vectorised when the layout is fixed, else per message.
+
+    Raises
+    ------
+    RecordingError
+        If ``strict`` and an array changes length, or no message decodes.
+    """
     issues: list[DataIssue] = []
-    header = _has_header(data)
+    header = has_header(data)
     chains: dict[tuple[Element, ...], int | None] = {}
     for plan in plans:
         for leaf in plan.resolved.leaves:
@@ -530,7 +490,20 @@ def _decode_topic(
             decoder = "vectorised (fixed layout, checked against rosbags)"
     if columns is None:
         columns = {}
-        each, firsts = _decode_each(data, list(chains.items()))
+        each, firsts, failed, first_error = _decode_each(data, list(chains.items()))
+        if failed:
+            msg = (
+                f"{source!r}: {len(failed)} of {n} messages of {data.topic!r} cannot be decoded "
+                f"({first_error}); pocli skipped them"
+            )
+            if len(failed) == n and strict:
+                raise RecordingError(msg.replace("; pocli skipped them", "; the topic gives no signal"))
+            issues.append(DataIssue("message_undecodable", msg, data.topic, len(failed), tuple(failed[:5])))
+            keep = np.ones(n, dtype=bool)
+            keep[failed] = False
+            kept = np.flatnonzero(keep)
+            data = replace(data, log_ns=data.log_ns[keep], raws=[data.raw(int(i)) for i in kept], matrix=None)
+            n = len(data)
         for nchain in names_chains:
             if firsts:
                 with contextlib.suppress(AttributeError, IndexError, KeyError, TypeError):
@@ -572,7 +545,7 @@ def _decode_topic(
         sec = columns[_HEADER_CHAINS[0]].astype(np.int64)
         nsec = columns[_HEADER_CHAINS[1]].astype(np.int64)
         header_ns = sec * 1_000_000_000 + nsec
-    out: dict[str, tuple[FloatArray, tuple[str, ...], IntArray | None]] = {}
+    out: dict[str, tuple[FloatArray, tuple[str, ...]]] = {}
     for plan in plans:
         r = plan.resolved
         if any(leaf.chain not in columns for leaf in r.leaves):
@@ -582,12 +555,12 @@ def _decode_topic(
             labels = names.get(r.names_chain or ("",), ())
             if len(labels) != values.shape[1]:
                 labels = tuple(str(i) for i in range(values.shape[1]))
-            out[plan.name] = (values, labels, header_ns)
+            out[plan.name] = (values, labels)
         elif len(r.leaves) == 1:
-            out[plan.name] = (columns[r.leaves[0].chain], (), header_ns)
+            out[plan.name] = (columns[r.leaves[0].chain], ())
         else:
-            out[plan.name] = (np.column_stack([columns[leaf.chain] for leaf in r.leaves]), r.axes, header_ns)
-    return out, header_ns, decoder, issues
+            out[plan.name] = (np.column_stack([columns[leaf.chain] for leaf in r.leaves]), r.axes)
+    return Decoded(data, out, header_ns, decoder, issues)
 
 
 def _try_fixed(
@@ -646,158 +619,21 @@ def _try_fixed(
     return columns, names
 
 
-def _clock(
-    data: TopicData,
-    header_ns: IntArray | None,
-    options: ReadOptions,
-    source: str,
-) -> tuple[IntArray, str, list[DataIssue], dict[str, str]]:
-    issues: list[DataIssue] = []
-    meta: dict[str, str] = {}
-    want = options.time_source
-    if want not in (None, "header", "log"):
-        raise UsageError(f"time source {want!r} is not known; use 'header' or 'log'")
-    if header_ns is not None and len(header_ns):
-        offset = data.log_ns - header_ns
-        median = float(np.median(offset)) * 1e-9
-        worst = float(np.max(np.abs(offset))) * 1e-9
-        meta[f"header_log_offset_s:{data.topic}"] = f"{median:.9g}"
-        zero = bool(np.all(header_ns == 0))
-        if want == "log":
-            return data.log_ns, "log", issues, meta
-        if zero:
-            issues.append(
-                DataIssue(
-                    "header_stamp_zero",
-                    f"every header.stamp of {data.topic!r} is 0, so pocli used the log time",
-                    data.topic,
-                    len(header_ns),
-                )
-            )
-            return data.log_ns, "log", issues, meta
-        if worst > TIME_SOURCE_TOLERANCE_S:
-            issues.append(
-                DataIssue(
-                    "time_source_disagreement",
-                    f"header.stamp and log time of {data.topic!r} differ by up to {worst:.6g} s "
-                    f"(median {median:.6g} s, tolerance {TIME_SOURCE_TOLERANCE_S:g} s); "
-                    "pocli used header.stamp (choose with time_source)",
-                    data.topic,
-                    int(np.count_nonzero(np.abs(offset) > TIME_SOURCE_TOLERANCE_S * 1e9)),
-                )
-            )
-        return header_ns, "header", issues, meta
-    if want == "header" and len(data):
-        issues.append(
-            DataIssue(
-                "time_source_fallback",
-                f"{data.topic!r} ({data.typename}) has no header, so pocli used the log time "
-                "although header time was asked for",
-                data.topic,
-            )
-        )
-    return data.log_ns, "log", issues, meta
+
+# TEMPORARY: removed when rosbag.py is ported (rosbag.py imports these names from here;
+# they live in pocli.io.pipeline, which imports this module, hence the lazy lookup).
+if TYPE_CHECKING:
+    from pocli.io.pipeline import RawMessages, error_text, select_topics
+    from pocli.io.pipeline import legacy_build_recording as build_recording
+
+__all__ += ["RawMessages", "build_recording", "error_text", "select_topics"]  # TEMPORARY
+
+_MOVED = {"RawMessages", "build_recording", "error_text", "select_topics"}
 
 
-def build_recording(
-    source: str,
-    topics: Sequence[TopicData],
-    options: ReadOptions,
-    issues: Sequence[DataIssue] = (),
-    metadata: Mapping[str, str] | None = None,
-) -> Recording:
-    """Decode the topics' messages into a :class:`Recording` keyed by message path.
+def __getattr__(name: str) -> Any:
+    if name in _MOVED:
+        from pocli.io import pipeline
 
-    With ``options.wanted`` each path becomes one signal under its exact text;
-    without it every numeric leaf of every topic does (topics that cannot be
-    decoded become issues). The clock of each signal is header.stamp when the
-    message has a header and ``time_source`` is not ``"log"``, else log time;
-    ``metadata["time_source:<signal>"]`` says which.
-
-    Raises
-    ------
-    RecordingError
-        If a wanted path names a missing topic or field, or an array that
-        changes length.
-    """
-    wanted = options.wanted
-    strict = wanted is not None
-    all_issues = list(issues)
-    meta = dict(metadata or {})
-    by_topic = {t.topic: t for t in topics}
-    if wanted is not None:
-        for text in wanted:
-            if split_topic(text, list(by_topic)) is None:
-                parse_message_path(text, list(by_topic), source)
-    pending: list[tuple[str, FloatArray, tuple[str, ...], IntArray, str, str, str]] = []
-    for data in topics:
-        all_issues.extend(data.issues)
-        if wanted is not None and not len(data):
-            raise RecordingError(
-                f"{source!r}: topic {data.topic!r} has no messages, so "
-                f"{next(w for w in wanted if split_topic(w, [data.topic]))!r} has no samples; "
-                "choose a topic that was recorded (see `pocli inspect`)"
-            )
-        try:
-            plans = _plans(data, wanted, source)
-        except RecordingError:
-            if strict:
-                raise
-            continue
-        if not plans:
-            continue
-        values_by, header_ns, decoder, topic_issues = _decode_topic(data, plans, source, strict)
-        if header_ns is not None and len(data):
-            # A frame id is only informative (inspect pairs ports by it).
-            with contextlib.suppress(Exception):
-                meta[f"frame_id:{data.topic}"] = str(_get(_deserializer(data)(data.raw(0)), ("header", "frame_id")))
-        all_issues.extend(topic_issues)
-        meta[f"decoder:{data.topic}"] = decoder
-        t_ns, clock, clock_issues, clock_meta = _clock(data, header_ns, options, source)
-        all_issues.extend(clock_issues)
-        meta.update(clock_meta)
-        for plan in plans:
-            if plan.name not in values_by:
-                continue
-            values, axes, _ = values_by[plan.name]
-            pending.append((plan.name, values, axes, t_ns, clock, plan.resolved.unit, data.topic))
-    starts = [int(t.min()) for _, _, _, t, _, _, _ in pending if len(t)]
-    t0 = min(starts) if starts else 0
-    signals: dict[str, Signal] = {}
-    for name, values, axes, t_ns, clock, unit, topic in pending:
-        if values.ndim == 2 and values.shape[1] == 0 and values.shape[0]:
-            msg = (
-                f"{source!r}: the array {name!r} is empty in every message (the recorder did not "
-                "fill it), so it gives no signal; use another field or topic"
-            )
-            if strict:
-                raise RecordingError(msg)
-            all_issues.append(DataIssue("empty_array", msg, name, int(values.shape[0])))
-            continue
-        rows, clock_issues = clean_clock(t_ns, name, t0)
-        all_issues.extend(clock_issues)
-        in_order = rows.shape[0] == t_ns.shape[0] and not clock_issues
-        vals = values if in_order else values[rows]
-        source_unit = ""
-        declared = options.units.get(name)
-        if declared:
-            u = parse_unit(declared, f"{source}: {name}")
-            if u.factor != 1.0:
-                vals = vals * u.factor
-            unit, source_unit = u.si, declared
-        bad = int(np.count_nonzero(~np.isfinite(vals).all(axis=-1) if vals.ndim > 1 else ~np.isfinite(vals)))
-        if bad:
-            all_issues.append(
-                DataIssue("non_finite_values", f"{bad} samples of {name!r} are NaN or infinite", name, bad)
-            )
-        signals[name] = Signal(
-            name,
-            np.ascontiguousarray(t_ns if in_order else t_ns[rows], dtype=np.int64),
-            np.ascontiguousarray(vals, dtype=np.float64),
-            unit,
-            source_unit,
-            axes,
-        )
-        meta[f"time_source:{name}"] = clock
-        meta[f"topic:{name}"] = topic
-    return Recording(source, signals, all_issues, meta, t0 if signals else None)
+        return pipeline.legacy_build_recording if name == "build_recording" else getattr(pipeline, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

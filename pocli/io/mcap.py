@@ -37,11 +37,15 @@ import numpy.typing as npt
 
 from pocli.errors import RecordingError
 from pocli.io import ReadOptions
-from pocli.io.cdr import RawMessages, TopicData, build_recording, error_text, select_topics
-from pocli.io.msgpath import split_topic
+from pocli.io.buffers import rows, untyped_module, values_at
+from pocli.io.pipeline import Channel, RawMessages, build_recording, wants_topic
 from pocli.recording import DataIssue, Recording
 
-__all__ = ["McapContents", "read_mcap", "scan_mcap", "types_for_schema"]
+__all__ = ["McapContents", "read_mcap", "scan_mcap"]
+
+# TEMPORARY: removed when rosbag.py is ported (rosbag.py imports these names from here).
+_rows = rows
+_untyped = untyped_module
 
 _T = TypeVar("_T")
 MAGIC = b"\x89MCAP0\r\n"
@@ -49,7 +53,6 @@ _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 
 _OP_MESSAGE_INDEX, _OP_CHUNK_INDEX, _OP_STATISTICS, _OP_DATA_END = 7, 8, 11, 15
 _REC = struct.Struct("<BQ")
 _MSG = struct.Struct("<HIQQ")  # channel, sequence, log_time, publish_time
-_ENCODINGS = {"cdr": ("ros2msg", "ros2idl"), "ros1": ("ros1msg",), "json": ("jsonschema", "")}
 
 
 @dataclass(frozen=True)
@@ -128,13 +131,6 @@ def _chunk_index(body: Any) -> _ChunkIndex:
     return _ChunkIndex(start, length, offsets, compression)
 
 
-def _untyped(name: str) -> Any:
-    """Import a module that ships no type information (lz4, yaml)."""
-    import importlib
-
-    return importlib.import_module(name)
-
-
 def _decompress(compression: str, data: Any, size: int, where: str, partial: bool = False) -> bytes:
     if compression == "":
         return bytes(data)
@@ -146,7 +142,7 @@ def _decompress(compression: str, data: Any, size: int, where: str, partial: boo
                 return zstandard.ZstdDecompressor().decompressobj().decompress(bytes(data))
             return zstandard.ZstdDecompressor().decompress(bytes(data), max_output_size=max(size, 1))
         if compression == "lz4":
-            lz4_frame = _untyped("lz4.frame")
+            lz4_frame = untyped_module("lz4.frame")
 
             if partial:
                 return bytes(lz4_frame.LZ4FrameDecompressor().decompress(bytes(data)))
@@ -187,7 +183,7 @@ class _Scanner:
         if ch is None:
             return False
         paths = self.wanted_paths
-        answer = paths is None or any(split_topic(p, [ch.topic]) is not None for p in paths)
+        answer = wants_topic(ch.topic, paths)
         self._wanted[cid] = answer
         return answer
 
@@ -390,13 +386,13 @@ class _Scanner:
 
     def gather(self, cid: int, buf: npt.NDArray[np.uint8], records: bytes, offs: npt.NDArray[np.int64]) -> None:
         got = self.collected(cid)
-        lens = _field(buf, offs + 1, "<u8").astype(np.int64) - 22
-        log_ns = _field(buf, offs + 15, "<u8").astype(np.int64)
+        lens = values_at(buf, offs + 1, "<u8").astype(np.int64) - 22
+        log_ns = values_at(buf, offs + 15, "<u8").astype(np.int64)
         start = offs + 31
         if int((start + lens).max()) > buf.shape[0]:
             raise ValueError("a message index points past its chunk")
         if np.all(lens == lens[0]):
-            got.pieces.append((log_ns, _rows(buf, start, int(lens[0]))))
+            got.pieces.append((log_ns, rows(buf, start, int(lens[0]))))
         else:
             pairs = zip(start.tolist(), lens.tolist(), strict=True)
             msgs: list[bytes | memoryview] = [records[s : s + n] for s, n in pairs]
@@ -469,28 +465,6 @@ def _prefetch(fn: Callable[[_T], bytes], items: Sequence[_T], ahead: int = 4) ->
             yield done
 
 
-def _rows(buf: npt.NDArray[np.uint8], starts: npt.NDArray[np.int64], width: int) -> npt.NDArray[np.uint8]:
-    """``buf[s : s + width]`` for every start, as an ``(n, width)`` array (one gather)."""
-    n = starts.shape[0]
-    if width == 0 or n == 0:
-        return np.empty((n, width), np.uint8)
-    first, last = int(starts[0]), int(starts[-1])
-    if last + width > buf.shape[0] or first < 0:
-        raise ValueError("a message lies outside its chunk")
-    if n > 1:
-        step = (last - first) // (n - 1)
-        # Interleaved topics written at fixed rates repeat with a constant stride:
-        # then a strided view is a plain copy, no index array needed.
-        if step > 0 and np.array_equal(starts, first + step * np.arange(n)):
-            view = np.lib.stride_tricks.as_strided(buf[first:], shape=(n, width), strides=(step, 1), writeable=False)
-            return np.array(view)
-    return np.lib.stride_tricks.sliding_window_view(buf, width)[starts]
-
-
-def _field(buf: npt.NDArray[np.uint8], offs: npt.NDArray[np.int64], dtype: str) -> npt.NDArray[Any]:
-    return _rows(buf, offs, np.dtype(dtype).itemsize).view(dtype)[:, 0]
-
-
 def scan_mcap(path: Path, wanted: tuple[str, ...] | None = None) -> McapContents:
     """Read an MCAP file's records, collecting the raw messages ``wanted`` paths need.
 
@@ -502,109 +476,6 @@ def scan_mcap(path: Path, wanted: tuple[str, ...] | None = None) -> McapContents
         If the file is empty, not MCAP, or corrupt beyond its last complete record.
     """
     return _Scanner(path, wanted).run()
-
-
-def types_for_schema(
-    schema: _Schema | None, encoding: str, where: str
-) -> tuple[str, dict[str, Any], Any, list[DataIssue]]:
-    """Field definitions and a rosbags typestore for one schema.
-
-    Returns ``(typename, typesdict, typestore, issues)``.
-
-    Raises
-    ------
-    RecordingError
-        If the schema is missing or cannot be parsed and no standard type matches.
-    """
-    from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
-    from rosbags.typesys.msg import normalize_msgtype
-
-    issues: list[DataIssue] = []
-    if schema is None:
-        raise RecordingError(
-            f"{where!r}: a {encoding} channel has no schema, so its messages cannot be decoded; "
-            "re-record with message definitions"
-        )
-    typename = normalize_msgtype(schema.name) if "/" in schema.name else schema.name
-    text = schema.data.decode("utf-8", "replace")
-    store = get_typestore(Stores.EMPTY)
-    typs: dict[str, Any] = {}
-    try:
-        if not text.strip():
-            raise ValueError("empty definition")
-        if schema.encoding == "ros2idl":
-            sep = "=" * 80 + "\n"
-            if text.startswith(f"{sep}IDL: "):
-                for part in text.split(sep)[1:]:
-                    typs.update(get_types_from_idl(part.split("\n", 1)[1]))
-            else:
-                typs.update(get_types_from_idl(text))
-        else:
-            typs.update(get_types_from_msg(text, typename))
-        store.register(typs)
-    except Exception as err:
-        default = get_typestore(Stores.ROS1_NOETIC if encoding == "ros1" else Stores.ROS2_HUMBLE)
-        if typename in default.fielddefs:
-            issues.append(
-                DataIssue(
-                    "definition_missing",
-                    f"{where!r}: the definition of {schema.name} in the file is missing or "
-                    f"unreadable ({error_text(err)}); pocli used the standard "
-                    f"{'ROS 1 Noetic' if encoding == 'ros1' else 'ROS 2 Humble'} definition",
-                )
-            )
-            return typename, dict(default.fielddefs), default, issues
-        raise RecordingError(
-            f"{where!r}: the message definition of {schema.name} is missing or unreadable "
-            f"({error_text(err)}); re-record with the definition stored in the file"
-        ) from err
-    if typename not in store.fielddefs:
-        raise RecordingError(
-            f"{where!r}: the schema {schema.name} does not define {schema.name} itself; "
-            "re-record with complete message definitions"
-        )
-    return typename, dict(store.fielddefs), store, issues
-
-
-def _topic_data(contents: McapContents, cid: int, where: str, cache: dict[int, Any]) -> TopicData:
-    ch = contents.channels[cid]
-    got = contents.collected.get(cid, RawMessages())
-    enc = ch.message_encoding
-    if enc not in _ENCODINGS:
-        raise RecordingError(
-            f"{where!r}: topic {ch.topic!r} uses the message encoding {enc!r}, which pocli does "
-            "not decode; pocli reads cdr (ROS 2), ros1 and json"
-        )
-    log_ns, raws, matrix = got.topic_parts()
-    if enc == "json":
-        import json
-
-        from pocli.io.cdr import _json_typesdict
-
-        sample: Any = {}
-        if raws:
-            try:
-                sample = json.loads(bytes(raws[0]))
-            except ValueError as err:
-                raise RecordingError(
-                    f"{where!r}: topic {ch.topic!r} says json but its first message is not JSON ({err})"
-                ) from err
-        name = contents.schemas[ch.schema_id].name if ch.schema_id in contents.schemas else ch.topic
-        return TopicData(ch.topic, name, "json", _json_typesdict(sample, name), None, log_ns, raws, matrix)
-    if ch.schema_id not in cache:
-        schema = contents.schemas.get(ch.schema_id)
-        if schema is not None and schema.encoding not in _ENCODINGS[enc]:
-            raise RecordingError(
-                f"{where!r}: topic {ch.topic!r} has {enc} messages with a {schema.encoding!r} schema; "
-                "pocli reads ros2msg/ros2idl for cdr and ros1msg for ros1"
-            )
-        cache[ch.schema_id] = types_for_schema(schema, enc, where)
-    typename, typesdict, store, issues = cache[ch.schema_id]
-    return TopicData(ch.topic, typename, enc, typesdict, store, log_ns, raws, matrix, list(issues))
-
-
-def _iter_topics(contents: McapContents) -> Iterator[tuple[int, _Channel]]:
-    yield from sorted(contents.channels.items())
 
 
 def read_mcap(path: Path, options: ReadOptions) -> Recording:
@@ -650,56 +521,23 @@ def _recording(path: Path, contents: McapContents, options: ReadOptions) -> Reco
             + (f" ({detail})" if detail else "")
             + "; record some data or check that the recorder was running"
         )
-    select_topics(options.wanted, sorted({c.topic for c in contents.channels.values()}), where)
     metadata: dict[str, str] = {
         "format": "mcap",
         "profile": contents.profile,
         "container_reader": "pocli (summary indexes, numpy)" if contents.indexed else "pocli (record walk)",
     }
-    cache: dict[int, Any] = {}
-    datas: list[TopicData] = []
-    by_topic: dict[str, list[int]] = {}
-    for cid, ch in _iter_topics(contents):
-        by_topic.setdefault(ch.topic, []).append(cid)
-    for topic, cids in by_topic.items():
-        count = sum(contents.counts.get(c, 0) for c in cids)
-        ch = contents.channels[cids[0]]
+    channels = []
+    for cid, ch in sorted(contents.channels.items()):
         schema = contents.schemas.get(ch.schema_id)
-        metadata[f"type:{topic}"] = schema.name if schema else ""
-        metadata[f"count:{topic}"] = str(count)
-        metadata[f"encoding:{topic}"] = ch.message_encoding
-        wanted_here = options.wanted is not None and any(split_topic(w, [topic]) for w in options.wanted)
-        if not wanted_here and not any(c in contents.collected for c in cids):
-            continue
-        try:
-            parts = [_topic_data(contents, c, where, cache) for c in cids]
-        except RecordingError as err:
-            if options.wanted is not None:
-                raise
-            issues.append(DataIssue("topic_unreadable", str(err), topic, count))
-            continue
-        datas.append(_merge(parts))
-    return build_recording(where, datas, options, issues, metadata)
-
-
-def _merge(parts: list[TopicData]) -> TopicData:
-    """One topic recorded on several channels (same type) becomes one TopicData."""
-    if len(parts) == 1:
-        return parts[0]
-    first = parts[0]
-    raws: list[bytes | memoryview] = []
-    for p in parts:
-        raws.extend(p.raw(i) for i in range(len(p)))
-    log_ns = np.concatenate([p.log_ns for p in parts])
-    order = np.argsort(log_ns, kind="stable")
-    return TopicData(
-        first.topic,
-        first.typename,
-        first.encoding,
-        first.typesdict,
-        first.typestore,
-        log_ns[order],
-        [raws[i] for i in order.tolist()],
-        None,
-        [i for p in parts for i in p.issues],
-    )
+        channels.append(
+            Channel(
+                cid,
+                ch.topic,
+                schema.name if schema is not None else "",
+                ch.message_encoding,
+                schema.data.decode("utf-8", "replace") if schema is not None else "",
+                schema.encoding if schema is not None else "",
+                contents.counts.get(cid, 0),
+            )
+        )
+    return build_recording(where, channels, contents.collected, options, issues=issues, metadata=metadata)

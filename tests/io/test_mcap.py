@@ -61,9 +61,9 @@ def test_round_trip_exact(mcap_file) -> None:  # type: ignore[no-untyped-def]
     np.testing.assert_array_equal(effort.values, a["e"])
     assert effort.axes == tuple(JOINTS)
     np.testing.assert_array_equal(rec["/joint_states.velocity[2]"].values, a["qd"][:, 2])
-    assert rec.metadata["time_source:/haptic/wrench.wrench.force"] == "header"
-    assert rec.metadata["decoder:/haptic/wrench"].startswith("vectorised")
-    assert rec.metadata["decoder:/joint_states"].startswith("vectorised")
+    assert rec.signal_sources["/haptic/wrench.wrench.force"].time_source == "header"
+    assert rec.topics["/haptic/wrench"].decoder.startswith("vectorised")
+    assert rec.topics["/joint_states"].decoder.startswith("vectorised")
     assert rec.issues == []
 
 
@@ -71,7 +71,7 @@ def test_only_wanted_topics_are_decoded(mcap_file) -> None:  # type: ignore[no-u
     path, _ = mcap_file
     rec = read(path, ReadOptions(wanted=("/twist.twist.angular.z",)))
     assert list(rec.signals) == ["/twist.twist.angular.z"]
-    assert "decoder:/haptic/wrench" not in rec.metadata
+    assert rec.topics["/haptic/wrench"].decoder == ""
 
 
 def test_all_numeric_leaves_when_nothing_wanted(mcap_file) -> None:  # type: ignore[no-untyped-def]
@@ -140,7 +140,7 @@ def test_frame_id_of_varying_length_falls_back(tmp_path: Path) -> None:
     t = T0 + np.arange(n, dtype=np.int64) * 1_000_000
     f = rng.normal(size=(n, 3))
     a = write_mcap(tmp_path / "a.mcap", [wrench_series("/w", t[:25], f[:25], frame_id="a")])
-    assert read(a, ReadOptions(wanted=("/w.wrench.force",))).metadata["decoder:/w"].startswith("vectorised")
+    assert read(a, ReadOptions(wanted=("/w.wrench.force",))).topics["/w"].decoder.startswith("vectorised")
     # Two channels on one topic with different frames: sizes differ, so per message.
     from mcap_ros2.writer import Writer
     from rosbags.typesys import Stores, get_typestore
@@ -160,7 +160,7 @@ def test_frame_id_of_varying_length_falls_back(tmp_path: Path) -> None:
             w.write_message("/w", schema, msg, log_time=int(t[i]))
         w.finish()
     rec = read(path, ReadOptions(wanted=("/w.wrench.force",)))
-    assert rec.metadata["decoder:/w"].startswith("per-message")
+    assert rec.topics["/w"].decoder.startswith("per-message")
     np.testing.assert_array_equal(rec["/w.wrench.force"].values, f)
 
 
@@ -175,7 +175,7 @@ def test_time_source_log_and_disagreement(tmp_path: Path) -> None:
     assert [i.code for i in rec.issues] == ["time_source_disagreement"]
     rec = read(path, ReadOptions(wanted=("/w.wrench.force",), time_source="log"))
     np.testing.assert_array_equal(rec["/w.wrench.force"].t_ns, log)
-    assert rec.metadata["time_source:/w.wrench.force"] == "log"
+    assert rec.signal_sources["/w.wrench.force"].time_source == "log"
 
 
 def test_non_monotonic_stamps_are_issues(tmp_path: Path) -> None:
@@ -297,7 +297,7 @@ def test_custom_definition_from_file(tmp_path: Path) -> None:
     rec = read(p, ReadOptions(wanted=("/x.value", "/x.count")))
     assert rec["/x.value"].values.tolist() == [1.0, 2.5]
     assert rec["/x.count"].values.tolist() == [3.0, 3.0]
-    assert rec.metadata["time_source:/x.value"] == "log"
+    assert rec.signal_sources["/x.value"].time_source == "log"
 
 
 def test_json_encoding(tmp_path: Path) -> None:
@@ -387,7 +387,7 @@ def test_a_wrong_layout_is_caught_by_the_rosbags_check(mcap_file, monkeypatch: p
     monkeypatch.setattr(cdr, "compute_layout", shifted)
     path, a = mcap_file
     rec = read(path, ReadOptions(wanted=("/haptic/wrench.wrench.force",)))
-    assert rec.metadata["decoder:/haptic/wrench"].startswith("per-message")
+    assert rec.topics["/haptic/wrench"].decoder.startswith("per-message")
     np.testing.assert_array_equal(rec["/haptic/wrench.wrench.force"].values, a["f"])
 
 

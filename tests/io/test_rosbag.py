@@ -54,7 +54,7 @@ def _check(rec, a) -> None:  # type: ignore[no-untyped-def]
     np.testing.assert_array_equal(rec["/pose.pose.position"].values, a["x"])
     assert rec.issues == []
     for topic in ("/wrench", "/twist", "/joints", "/pose"):
-        assert rec.metadata[f"decoder:{topic}"].startswith("vectorised"), topic
+        assert rec.topics[topic].decoder.startswith("vectorised"), topic
 
 
 @pytest.mark.parametrize("compression", [None, "bz2", "lz4"])
@@ -265,4 +265,4 @@ def test_db3_messages_of_varying_size(tmp_path: Path) -> None:
             w.write(c, T0 + i, store.serialize_cdr(msg, "geometry_msgs/msg/WrenchStamped"))
     rec = read(path, ReadOptions(wanted=("/w.wrench.force.x",)))
     assert rec["/w.wrench.force.x"].values.tolist() == values.tolist()
-    assert rec.metadata["decoder:/w"].startswith("per-message")
+    assert rec.topics["/w"].decoder.startswith("per-message")

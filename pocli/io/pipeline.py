@@ -1,0 +1,700 @@
+"""The ingest pipeline every message-log reader shares: channels + raw messages -> Recording.
+
+A container reader (MCAP, ROS 1 bag, ROS 2 bag) does only what is specific to
+its container: it finds the channels (:class:`Channel`: topic, type, message
+encoding, stored definition, message count) and the raw serialised messages
+of the channels it was asked for (:class:`RawMessages`), verifying what it
+reads. It then calls :func:`build_recording`, which
+
+1. builds a rosbags typestore for each distinct definition (``ros1msg``,
+   ``ros2msg``, ``ros2idl``; a missing or unreadable definition of a standard
+   type falls back to rosbags' standard typestore with a ``definition_missing``
+   issue; a JSON channel's fields are inferred from its first message);
+2. merges the channels of one topic (same type) into one time-ordered stream;
+3. decodes the wanted message paths with :mod:`pocli.io.cdr`, chooses each
+   signal's clock (header.stamp or log time) and cleans it;
+4. returns a :class:`~pocli.recording.Recording` whose ``topics`` describe
+   every topic of the file (:class:`~pocli.recording.TopicInfo`) and whose
+   ``signal_sources`` say which topic and clock each signal came from.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from pocli.errors import RecordingError, UsageError
+from pocli.io import ReadOptions
+from pocli.io.cdr import (
+    BASE,
+    NAME,
+    SEQUENCE,
+    Plan,
+    TopicData,
+    decode_topic,
+    first_frame_id,
+    has_header,
+    plans_for,
+)
+from pocli.io.msgpath import parse_message_path, split_topic
+from pocli.recording import DataIssue, Recording, Signal, SignalSource, TopicInfo, clean_clock
+from pocli.units import parse_unit
+
+__all__ = [
+    "DECODED_ENCODINGS",
+    "Channel",
+    "RawMessages",
+    "Types",
+    "build_recording",
+    "error_text",
+    "join_recordings",
+    "select_topics",
+    "types_for",
+    "wants_topic",
+]
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+ByteMatrix = npt.NDArray[np.uint8]
+
+# Message encoding -> the definition encodings pocli parses for it.
+DECODED_ENCODINGS: dict[str, tuple[str, ...]] = {
+    "cdr": ("ros2msg", "ros2idl", ""),
+    "ros1": ("ros1msg", ""),
+    "json": ("jsonschema", ""),
+}
+_IDL_SEPARATOR = "=" * 80 + "\n"
+# Header and log time may differ by transport latency; beyond this it is a finding.
+TIME_SOURCE_TOLERANCE_S = 0.05
+
+
+def error_text(err: BaseException, limit: int = 160) -> str:
+    """The first line of a library's error message, shortened, for one-sentence errors."""
+    text = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+@dataclass(frozen=True)
+class Channel:
+    """One channel (MCAP) or connection (bag) as a container reader found it.
+
+    Parameters
+    ----------
+    id
+        The container's id for it (unique within one call of :func:`build_recording`).
+    topic, msgtype
+        Topic name and message type as the file names them.
+    encoding
+        Message encoding: ``"cdr"``, ``"ros1"``, ``"json"``, or what the file
+        says (then the topic is reported as unreadable).
+    definition, definition_encoding
+        The stored message definition and its format (``"ros2msg"``,
+        ``"ros2idl"``, ``"ros1msg"``, ``"jsonschema"``; ``""`` = unknown, then
+        IDL is recognised by its separator lines).
+    count
+        Messages the container holds for it, as counted from records the
+        reader verified (an index's count is a hint, not this).
+    """
+
+    id: int
+    topic: str
+    msgtype: str
+    encoding: str
+    definition: str = ""
+    definition_encoding: str = ""
+    count: int = 0
+
+
+@dataclass
+class RawMessages:
+    """The raw messages of one channel or connection, in file order.
+
+    ``pieces`` are ``(log times, messages)`` where messages is an ``(n, size)``
+    byte matrix (equal-sized messages gathered in bulk) or a list of bytes;
+    ``logs``/``raws`` collect message-by-message readers.
+    """
+
+    logs: list[int] = field(default_factory=list)
+    raws: list[bytes | memoryview] = field(default_factory=list)
+    pieces: list[tuple[IntArray, ByteMatrix | list[bytes | memoryview]]] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.logs) + sum(int(p[0].shape[0]) for p in self.pieces)
+
+    def topic_parts(self) -> tuple[IntArray, list[bytes | memoryview] | None, list[ByteMatrix] | None]:
+        """``(log times, messages or None, byte matrices or None)`` in file order."""
+        pieces = list(self.pieces)
+        if self.logs:
+            pieces.append((np.array(self.logs, dtype=np.int64), self.raws))
+        if not pieces:
+            return np.empty(0, np.int64), [], None
+        log_ns = np.concatenate([p[0] for p in pieces])
+        mats = [p[1] for p in pieces if isinstance(p[1], np.ndarray)]
+        if len(mats) == len(pieces) and len({m.shape[1] for m in mats}) == 1:
+            return log_ns, None, mats
+        raws: list[bytes | memoryview] = []
+        for _, msgs in pieces:
+            if isinstance(msgs, np.ndarray):
+                raws.extend(r.tobytes() for r in msgs)
+            else:
+                raws.extend(msgs)
+        return log_ns, raws, None
+
+
+def wants_topic(topic: str, wanted: Sequence[str] | None) -> bool:
+    """Whether a reader must collect ``topic``'s messages for the ``wanted`` paths."""
+    return wanted is None or any(split_topic(p, [topic]) is not None for p in wanted)
+
+
+def select_topics(wanted: Sequence[str] | None, topics: Sequence[str], source: str) -> set[str]:
+    """The topics that ``wanted`` message paths need (all when ``wanted`` is None).
+
+    Raises
+    ------
+    RecordingError
+        If a path names no topic of the file (with the near matches).
+    """
+    if wanted is None:
+        return set(topics)
+    out: set[str] = set()
+    for text in wanted:
+        split = split_topic(text, topics)
+        if split is None:
+            parse_message_path(text, topics, source)  # raises with near matches
+        else:
+            out.add(split[0])
+    return out
+
+
+# --------------------------------------------------------------------------
+# Typestores from stored definitions
+
+
+@dataclass(frozen=True)
+class Types:
+    """The decoding types of one definition: ``typename`` within ``typesdict``/``store``."""
+
+    typename: str
+    typesdict: Mapping[str, Any]
+    store: Any
+    issues: tuple[DataIssue, ...] = ()
+
+
+def _normalize(msgtype: str) -> str:
+    from rosbags.typesys.msg import normalize_msgtype
+
+    return normalize_msgtype(msgtype) if "/" in msgtype else msgtype
+
+
+def _parse_definition(text: str, encoding: str, typename: str) -> dict[str, Any]:
+    from rosbags.typesys import get_types_from_idl, get_types_from_msg
+
+    if not text.strip():
+        raise ValueError("no definition stored")
+    is_idl = encoding == "ros2idl" or (encoding == "" and text.lstrip().startswith("=") and "IDL: " in text[:200])
+    if not is_idl:
+        return dict(get_types_from_msg(text, typename))
+    typs: dict[str, Any] = {}
+    if text.startswith(f"{_IDL_SEPARATOR}IDL: "):
+        for part in text.split(_IDL_SEPARATOR)[1:]:
+            typs.update(get_types_from_idl(part.split("\n", 1)[1] if "\n" in part else ""))
+    else:
+        typs.update(get_types_from_idl(text))
+    return typs
+
+
+def _cycle(typesdict: Mapping[str, Any], typename: str) -> list[str] | None:
+    """A chain of types from ``typename`` back to a type on it, or ``None`` (no recursion)."""
+    state: dict[str, int] = {}  # 1 = on the current path, 2 = done
+    path: list[str] = []
+
+    def refs(tname: str) -> list[str]:
+        out = []
+        for _, (node, detail) in typesdict.get(tname, ((), ()))[1]:
+            if node == NAME:
+                out.append(detail)
+            elif node != BASE and detail[0][0] == NAME:
+                out.append(detail[0][1])
+        return out
+
+    stack: list[tuple[str, list[str]]] = [(typename, refs(typename))]
+    state[typename] = 1
+    path.append(typename)
+    while stack:
+        tname, todo = stack[-1]
+        if not todo:
+            stack.pop()
+            path.pop()
+            state[tname] = 2
+            continue
+        nxt = todo.pop()
+        if state.get(nxt) == 1:
+            return [*path[path.index(nxt) :], nxt]
+        if nxt not in state:
+            state[nxt] = 1
+            path.append(nxt)
+            stack.append((nxt, refs(nxt)))
+    return None
+
+
+def _json_typesdict(sample: Any, typename: str) -> dict[str, Any]:
+    """Field definitions inferred from one JSON message (numbers become float64)."""
+    types: dict[str, Any] = {}
+
+    def struct(obj: dict[str, Any], name: str) -> str:
+        fields: list[tuple[str, Any]] = []
+        for key, value in obj.items():
+            if isinstance(value, bool | int | float):
+                fields.append((key, (BASE, ("float64", 0))))
+            elif isinstance(value, str):
+                fields.append((key, (BASE, ("string", 0))))
+            elif isinstance(value, dict):
+                fields.append((key, (NAME, struct(value, f"{name}/{key}"))))
+            elif isinstance(value, list):
+                if value and isinstance(value[0], dict):
+                    fields.append((key, (SEQUENCE, ((NAME, struct(value[0], f"{name}/{key}")), 0))))
+                elif all(isinstance(v, bool | int | float) for v in value):
+                    fields.append((key, (SEQUENCE, ((BASE, ("float64", 0)), 0))))
+                else:
+                    fields.append((key, (SEQUENCE, ((BASE, ("string", 0)), 0))))
+        types[name] = ([], fields)
+        return name
+
+    struct(sample if isinstance(sample, dict) else {}, typename)
+    return types
+
+
+def types_for(channel: Channel, where: str, sample: bytes | memoryview | None = None) -> Types:
+    """The decoding types of a channel, from its stored definition.
+
+    ``sample`` is the first message of a JSON channel (its fields are inferred
+    from it). A definition that is missing or unreadable falls back to rosbags'
+    standard typestore (ROS 1 Noetic, ROS 2 Humble) when the type is a standard
+    one, with a ``definition_missing`` issue.
+
+    Raises
+    ------
+    RecordingError
+        If the encoding is not decoded, the definition format does not fit the
+        encoding, the definition is unreadable and no standard type matches,
+        a type contains itself, or a JSON channel's first message is not JSON.
+    """
+    enc = channel.encoding
+    if enc not in DECODED_ENCODINGS:
+        raise RecordingError(
+            f"{where!r}: topic {channel.topic!r} uses the message encoding {enc!r}, which pocli does "
+            "not decode; pocli reads cdr (ROS 2), ros1 and json"
+        )
+    if channel.definition_encoding not in DECODED_ENCODINGS[enc]:
+        raise RecordingError(
+            f"{where!r}: topic {channel.topic!r} has {enc} messages with a {channel.definition_encoding!r} "
+            "schema; pocli reads ros2msg/ros2idl for cdr, ros1msg for ros1 and jsonschema for json"
+        )
+    if not channel.msgtype and enc != "json":
+        raise RecordingError(
+            f"{where!r}: the {enc} topic {channel.topic!r} has no schema, so its messages cannot be "
+            "decoded; re-record with message definitions"
+        )
+    if enc == "json":
+        name = channel.msgtype or channel.topic
+        obj: Any = {}
+        if sample is not None:
+            try:
+                obj = json.loads(bytes(sample))
+            except (ValueError, UnicodeDecodeError) as err:
+                raise RecordingError(
+                    f"{where!r}: topic {channel.topic!r} says json but its first message is not JSON "
+                    f"({error_text(err)}); re-export the topic"
+                ) from err
+        return Types(name, _json_typesdict(obj, name), None)
+    from rosbags.typesys import Stores, get_typestore
+
+    typename = _normalize(channel.msgtype)
+    store = get_typestore(Stores.EMPTY)
+    issues: tuple[DataIssue, ...] = ()
+    try:
+        store.register(_parse_definition(channel.definition, channel.definition_encoding, typename))
+        if typename not in store.fielddefs:
+            raise ValueError(f"the definition does not define {typename} itself")
+    except Exception as err:  # rosbags raises several error types on a bad definition
+        ros1 = enc == "ros1"
+        default = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+        if typename not in default.fielddefs:
+            raise RecordingError(
+                f"{where!r}: the message definition of {channel.msgtype} is missing or unreadable "
+                f"({error_text(err)}); re-record with the definition stored in the file"
+            ) from err
+        store = default
+        issues = (
+            DataIssue(
+                "definition_missing",
+                f"{where!r}: the definition of {channel.msgtype} in the file is missing or "
+                f"unreadable ({error_text(err)}); pocli used the standard "
+                f"{'ROS 1 Noetic' if ros1 else 'ROS 2 Humble'} definition",
+            ),
+        )
+    typesdict = dict(store.fielddefs)
+    loop = _cycle(typesdict, typename)
+    if loop is not None:
+        raise RecordingError(
+            f"{where!r}: the definition of {channel.msgtype} contains itself ({' -> '.join(loop)}), "
+            "which pocli does not decode; re-record with a non-recursive message type"
+        )
+    return Types(typename, typesdict, store, issues)
+
+
+# --------------------------------------------------------------------------
+# Channels of one topic -> one stream
+
+
+def _merge(
+    topic: str, channels: Sequence[Channel], messages: Mapping[int, RawMessages], types: Types, encoding: str
+) -> TopicData:
+    """The channels of one topic (same type) as one stream, ordered by log time."""
+    parts = [messages[c.id].topic_parts() for c in channels if c.id in messages]
+    if not parts:
+        parts = [RawMessages().topic_parts()]
+    if len(parts) == 1:
+        log_ns, raws, matrix = parts[0]
+    else:
+        log_ns = np.concatenate([p[0] for p in parts])
+        order = np.argsort(log_ns, kind="stable")
+        log_ns = log_ns[order]
+        mats = [m for p in parts for m in (p[2] or [])]
+        if all(p[2] is not None for p in parts) and len({m.shape[1] for m in mats}) == 1:
+            raws, matrix = None, [np.concatenate(mats)[order]]
+        else:
+            flat: list[bytes | memoryview] = []
+            for _, rw, ms in parts:
+                flat.extend(rw if rw is not None else [r.tobytes() for m in ms or [] for r in m])
+            raws, matrix = [flat[i] for i in order.tolist()], None
+    return TopicData(
+        topic, types.typename, encoding, types.typesdict, types.store, log_ns, raws, matrix, list(types.issues)
+    )
+
+
+def _clock(
+    data: TopicData, header_ns: IntArray | None, options: ReadOptions
+) -> tuple[IntArray, str, list[DataIssue], float | None]:
+    """``(times, "header" | "log", issues, median log - header offset in s)`` of one topic."""
+    issues: list[DataIssue] = []
+    want = options.time_source
+    if want not in (None, "header", "log"):
+        raise UsageError(f"time source {want!r} is not known; use 'header' or 'log'")
+    if header_ns is not None and len(header_ns):
+        offset = data.log_ns - header_ns
+        median = float(np.median(offset)) * 1e-9
+        worst = float(np.max(np.abs(offset))) * 1e-9
+        if want == "log":
+            return data.log_ns, "log", issues, median
+        if bool(np.all(header_ns == 0)):
+            issues.append(
+                DataIssue(
+                    "header_stamp_zero",
+                    f"every header.stamp of {data.topic!r} is 0, so pocli used the log time",
+                    data.topic,
+                    len(header_ns),
+                )
+            )
+            return data.log_ns, "log", issues, median
+        if worst > TIME_SOURCE_TOLERANCE_S:
+            issues.append(
+                DataIssue(
+                    "time_source_disagreement",
+                    f"header.stamp and log time of {data.topic!r} differ by up to {worst:.6g} s "
+                    f"(median {median:.6g} s, tolerance {TIME_SOURCE_TOLERANCE_S:g} s); "
+                    "pocli used header.stamp (choose with time_source)",
+                    data.topic,
+                    int(np.count_nonzero(np.abs(offset) > TIME_SOURCE_TOLERANCE_S * 1e9)),
+                )
+            )
+        return header_ns, "header", issues, median
+    if want == "header" and len(data):
+        issues.append(
+            DataIssue(
+                "time_source_fallback",
+                f"{data.topic!r} ({data.typename}) has no header, so pocli used the log time "
+                "although header time was asked for",
+                data.topic,
+            )
+        )
+    return data.log_ns, "log", issues, None
+
+
+# --------------------------------------------------------------------------
+# From channels to a Recording
+
+
+def build_recording(
+    source: str,
+    channels: Sequence[Channel],
+    messages: Mapping[int, RawMessages],
+    options: ReadOptions,
+    *,
+    issues: Sequence[DataIssue] = (),
+    metadata: Mapping[str, str] | None = None,
+) -> Recording:
+    """Decode the channels' messages into a :class:`Recording` keyed by message path.
+
+    Parameters
+    ----------
+    source
+        The file (or bag directory) as the user named it, for messages.
+    channels
+        Every channel of the file (those not collected still become ``topics``).
+    messages
+        Raw messages by channel id, for the channels the wanted paths need
+        (every channel when ``options.wanted`` is None).
+    options
+        ``wanted`` paths (each becomes one signal under its exact text; without
+        them every numeric leaf of every decodable topic does), ``time_source``,
+        ``units``.
+    issues, metadata
+        What the container reader found (truncation, CRC, index mismatches) and
+        whole-file facts (``format``, ``container_reader``).
+
+    Raises
+    ------
+    RecordingError
+        If a wanted path names a missing topic or field, a topic that cannot
+        be decoded, or an array that changes length.
+    """
+    wanted = options.wanted
+    all_issues = list(issues)
+    by_topic: dict[str, list[Channel]] = {}
+    for ch in sorted(channels, key=lambda c: c.id):
+        by_topic.setdefault(ch.topic, []).append(ch)
+    select_topics(wanted, sorted(by_topic), source)
+    infos: dict[str, TopicInfo] = {}
+    cache: dict[tuple[str, str, str, str], Types] = {}
+    datas: list[TopicData] = []
+    for topic in sorted(by_topic):
+        chans = by_topic[topic]
+        first = chans[0]
+        count = sum(c.count for c in chans)
+        infos[topic] = TopicInfo(
+            topic, first.msgtype, first.encoding, first.definition, first.definition_encoding, count, len(chans)
+        )
+        wanted_here = wanted is not None and wants_topic(topic, wanted)
+        if not wanted_here and not any(c.id in messages for c in chans):
+            continue
+        try:
+            types = _topic_types(source, topic, chans, messages, cache)
+        except RecordingError as err:
+            if wanted is not None:
+                raise
+            all_issues.append(DataIssue("topic_unreadable", str(err), topic, count))
+            continue
+        data = _merge(topic, chans, messages, types, first.encoding)
+        infos[topic] = replace(infos[topic], time_sources=("header", "log") if has_header(data) else ("log",))
+        datas.append(data)
+    signals, sources = _decode(source, datas, infos, options, all_issues)
+    t0 = min((int(s.t_ns.min()) for s in signals.values() if len(s)), default=None)
+    return Recording(source, signals, all_issues, dict(metadata or {}), t0, infos, sources)
+
+
+def _topic_types(
+    source: str,
+    topic: str,
+    chans: Sequence[Channel],
+    messages: Mapping[int, RawMessages],
+    cache: dict[tuple[str, str, str, str], Types],
+) -> Types:
+    found: list[Types] = []
+    for ch in chans:
+        key = (ch.msgtype, ch.encoding, ch.definition_encoding, ch.definition)
+        if ch.encoding == "json":
+            key = (*key[:3], f"{key[3]}\0{ch.id}")
+        if key not in cache:
+            sample = None
+            if ch.encoding == "json" and ch.id in messages:
+                _, raws, mats = messages[ch.id].topic_parts()
+                sample = raws[0] if raws else (mats[0][0].tobytes() if mats else None)
+            cache[key] = types_for(ch, source, sample)
+        found.append(cache[key])
+    if len({t.typename for t in found}) > 1 or len({c.encoding for c in chans}) > 1:
+        raise RecordingError(
+            f"{source!r}: topic {topic!r} is recorded with different message types or encodings "
+            f"({', '.join(sorted({c.msgtype for c in chans}))}), so its messages cannot form one signal; "
+            "re-record each type on its own topic"
+        )
+    return found[0]
+
+
+def _decode(
+    source: str,
+    datas: Sequence[TopicData],
+    infos: dict[str, TopicInfo],
+    options: ReadOptions,
+    all_issues: list[DataIssue],
+) -> tuple[dict[str, Signal], dict[str, SignalSource]]:
+    wanted = options.wanted
+    strict = wanted is not None
+    pending: list[tuple[Plan, FloatArray, tuple[str, ...], IntArray, str, str]] = []
+    for data in datas:
+        if wanted is not None and not len(data):
+            raise RecordingError(
+                f"{source!r}: topic {data.topic!r} has no messages, so "
+                f"{next(w for w in wanted if split_topic(w, [data.topic]))!r} has no samples; "
+                "choose a topic that was recorded (see `pocli inspect`)"
+            )
+        all_issues.extend(data.issues)
+        try:
+            plans = plans_for(data, wanted, source)
+        except RecordingError:
+            if strict:
+                raise
+            continue
+        if not plans:
+            continue
+        decoded = decode_topic(data, plans, source, strict)
+        all_issues.extend(decoded.issues)
+        data = decoded.data
+        t_ns, clock, clock_issues, offset = _clock(data, decoded.header_ns, options)
+        all_issues.extend(clock_issues)
+        frame = first_frame_id(data) if decoded.header_ns is not None and len(data) else ""
+        infos[data.topic] = replace(
+            infos[data.topic], decoder=decoded.decoder, frame_id=frame, header_log_offset_s=offset
+        )
+        for plan in plans:
+            got = decoded.values.get(plan.name)
+            if got is not None:
+                pending.append((plan, got[0], got[1], t_ns, clock, data.topic))
+    starts = [int(t.min()) for _, _, _, t, _, _ in pending if len(t)]
+    t0 = min(starts) if starts else 0
+    signals: dict[str, Signal] = {}
+    sources: dict[str, SignalSource] = {}
+    for plan, values, axes, t_ns, clock, topic in pending:
+        name, unit = plan.name, plan.resolved.unit
+        if values.ndim == 2 and values.shape[1] == 0 and values.shape[0]:
+            msg = (
+                f"{source!r}: the array {name!r} is empty in every message (the recorder did not "
+                "fill it), so it gives no signal; use another field or topic"
+            )
+            if strict:
+                raise RecordingError(msg)
+            all_issues.append(DataIssue("empty_array", msg, name, int(values.shape[0])))
+            continue
+        rows, clock_issues = clean_clock(t_ns, name, t0)
+        all_issues.extend(clock_issues)
+        in_order = rows.shape[0] == t_ns.shape[0] and not clock_issues
+        vals = values if in_order else values[rows]
+        source_unit = ""
+        declared = options.units.get(name)
+        if declared:
+            u = parse_unit(declared, f"{source}: {name}")
+            if u.factor != 1.0:
+                vals = vals * u.factor
+            unit, source_unit = u.si, declared
+        bad = int(np.count_nonzero(~np.isfinite(vals).all(axis=-1) if vals.ndim > 1 else ~np.isfinite(vals)))
+        if bad:
+            all_issues.append(
+                DataIssue("non_finite_values", f"{bad} samples of {name!r} are NaN or infinite", name, bad)
+            )
+        signals[name] = Signal(
+            name,
+            np.ascontiguousarray(t_ns if in_order else t_ns[rows], dtype=np.int64),
+            np.ascontiguousarray(vals, dtype=np.float64),
+            unit,
+            source_unit,
+            axes,
+        )
+        sources[name] = SignalSource(topic, clock)
+    return signals, sources
+
+
+def join_recordings(source: str, parts: Sequence[Recording], options: ReadOptions, fmt: str) -> Recording:
+    """One Recording from the files of a split log (a ROS 2 bag of several MCAP files).
+
+    Signals of the same name are concatenated and their clock cleaned again;
+    topics are merged (counts added); ``metadata`` is the first part's with
+    ``format`` set to ``fmt``.
+
+    Raises
+    ------
+    RecordingError
+        If a wanted path is in none of the parts.
+    """
+    names = sorted({n for p in parts for n in p.signals})
+    topics: dict[str, TopicInfo] = {}
+    for p in parts:
+        for topic, info in p.topics.items():
+            have = topics.get(topic)
+            topics[topic] = info if have is None else replace(have, count=have.count + info.count)
+    if options.wanted is not None:
+        missing = [w for w in options.wanted if w not in names]
+        if missing:
+            select_topics(missing, sorted(topics), source)
+            raise RecordingError(f"{source!r} has no field for {missing[0]!r}; see `pocli inspect`")
+        names = list(options.wanted)
+    issues: list[DataIssue] = [i for p in parts for i in p.issues]
+    metadata = {**(parts[0].metadata if parts else {}), "format": fmt}
+    t0 = min(int(p.t0_ns or 0) for p in parts)
+    signals: dict[str, Signal] = {}
+    sources: dict[str, SignalSource] = {}
+    for name in names:
+        pieces = [p.signals[name] for p in parts if name in p.signals]
+        t = np.concatenate([s.t_ns for s in pieces])
+        v = np.concatenate([s.values for s in pieces])
+        rows, more = clean_clock(t, name, t0)
+        issues.extend(more)
+        s0 = pieces[0]
+        signals[name] = Signal(name, t[rows], v[rows], s0.unit, s0.source_unit, s0.axes)
+        src = next((p.signal_sources[name] for p in parts if name in p.signal_sources), None)
+        if src is not None:
+            sources[name] = src
+    return Recording(source, signals, issues, metadata, t0, topics, sources)
+
+
+# --------------------------------------------------------------------------
+# TEMPORARY: removed when rosbag.py is ported
+
+
+def legacy_build_recording(
+    source: str,
+    topics: Sequence[TopicData],
+    options: ReadOptions,
+    issues: Sequence[DataIssue] = (),
+    metadata: Mapping[str, str] | None = None,
+) -> Recording:
+    """TEMPORARY: the old ``cdr.build_recording`` for rosbag.py until it hands over channels.
+
+    Reads the old ``type:``/``count:``/``encoding:`` metadata keys rosbag.py
+    writes and writes the old per-topic keys back, so rosbag.py and its tests
+    keep working unchanged; new readers call :func:`build_recording`.
+    """
+    meta = dict(metadata or {})
+    whole = {k: v for k, v in meta.items() if ":" not in k}
+    all_issues = list(issues)
+    infos: dict[str, TopicInfo] = {}
+    for key, value in meta.items():
+        if key.startswith("type:"):
+            topic = key[len("type:") :]
+            infos[topic] = TopicInfo(
+                topic, value, meta.get(f"encoding:{topic}", ""), count=int(meta.get(f"count:{topic}", "0") or 0)
+            )
+    for data in topics:
+        if data.topic not in infos:
+            infos[data.topic] = TopicInfo(data.topic, data.typename, data.encoding, count=len(data))
+        infos[data.topic] = replace(infos[data.topic], time_sources=("header", "log") if has_header(data) else ("log",))
+    signals, sources = _decode(source, topics, infos, options, all_issues)
+    for topic, info in infos.items():
+        whole[f"type:{topic}"] = info.msgtype
+        whole[f"count:{topic}"] = str(info.count)
+        whole[f"encoding:{topic}"] = info.encoding
+        if info.decoder:
+            whole[f"decoder:{topic}"] = info.decoder
+        if info.header_log_offset_s is not None:
+            whole[f"header_log_offset_s:{topic}"] = f"{info.header_log_offset_s:.9g}"
+        if info.frame_id:
+            whole[f"frame_id:{topic}"] = info.frame_id
+    for name, src in sources.items():
+        whole[f"time_source:{name}"] = src.time_source
+        whole[f"topic:{name}"] = src.topic
+    t0 = min((int(s.t_ns.min()) for s in signals.values() if len(s)), default=None)
+    return Recording(source, signals, all_issues, whole, t0, infos, sources)
