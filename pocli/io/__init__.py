@@ -8,11 +8,14 @@ pay for mcap or rosbags.
 from __future__ import annotations
 
 import importlib
+import os
+import stat
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from pocli.errors import RecordingError
+from pocli.io.compression import DEFAULT_MAX_CHUNK_BYTES
 from pocli.recording import Recording
 
 __all__ = ["FORMATS", "ReadOptions", "detect_format", "is_recording", "read"]
@@ -38,6 +41,11 @@ class ReadOptions:
     time_source
         Message logs: ``header`` (header.stamp) or ``log`` (log time);
         ``None`` = header when the message has one.
+    strict
+        Container checks (chunk CRCs, indexes against records) that fail are
+        errors instead of reported, skipped data.
+    max_chunk_bytes
+        The largest decompressed chunk a container may claim (default 1 GiB).
     """
 
     time_column: str | None = None
@@ -45,6 +53,8 @@ class ReadOptions:
     units: dict[str, str] = field(default_factory=dict)
     wanted: tuple[str, ...] | None = None
     time_source: str | None = None
+    strict: bool = False
+    max_chunk_bytes: int = DEFAULT_MAX_CHUNK_BYTES
 
 
 ReaderFn = Callable[[Path, ReadOptions], Recording]
@@ -89,14 +99,38 @@ def is_recording(path: Path) -> bool:
     return True
 
 
+def _check_kind(p: Path) -> None:
+    """Refuse what is not a regular file or a directory before opening it.
+
+    A FIFO or a device would block or never end; a socket cannot be read.
+    """
+    try:
+        mode = os.stat(p).st_mode
+    except FileNotFoundError:
+        raise RecordingError(f"{str(p)!r} does not exist; check the path") from None
+    except OSError as err:
+        raise RecordingError(f"{str(p)!r} cannot be read ({err.strerror}); check the path") from err
+    if stat.S_ISREG(mode) or stat.S_ISDIR(mode):
+        return
+    kind = (
+        "a FIFO (named pipe)"
+        if stat.S_ISFIFO(mode)
+        else "a socket"
+        if stat.S_ISSOCK(mode)
+        else "a device"
+        if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+        else "not a regular file"
+    )
+    raise RecordingError(f"{str(p)!r} is {kind}, not a recorded run; copy the log to a regular file and read that")
+
+
 def read(path: str | Path, options: ReadOptions | None = None) -> Recording:
     """Read a recorded run into a :class:`Recording`.
 
     >>> rec = read("sample_logs/wall-sine.csv")  # doctest: +SKIP
     """
     p = Path(path)
-    if not p.exists():
-        raise RecordingError(f"{str(p)!r} does not exist; check the path")
+    _check_kind(p)
     fmt = detect_format(p)
     module_name, fn_name, _ = FORMATS[fmt]
     try:
