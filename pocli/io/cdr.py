@@ -29,7 +29,7 @@ import contextlib
 import json
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -617,23 +617,3 @@ def _try_fixed(
         except Exception:  # any disagreement means: decode per message
             return None, {}
     return columns, names
-
-
-
-# TEMPORARY: removed when rosbag.py is ported (rosbag.py imports these names from here;
-# they live in pocli.io.pipeline, which imports this module, hence the lazy lookup).
-if TYPE_CHECKING:
-    from pocli.io.pipeline import RawMessages, error_text, select_topics
-    from pocli.io.pipeline import legacy_build_recording as build_recording
-
-__all__ += ["RawMessages", "build_recording", "error_text", "select_topics"]  # TEMPORARY
-
-_MOVED = {"RawMessages", "build_recording", "error_text", "select_topics"}
-
-
-def __getattr__(name: str) -> Any:
-    if name in _MOVED:
-        from pocli.io import pipeline
-
-        return pipeline.legacy_build_recording if name == "build_recording" else getattr(pipeline, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

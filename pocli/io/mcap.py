@@ -43,9 +43,6 @@ from pocli.recording import DataIssue, Recording
 
 __all__ = ["McapContents", "read_mcap", "scan_mcap"]
 
-# TEMPORARY: removed when rosbag.py is ported (rosbag.py imports these names from here).
-_rows = rows
-_untyped = untyped_module
 
 _T = TypeVar("_T")
 MAGIC = b"\x89MCAP0\r\n"

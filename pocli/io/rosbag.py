@@ -17,7 +17,7 @@ back to rosbags' standard typestore (ROS 1 Noetic, ROS 2 Humble) with a
 from __future__ import annotations
 
 import struct
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -26,74 +26,12 @@ import numpy.typing as npt
 
 from pocli.errors import RecordingError
 from pocli.io import ReadOptions
-from pocli.io.cdr import RawMessages, TopicData, build_recording, error_text, select_topics
+from pocli.io.buffers import rows, untyped_module
 from pocli.io.compression import DEFAULT_MAX_CHUNK_BYTES, ChunkError, decompress
-from pocli.io.mcap import _rows, _untyped
-from pocli.io.msgpath import split_topic
+from pocli.io.pipeline import Channel, RawMessages, build_recording, error_text, join_recordings, wants_topic
 from pocli.recording import DataIssue, Recording
 
 __all__ = ["read_rosbag1", "read_rosbag2"]
-
-
-def _types(msgtype: str, msgdef: str, ros1: bool, where: str) -> tuple[dict[str, Any], Any, list[DataIssue]]:
-    from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
-
-    store = get_typestore(Stores.EMPTY)
-    try:
-        if not msgdef.strip():
-            raise ValueError("no definition stored")
-        if msgdef.lstrip().startswith(("module ", "=")) and "IDL" in msgdef[:200]:
-            sep = "=" * 80 + "\n"
-            typs: dict[str, Any] = {}
-            for part in msgdef.split(sep)[1:]:
-                typs.update(get_types_from_idl(part.split("\n", 1)[1]))
-        else:
-            typs = dict(get_types_from_msg(msgdef, msgtype))
-        store.register(typs)
-        if msgtype not in store.fielddefs:
-            raise ValueError(f"the definition does not define {msgtype}")
-        return dict(store.fielddefs), store, []
-    except Exception as err:
-        default = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
-        if msgtype in default.fielddefs:
-            issue = DataIssue(
-                "definition_missing",
-                f"{where!r}: the definition of {msgtype} is missing or unreadable in the bag "
-                f"({error_text(err)}); pocli used the standard {'ROS 1 Noetic' if ros1 else 'ROS 2 Humble'} one",
-            )
-            return dict(default.fielddefs), default, [issue]
-        raise RecordingError(
-            f"{where!r}: the message definition of {msgtype} is missing or unreadable ({error_text(err)}); "
-            "re-record the bag with its message definitions"
-        ) from err
-
-
-def _wanted_topic(topic: str, wanted: tuple[str, ...] | None) -> bool:
-    return wanted is None or any(split_topic(p, [topic]) is not None for p in wanted)
-
-
-def _collect(reader: Any, conns: list[Any], where: str) -> dict[int, RawMessages]:
-    out = {c.id: RawMessages() for c in conns}
-    if not conns:
-        return out
-    for conn, timestamp, raw in reader.messages(connections=conns):
-        got = out[conn.id]
-        got.logs.append(timestamp)
-        got.raws.append(raw)
-    return out
-
-
-class _Def(NamedTuple):
-    data: str
-
-
-class _Conn(NamedTuple):
-    id: int
-    topic: str
-    msgtype: str
-    msgdef: _Def
-    msgcount: int
-    ext: Any = None
 
 
 class _UnsupportedError(Exception):
@@ -167,19 +105,19 @@ def _stamp(h: dict[str, bytes]) -> int:
     if value is None or len(value) != 8:
         raise _MalformedError("a message record has no 8-byte 'time' field")
     sec, nsec = struct.unpack("<II", value)
-    return sec * 1_000_000_000 + nsec
+    return int(sec) * 1_000_000_000 + int(nsec)
 
 
-def _connection(h: dict[str, bytes], body: Any) -> _Conn:
-    """A connection record (op 0x07) as a ``_Conn`` (its count still 0)."""
+def _connection(h: dict[str, bytes], body: Any) -> Channel:
+    """A connection record (op 0x07) as a :class:`Channel` (its count still 0)."""
     try:
         info = _fields(body, 0, len(body))
         topic = h["topic"].decode()
-        msgtype = _normalize(info["type"].decode())
+        msgtype = info["type"].decode()
         text = info.get("message_definition", b"").decode("utf-8", "replace")
     except (KeyError, UnicodeDecodeError, ValueError, TypeError) as err:
         raise _MalformedError(f"a connection record is malformed ({error_text(err)})") from err
-    return _Conn(_u32(h, "conn"), topic, msgtype, _Def(text), 0)
+    return Channel(_u32(h, "conn"), topic, msgtype, "ros1", text, "ros1msg")
 
 
 # The header of a message data record as every ROS 1 writer lays it out: three
@@ -259,7 +197,7 @@ class _ChunkIndex(NamedTuple):
     entries: dict[int, npt.NDArray[np.uint32]]
 
 
-def _index_layout(mm: Any, size: int) -> tuple[dict[int, _Conn], list[_ChunkIndex], int]:
+def _index_layout(mm: Any, size: int) -> tuple[dict[int, Channel], list[_ChunkIndex], int]:
     """Connections and chunks of an indexed bag, every index record cross-checked.
 
     The data section is walked chunk by chunk (chunk records and the IndexData
@@ -276,7 +214,7 @@ def _index_layout(mm: Any, size: int) -> tuple[dict[int, _Conn], list[_ChunkInde
     if index_pos == 0 or index_pos > size:
         raise _UnsupportedError("the bag has no index (index_pos is 0 or past the end)")
     # Index section: connection and chunk info records up to the end of the file.
-    conns: dict[int, _Conn] = {}
+    conns: dict[int, Channel] = {}
     infos: dict[int, dict[int, int]] = {}
     pos = index_pos
     while pos < size:
@@ -360,11 +298,11 @@ def _heads(buf: npt.NDArray[np.uint8], offs: npt.NDArray[np.int64], layout: _Lay
         return np.ndarray((n,), dtype=layout.dtype, buffer=buf, offset=first, strides=(step,))
     if not bool(np.all(offs[1:] > offs[:-1])):
         raise _IndexMismatchError("the IndexData entries of a connection are not in file order")
-    return _rows(buf, offs, _MSG_HEAD).view(layout.dtype)[:, 0]
+    return rows(buf, offs, _MSG_HEAD).view(layout.dtype)[:, 0]
 
 
 def _check_chunk(
-    chunk: _ChunkIndex, buf: npt.NDArray[np.uint8], conns: dict[int, _Conn]
+    chunk: _ChunkIndex, buf: npt.NDArray[np.uint8], conns: dict[int, Channel]
 ) -> dict[int, tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]]:
     """Verify a decompressed chunk against its IndexData; per connection (data starts, data lengths).
 
@@ -425,7 +363,7 @@ def _check_tiling(
     buf: npt.NDArray[np.uint8],
     starts: list[npt.NDArray[np.int64]],
     ends: list[npt.NDArray[np.int64]],
-    conns: dict[int, _Conn],
+    conns: dict[int, Channel],
     where: str,
 ) -> None:
     """The indexed records and the chunk's other records cover it exactly, once.
@@ -516,7 +454,7 @@ def _chunk_data(mm: Any, chunk: _ChunkIndex, limit: int, where: str, partial: bo
 
 def _ros1_fast(
     path: Path, wanted: tuple[str, ...] | None, limit: int = DEFAULT_MAX_CHUNK_BYTES
-) -> tuple[list[_Conn], dict[int, RawMessages]]:
+) -> tuple[list[Channel], dict[int, RawMessages]]:
     """Read an indexed ROS 1 bag with numpy: index records locate every message.
 
     The index is a hint: every record it points at is checked (see
@@ -534,8 +472,8 @@ def _ros1_fast(
         for c in chunks:
             for cid, e in c.entries.items():
                 counts[cid] = counts.get(cid, 0) + int(e.shape[0])
-        conn_list = [c._replace(msgcount=counts.get(c.id, 0)) for c in conns.values()]
-        want = {c.id for c in conn_list if _wanted_topic(c.topic, wanted)}
+        conn_list = [replace(c, count=counts.get(c.id, 0)) for c in conns.values()]
+        want = {c.id for c in conn_list if wants_topic(c.topic, wanted)}
         out = {cid: RawMessages() for cid in want}
         for chunk in sorted(chunks, key=lambda c: c.pos):
             if not want.intersection(chunk.entries):
@@ -552,7 +490,7 @@ def _ros1_fast(
                 index = chunk.entries[cid]
                 log_ns = index[:, 0].astype(np.int64) * 1_000_000_000 + index[:, 1].astype(np.int64)
                 if np.all(dl == dl[0]):
-                    out[cid].pieces.append((log_ns, _rows(buf, begin, int(dl[0]))))
+                    out[cid].pieces.append((log_ns, rows(buf, begin, int(dl[0]))))
                 else:
                     msgs: list[bytes | memoryview] = [
                         data[b : b + n] for b, n in zip(begin.tolist(), dl.tolist(), strict=True)
@@ -565,7 +503,7 @@ def _ros1_fast(
 class _Walk:
     """What a record-by-record walk of a ROS 1 bag found."""
 
-    conns: dict[int, _Conn] = field(default_factory=dict)
+    conns: dict[int, Channel] = field(default_factory=dict)
     counts: dict[int, int] = field(default_factory=dict)
     out: dict[int, RawMessages] = field(default_factory=dict)
     messages: int = 0
@@ -602,7 +540,7 @@ def _ros1_walk(path: Path, wanted: tuple[str, ...] | None, limit: int = DEFAULT_
         conn = found.conns.get(cid)
         if conn is None:
             got = pending.setdefault(cid, RawMessages())
-        elif _wanted_topic(conn.topic, wanted):
+        elif wants_topic(conn.topic, wanted):
             got = found.out.setdefault(cid, RawMessages())
         else:
             return
@@ -666,11 +604,11 @@ def _ros1_walk(path: Path, wanted: tuple[str, ...] | None, limit: int = DEFAULT_
             pos = found.complete = nxt
     for cid, got in pending.items():
         conn = found.conns.get(cid)
-        if conn is not None and _wanted_topic(conn.topic, wanted):
+        if conn is not None and wants_topic(conn.topic, wanted):
             mine = found.out.setdefault(cid, RawMessages())
             mine.logs[:0], mine.raws[:0] = got.logs, got.raws
     for cid, conn in list(found.conns.items()):
-        found.conns[cid] = conn._replace(msgcount=found.counts.get(cid, 0))
+        found.conns[cid] = replace(conn, count=found.counts.get(cid, 0))
     return found
 
 
@@ -715,69 +653,8 @@ def _walk_issues(where: str, found: _Walk, reason: _UnsupportedError) -> list[Da
     return issues
 
 
-def _normalize(msgtype: str) -> str:
-    from rosbags.typesys.msg import normalize_msgtype
-
-    return normalize_msgtype(msgtype)
-
-
 def _empty_error(where: str, what: str) -> RecordingError:
     return RecordingError(f"{where!r} {what}; record some data or check that the recorder was running")
-
-
-def _assemble(
-    where: str,
-    conns: list[Any],
-    collected: dict[int, RawMessages],
-    options: ReadOptions,
-    ros1: bool,
-    fmt: str,
-    issues: list[DataIssue],
-) -> Recording:
-    metadata: dict[str, str] = {"format": fmt}
-    by_topic: dict[str, list[Any]] = {}
-    for c in conns:
-        by_topic.setdefault(c.topic, []).append(c)
-    datas: list[TopicData] = []
-    for topic, cs in sorted(by_topic.items()):
-        metadata[f"type:{topic}"] = cs[0].msgtype
-        metadata[f"count:{topic}"] = str(sum(int(c.msgcount) for c in cs))
-        metadata[f"encoding:{topic}"] = "ros1" if ros1 else "cdr"
-        wanted_here = options.wanted is not None and any(split_topic(w, [topic]) for w in options.wanted)
-        if not wanted_here and not any(c.id in collected for c in cs):
-            continue
-        try:
-            fmt_ok = ros1 or getattr(cs[0].ext, "serialization_format", "cdr") == "cdr"
-            if not fmt_ok:
-                raise RecordingError(
-                    f"{where!r}: topic {topic!r} is serialised as "
-                    f"{cs[0].ext.serialization_format!r}, which pocli does not decode; "
-                    "pocli reads cdr ROS 2 bags"
-                )
-            typesdict, store, type_issues = _types(cs[0].msgtype, cs[0].msgdef.data, ros1, where)
-        except RecordingError as err:
-            if options.wanted is not None:
-                raise
-            issues.append(DataIssue("topic_unreadable", str(err), topic))
-            continue
-        parts = [collected[c.id].topic_parts() for c in cs if c.id in collected] or [RawMessages().topic_parts()]
-        if len(parts) == 1:
-            log_ns, raws, matrix = parts[0]
-        else:
-            log_ns = np.concatenate([p[0] for p in parts])
-            raws = []
-            for _, rw, mats in parts:
-                raws.extend(rw if rw is not None else [r.tobytes() for m in (mats or []) for r in m])
-            order = np.argsort(log_ns, kind="stable")
-            log_ns = log_ns[order]
-            raws = [raws[i] for i in order.tolist()]
-            matrix = None
-        datas.append(
-            TopicData(
-                topic, cs[0].msgtype, "ros1" if ros1 else "cdr", typesdict, store, log_ns, raws, matrix, type_issues
-            )
-        )
-    return build_recording(where, datas, options, issues, metadata)
 
 
 def read_rosbag1(path: Path, options: ReadOptions) -> Recording:
@@ -791,8 +668,9 @@ def read_rosbag1(path: Path, options: ReadOptions) -> Recording:
     ------
     RecordingError
         If the bag is empty, not a bag, corrupt, holds no messages, a chunk
-        claims more than ``max_chunk_bytes``, or a wanted topic or field does
-        not exist or cannot be decoded.
+        claims more than ``max_chunk_bytes``, a container check fails under
+        ``strict``, or a wanted topic or field does not exist or cannot be
+        decoded.
     """
     where = str(path)
     if path.is_file() and path.stat().st_size == 0:
@@ -806,15 +684,13 @@ def read_rosbag1(path: Path, options: ReadOptions) -> Recording:
         )
     limit = _max_chunk_bytes(options)
     try:
-        fast_conns, fast = _ros1_fast(path, options.wanted, limit)
+        channels, collected = _ros1_fast(path, options.wanted, limit)
     except _UnsupportedError as err:
         return _read_walked(path, options, limit, err)
-    if sum(c.msgcount for c in fast_conns) == 0:
+    if sum(c.count for c in channels) == 0:
         raise _empty_error(where, "holds no messages")
-    select_topics(options.wanted, sorted({c.topic for c in fast_conns}), where)
-    rec = _assemble(where, list(fast_conns), fast, options, True, "rosbag1", [])
-    rec.metadata["container_reader"] = "pocli (index records, verified, numpy)"
-    return rec
+    metadata = {"format": "rosbag1", "container_reader": "pocli (index records, verified, numpy)"}
+    return build_recording(where, channels, collected, options, metadata=metadata)
 
 
 def _read_walked(path: Path, options: ReadOptions, limit: int, reason: _UnsupportedError) -> Recording:
@@ -828,18 +704,32 @@ def _read_walked(path: Path, options: ReadOptions, limit: int, reason: _Unsuppor
             "or cut off, try `rosbag reindex` on a copy"
         ) from err
     issues = _walk_issues(where, found, reason)
-    conns = list(found.conns.values())
-    if not any(c.msgcount for c in conns):
+    channels = list(found.conns.values())
+    if not any(c.count for c in channels):
         detail = "; ".join(i.message for i in issues)
         raise RecordingError(
             f"{where!r} holds no complete message pocli can read"
             + (f" ({detail})" if detail else "")
             + "; check that it is a complete ROS 1 bag (`rosbag reindex` repairs an unindexed one)"
         )
-    select_topics(options.wanted, sorted({c.topic for c in conns}), where)
-    rec = _assemble(where, conns, found.out, options, True, "rosbag1", issues)
-    rec.metadata["container_reader"] = "pocli (record walk)"
-    return rec
+    _strict(options, issues)
+    metadata = {"format": "rosbag1", "container_reader": "pocli (record walk)"}
+    return build_recording(where, channels, found.out, options, issues=issues, metadata=metadata)
+
+
+_CONTAINER_CODES = ("index_mismatch", "corrupt_chunk", "unknown_channel")
+
+
+def _strict(options: ReadOptions, issues: list[DataIssue]) -> None:
+    """Under ``strict``, a failed container check is an error, not an issue."""
+    if getattr(options, "strict", False):
+        for issue in issues:
+            if issue.code in _CONTAINER_CODES:
+                raise RecordingError(f"{issue.message} (--strict makes this an error)")
+
+
+# --------------------------------------------------------------------------
+# ROS 2
 
 
 def _bag_dir(path: Path) -> Path:
@@ -856,64 +746,87 @@ def _bag_dir(path: Path) -> Path:
 def read_rosbag2(path: Path, options: ReadOptions) -> Recording:
     """Read a ROS 2 bag (directory, or a ``.db3`` file in one) into a :class:`Recording`.
 
+    Message counts come from the storage (SQLite ``count(*)``, the MCAP
+    reader's records); ``metadata.yaml``'s counts are checked against them
+    (issue ``index_mismatch``).
+
     Raises
     ------
     RecordingError
-        If the bag is malformed, holds no messages, or a wanted topic or field
-        does not exist or cannot be decoded.
+        If the bag is malformed, a ``.db3`` is not a readable SQLite database,
+        the bag holds no messages, or a wanted topic or field does not exist
+        or cannot be decoded.
     """
     bag = _bag_dir(path)
     where = str(bag)
     info = _bag_info(bag)
+    stated = _stated_counts(bag, info)
     if str(info.get("storage_identifier", "sqlite3")) == "mcap":
-        return _read_mcap_bag(bag, options)
+        return _read_mcap_bag(bag, options, stated)
     fast = _sqlite_bag(bag, info, options.wanted)
     if fast is not None:
-        conns_fast, collected_fast = fast
-        if sum(c.msgcount for c in conns_fast) == 0:
-            raise _empty_error(where, "holds no messages (its metadata.yaml counts 0)")
-        select_topics(options.wanted, sorted(c.topic for c in conns_fast), where)
-        rec = _assemble(where, list(conns_fast), collected_fast, options, False, "rosbag2", [])
-        rec.metadata["container_reader"] = "pocli (sqlite3, one query per topic)"
-        return rec
-    from rosbags.rosbag2 import Reader, ReaderError
-
-    try:
-        with Reader(bag) as reader:
-            conns = list(reader.connections)
-            topics = sorted({c.topic for c in conns})
-            if reader.message_count == 0:
-                raise _empty_error(where, "holds no messages (its metadata.yaml counts 0)")
-            select_topics(options.wanted, topics, where)
-            want = [c for c in conns if _wanted_topic(c.topic, options.wanted)]
-            collected = _collect(reader, want, where)
-    except ReaderError as err:
-        raise RecordingError(f"{where!r} cannot be read as a ROS 2 bag ({error_text(err)}); check the bag") from err
-    except (OSError, EOFError) as err:
-        raise RecordingError(f"{where!r} cannot be read ({err}); check the bag") from err
-    except Exception as err:  # sqlite3.Error and friends from the storage plugin
-        if isinstance(err, RecordingError):
-            raise
-        raise RecordingError(f"{where!r} cannot be read as a ROS 2 bag ({error_text(err)}); check the bag") from err
-    rec = _assemble(where, conns, collected, options, False, "rosbag2", [])
-    rec.metadata["container_reader"] = "rosbags"
-    return rec
-
-
-class _Ext(NamedTuple):
-    serialization_format: str
+        channels, collected = fast
+        reader = "pocli (sqlite3, one query per topic)"
+    else:
+        channels, collected = _rosbags_bag(bag, info, options.wanted)
+        reader = "rosbags"
+    if sum(c.count for c in channels) == 0:
+        raise _empty_error(where, "holds no messages (its storage has no message rows)")
+    issues = _count_issues(where, channels, stated)
+    _strict(options, issues)
+    metadata = {"format": "rosbag2", "container_reader": reader}
+    return build_recording(where, channels, collected, options, issues=issues, metadata=metadata)
 
 
 def _bag_info(bag: Path) -> dict[str, Any]:
-    yaml = _untyped("yaml")
+    yaml = untyped_module("yaml")
     loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
     try:
         info = yaml.load((bag / "metadata.yaml").read_text(), Loader=loader)["rosbag2_bagfile_information"]
-    except (OSError, KeyError, TypeError, yaml.YAMLError) as err:
-        raise RecordingError(f"{str(bag)!r}: metadata.yaml cannot be read ({err}); check the bag directory") from err
+    except (OSError, KeyError, TypeError, UnicodeDecodeError, yaml.YAMLError) as err:
+        raise RecordingError(
+            f"{str(bag)!r}: metadata.yaml cannot be read ({error_text(err)}); check the bag directory"
+        ) from err
     if not isinstance(info, dict):
         raise RecordingError(f"{str(bag)!r}: metadata.yaml has no rosbag2_bagfile_information; check the bag")
     return info
+
+
+def _stated_counts(bag: Path, info: dict[str, Any]) -> dict[str, int]:
+    """metadata.yaml's message count per topic: a hint, checked against the storage."""
+    counts: dict[str, int] = {}
+    try:
+        for entry in info.get("topics_with_message_count", []) or []:
+            name = str(entry["topic_metadata"]["name"])
+            counts[name] = counts.get(name, 0) + int(entry.get("message_count", 0) or 0)
+    except (KeyError, TypeError, ValueError, AttributeError) as err:
+        raise RecordingError(
+            f"{str(bag)!r}: metadata.yaml lists its topics in a shape pocli does not know ({error_text(err)}); "
+            "check the bag directory (`ros2 bag reindex` rewrites metadata.yaml)"
+        ) from err
+    return counts
+
+
+def _count_issues(where: str, channels: list[Channel], stated: dict[str, int]) -> list[DataIssue]:
+    """``index_mismatch`` for each topic whose metadata.yaml count differs from the storage's."""
+    held: dict[str, int] = {}
+    for c in channels:
+        held[c.topic] = held.get(c.topic, 0) + c.count
+    issues = []
+    for topic in sorted(set(held) | set(stated)):
+        said, has = stated.get(topic), held.get(topic, 0)
+        if said is None or said == has:
+            continue
+        issues.append(
+            DataIssue(
+                "index_mismatch",
+                f"{where!r}: metadata.yaml counts {said} messages on {topic}, but its storage holds {has}; "
+                "pocli used the storage (`ros2 bag reindex` rewrites metadata.yaml)",
+                topic,
+                abs(said - has),
+            )
+        )
+    return issues
 
 
 def _integers(text: bytes, n: int) -> npt.NDArray[np.int64]:
@@ -924,7 +837,22 @@ def _integers(text: bytes, n: int) -> npt.NDArray[np.int64]:
     return values
 
 
-def _file_query(db_path: Path, topic_ids: list[int]) -> dict[int, RawMessages]:
+def _connect(db_path: Path) -> Any:
+    import sqlite3
+
+    db = sqlite3.connect(f"file:{db_path}?immutable=1", uri=True)
+    db.text_factory = bytes
+    return db
+
+
+def _db_error(db_path: Path, err: Exception) -> RecordingError:
+    return RecordingError(
+        f"{str(db_path)!r} is not a readable SQLite database ({error_text(err)}); the file is corrupt or cut "
+        "off, restore it from the recording machine"
+    )
+
+
+def _file_query(db: Any, db_path: Path, topic_ids: list[int]) -> dict[int, RawMessages]:
     """The wanted topics of one .db3 file, each concatenated by SQLite in one scan.
 
     ``group_concat`` over a topic's rows (a table scan, so in id = recording
@@ -932,41 +860,63 @@ def _file_query(db_path: Path, topic_ids: list[int]) -> dict[int, RawMessages]:
     string, so no Python object is made per message. A topic whose messages
     differ in size is fetched row by row.
     """
-    import sqlite3
-
-    db = sqlite3.connect(f"file:{db_path}?immutable=1", uri=True)
-    db.text_factory = bytes
     # Map the file rather than copy its pages through SQLite's cache (about 20% faster).
     db.execute(f"PRAGMA mmap_size = {max(db_path.stat().st_size, 1)}")
     out: dict[int, RawMessages] = {tid: RawMessages() for tid in topic_ids}
-    try:
-        for tid in topic_ids:
-            n, size, stamps, data = db.execute(
-                "SELECT count(*), max(length(data)), group_concat(timestamp), "
-                "group_concat(data, x'') FROM messages WHERE topic_id = ?",
-                (tid,),
-            ).fetchone()
-            if not n:
-                continue
-            log_ns = _integers(stamps, n)
-            # No length exceeds the largest, so the total is n * largest only if all are equal.
-            if size and data is not None and len(data) == n * size and log_ns.shape[0] == n:
-                out[tid].pieces.append((log_ns, np.frombuffer(data, dtype=np.uint8).reshape(n, size)))
-                continue
-            rows = db.execute("SELECT timestamp, data FROM messages WHERE topic_id = ? ORDER BY id", (tid,)).fetchall()
-            out[tid].pieces.append((np.fromiter((r[0] for r in rows), np.int64, len(rows)), [r[1] for r in rows]))
-        return out
-    finally:
-        db.close()
+    for tid in topic_ids:
+        n, size, stamps, data = db.execute(
+            "SELECT count(*), max(length(data)), group_concat(timestamp), "
+            "group_concat(data, x'') FROM messages WHERE topic_id = ?",
+            (tid,),
+        ).fetchone()
+        if not n:
+            continue
+        log_ns = _integers(stamps, n)
+        # No length exceeds the largest, so the total is n * largest only if all are equal.
+        if size and data is not None and len(data) == n * size and log_ns.shape[0] == n:
+            out[tid].pieces.append((log_ns, np.frombuffer(data, dtype=np.uint8).reshape(n, size)))
+            continue
+        rows_ = db.execute("SELECT timestamp, data FROM messages WHERE topic_id = ? ORDER BY id", (tid,)).fetchall()
+        if len(rows_) != n:
+            raise RecordingError(f"{str(db_path)!r} gave {len(rows_)} rows of topic {tid}, then {n}; it is corrupt")
+        out[tid].pieces.append((np.fromiter((r[0] for r in rows_), np.int64, len(rows_)), [r[1] for r in rows_]))
+    return out
+
+
+def _row_counts(db: Any, topic_ids: list[int], known: dict[int, int]) -> dict[int, int]:
+    """Message rows per topic id of one .db3: ``known`` ones as given, the rest counted.
+
+    ``count(*)`` of the whole table is cheap (SQLite walks its smallest index);
+    one topic left unknown is that total minus the known ones, more are
+    counted one query each.
+    """
+    counts = {tid: known[tid] for tid in topic_ids if tid in known}
+    rest = [tid for tid in topic_ids if tid not in known]
+    if not rest:
+        return counts
+    (total,) = db.execute("SELECT count(*) FROM messages").fetchone()
+    if len(rest) == 1:
+        counts[rest[0]] = int(total) - sum(counts.values())
+        return counts
+    for tid in rest:
+        (n,) = db.execute("SELECT count(*) FROM messages WHERE topic_id = ?", (tid,)).fetchone()
+        counts[tid] = int(n)
+    return counts
 
 
 def _sqlite_bag(
     bag: Path, info: dict[str, Any], wanted: tuple[str, ...] | None
-) -> tuple[list[_Conn], dict[int, RawMessages]] | None:
-    """Connections and raw messages of a SQLite3 bag without rosbags (fast path).
+) -> tuple[list[Channel], dict[int, RawMessages]] | None:
+    """Channels (counted from the storage) and raw messages of a SQLite3 bag, without rosbags.
 
-    Returns ``None`` (use rosbags) for compressed bags, bags without stored
-    definitions, or any schema it does not expect.
+    Returns ``None`` (use rosbags) for compressed bags or a schema it does not
+    expect. A bag without stored definitions gives channels without one (the
+    pipeline falls back to the standard typestore).
+
+    Raises
+    ------
+    RecordingError
+        If a ``.db3`` is not a readable SQLite database.
     """
     import sqlite3
 
@@ -975,47 +925,139 @@ def _sqlite_bag(
     files = [bag / str(f) for f in info.get("relative_file_paths", []) or []]
     if not files or not all(f.suffix == ".db3" and f.is_file() for f in files):
         return None
+    by_name: dict[str, Channel] = {}
     counts: dict[str, int] = {}
-    for entry in info.get("topics_with_message_count", []) or []:
-        counts[str(entry["topic_metadata"]["name"])] = int(entry.get("message_count", 0))
-    conns: dict[str, _Conn] = {}
-    out: dict[int, RawMessages] = {}
-    try:
-        for f in files:
-            db = sqlite3.connect(f"file:{f}?immutable=1", uri=True)
+    collected: dict[int, RawMessages] = {}
+    for f in files:
+        try:
+            db = _connect(f)
             try:
                 tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
-                if "message_definitions" not in tables:
+                if not {b"messages", b"topics"} <= tables:
                     return None
-                defs = {
-                    str(t): (str(e), str(d))
+                defs: dict[str, tuple[str, str]] = {}
+                if b"message_definitions" in tables:
                     for t, e, d in db.execute(
                         "SELECT topic_type, encoding, encoded_message_definition FROM message_definitions"
-                    )
-                }
+                    ):
+                        defs[_text(t)] = (_text(e), _text(d))
                 topics = db.execute("SELECT id, name, type, serialization_format FROM topics").fetchall()
+                ids: dict[int, str] = {}
+                for tid, raw_name, raw_type, fmt in topics:
+                    name, msgtype = _text(raw_name), _text(raw_type)
+                    if name not in by_name:
+                        enc, text = defs.get(msgtype, ("", ""))
+                        if enc not in ("ros2msg", "ros2idl") or not text.strip():
+                            enc, text = "", ""
+                        by_name[name] = Channel(len(by_name), name, msgtype, _text(fmt), text, enc)
+                    ids[int(tid)] = name
+                want = [tid for tid, name in ids.items() if wants_topic(name, wanted)]
+                got = _file_query(db, f, want) if want else {}
+                rows_ = _row_counts(db, list(ids), {tid: len(raw) for tid, raw in got.items()})
             finally:
                 db.close()
-            ids: dict[int, str] = {}
-            for tid, name, msgtype, fmt in topics:
-                if name not in conns:
-                    enc, text = defs.get(msgtype, ("", ""))
-                    if enc not in ("ros2msg", "ros2idl") or not text.strip():
-                        return None
-                    conns[name] = _Conn(
-                        len(conns), name, _normalize(msgtype), _Def(text), counts.get(name, 0), _Ext(str(fmt))
-                    )
-                if _wanted_topic(name, wanted):
-                    ids[int(tid)] = name
-            if ids:
-                for tid, raw in _file_query(f, list(ids)).items():
-                    out.setdefault(conns[ids[tid]].id, RawMessages()).pieces.extend(raw.pieces)
-    except (sqlite3.Error, KeyError, TypeError, ValueError):
-        return None
-    return list(conns.values()), out
+        except sqlite3.OperationalError:
+            return None  # a schema it does not expect: rosbags may know it
+        except sqlite3.DatabaseError as err:  # "file is not a database", "database disk image is malformed"
+            raise _db_error(f, err) from err
+        for tid, n in rows_.items():
+            counts[ids[tid]] = counts.get(ids[tid], 0) + n
+        for tid, raw in got.items():
+            collected.setdefault(by_name[ids[tid]].id, RawMessages()).pieces.extend(raw.pieces)
+    return [replace(c, count=counts.get(c.topic, 0)) for c in by_name.values()], collected
 
 
-def _read_mcap_bag(bag: Path, options: ReadOptions) -> Recording:
+def _text(value: Any) -> str:
+    return value.decode("utf-8", "replace") if isinstance(value, bytes) else str(value)
+
+
+def _rosbags_bag(
+    bag: Path, info: dict[str, Any], wanted: tuple[str, ...] | None
+) -> tuple[list[Channel], dict[int, RawMessages]]:
+    """Channels and raw messages of a ROS 2 bag through rosbags (compressed bags).
+
+    Counts of the topics read are the messages rosbags gave; the others are
+    counted with SQL where the ``.db3`` files are plain, else metadata.yaml's.
+    """
+    import sqlite3
+
+    from rosbags.rosbag2 import Reader, ReaderError
+
+    where = str(bag)
+    try:
+        with Reader(bag) as reader:
+            conns = list(reader.connections)
+            want = [c for c in conns if wants_topic(c.topic, wanted)]
+            collected = _collect(reader, want)
+    except ReaderError as err:
+        raise RecordingError(f"{where!r} cannot be read as a ROS 2 bag ({error_text(err)}); check the bag") from err
+    except sqlite3.DatabaseError as err:
+        raise RecordingError(
+            f"{where!r} has a storage file that is not a readable SQLite database ({error_text(err)}); "
+            "the file is corrupt or cut off"
+        ) from err
+    except (OSError, EOFError) as err:
+        raise RecordingError(f"{where!r} cannot be read ({error_text(err)}); check the bag") from err
+    except RecordingError:
+        raise
+    except Exception as err:  # rosbags' storage plugins and decompressors raise their own types
+        raise RecordingError(f"{where!r} cannot be read as a ROS 2 bag ({error_text(err)}); check the bag") from err
+    counted = _plain_counts(bag, info)
+    channels: list[Channel] = []
+    for c in conns:
+        fmt = getattr(getattr(c.msgdef, "format", None), "name", "")
+        enc = {"MSG": "ros2msg", "IDL": "ros2idl"}.get(str(fmt), "")
+        text = str(getattr(c.msgdef, "data", "") or "")
+        ext = getattr(c, "ext", None)
+        count = len(collected[c.id]) if c.id in collected else counted.get(c.topic, int(c.msgcount))
+        channels.append(
+            Channel(c.id, c.topic, c.msgtype, str(getattr(ext, "serialization_format", "cdr")), text, enc, count)
+        )
+    # Several connections of one topic: the SQL count is per topic, so keep it on the first.
+    seen: set[str] = set()
+    for k, ch in enumerate(channels):
+        if ch.id not in collected and ch.topic in counted:
+            channels[k] = replace(ch, count=0 if ch.topic in seen else counted[ch.topic])
+        seen.add(ch.topic)
+    return channels, collected
+
+
+def _plain_counts(bag: Path, info: dict[str, Any]) -> dict[str, int]:
+    """Message rows per topic name of the bag's plain ``.db3`` files (``{}`` if they are not)."""
+    import sqlite3
+
+    files = [bag / str(f) for f in info.get("relative_file_paths", []) or []]
+    if not files or not all(f.suffix == ".db3" and f.is_file() for f in files):
+        return {}
+    counts: dict[str, int] = {}
+    for f in files:
+        try:
+            db = _connect(f)
+            try:
+                for name, n in db.execute(
+                    "SELECT topics.name, count(*) FROM messages JOIN topics ON topics.id = messages.topic_id "
+                    "GROUP BY topics.name"
+                ):
+                    counts[_text(name)] = counts.get(_text(name), 0) + int(n)
+            finally:
+                db.close()
+        except sqlite3.Error:
+            return {}
+    return counts
+
+
+def _collect(reader: Any, conns: list[Any]) -> dict[int, RawMessages]:
+    out = {c.id: RawMessages() for c in conns}
+    if not conns:
+        return out
+    for conn, timestamp, raw in reader.messages(connections=conns):
+        got = out[conn.id]
+        got.logs.append(timestamp)
+        got.raws.append(raw)
+    return out
+
+
+def _read_mcap_bag(bag: Path, options: ReadOptions, stated: dict[str, int]) -> Recording:
     """A ROS 2 bag with MCAP storage: read its files with pocli's MCAP reader and join them."""
     from pocli.io.mcap import read_mcap
 
@@ -1025,45 +1067,21 @@ def _read_mcap_bag(bag: Path, options: ReadOptions) -> Recording:
     if len(files) == 1:
         rec = read_mcap(files[0], options)
         rec.metadata["format"] = "rosbag2 (mcap storage)"
-        return rec
-    parts = []
-    errors = []
-    for f in files:
-        try:
-            parts.append(read_mcap(f, options))
-        except RecordingError as err:
-            errors.append(str(err))
-    if not parts:
-        raise RecordingError(f"{str(bag)!r}: none of its MCAP files can be read ({errors[0]})")
-    return _join(bag, parts, options)
-
-
-def _join(bag: Path, parts: list[Recording], options: ReadOptions) -> Recording:
-    from pocli.recording import Signal, clean_clock
-
-    names = sorted({n for p in parts for n in p.signals})
-    if options.wanted is not None:
-        missing = [w for w in options.wanted if w not in names]
-        if missing:
-            select_topics(
-                missing, sorted({p.metadata.get(f"topic:{n}", "") for p in parts for n in p.signals}), str(bag)
-            )
-            raise RecordingError(f"{str(bag)!r} has no field for {missing[0]!r}; see `pocli inspect`")
-        names = list(options.wanted)
-    signals = {}
-    issues: list[DataIssue] = []
-    metadata: dict[str, str] = {"format": "rosbag2 (mcap storage, split)"}
-    for p in parts:
-        issues.extend(p.issues)
-        for key, text in p.metadata.items():
-            metadata.setdefault(key, text)
-    t0 = min(int(p.t0_ns or 0) for p in parts)
-    for name in names:
-        pieces = [p.signals[name] for p in parts if name in p.signals]
-        t = np.concatenate([s.t_ns for s in pieces])
-        v = np.concatenate([s.values for s in pieces])
-        rows, more = clean_clock(t, name, t0)
-        issues.extend(more)
-        s0 = pieces[0]
-        signals[name] = Signal(name, t[rows], v[rows], s0.unit, s0.source_unit, s0.axes)
-    return Recording(str(bag), signals, issues, metadata, t0)
+    else:
+        parts = []
+        errors = []
+        for f in files:
+            try:
+                parts.append(read_mcap(f, options))
+            except RecordingError as err:
+                errors.append(str(err))
+        if not parts:
+            raise RecordingError(f"{str(bag)!r}: none of its MCAP files can be read ({errors[0]})")
+        rec = join_recordings(str(bag), parts, options, "rosbag2 (mcap storage, split)")
+        for text in errors:
+            rec.issues.append(DataIssue("topic_unreadable", f"{str(bag)!r}: a storage file was skipped: {text}"))
+    held = [Channel(k, t, i.msgtype, i.encoding, count=i.count) for k, (t, i) in enumerate(sorted(rec.topics.items()))]
+    issues = _count_issues(str(bag), held, stated)
+    _strict(options, issues)
+    rec.issues.extend(issues)
+    return rec
