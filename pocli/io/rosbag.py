@@ -108,12 +108,19 @@ def _stamp(h: dict[str, bytes]) -> int:
     return int(sec) * 1_000_000_000 + int(nsec)
 
 
+def _normalize(msgtype: str) -> str:
+    """``pkg/Type`` as ``pkg/msg/Type``, the name ROS 2, rosbags and MCAP use."""
+    from rosbags.typesys.msg import normalize_msgtype
+
+    return str(normalize_msgtype(msgtype))
+
+
 def _connection(h: dict[str, bytes], body: Any) -> Channel:
     """A connection record (op 0x07) as a :class:`Channel` (its count still 0)."""
     try:
         info = _fields(body, 0, len(body))
         topic = h["topic"].decode()
-        msgtype = info["type"].decode()
+        msgtype = _normalize(info["type"].decode())
         text = info.get("message_definition", b"").decode("utf-8", "replace")
     except (KeyError, UnicodeDecodeError, ValueError, TypeError) as err:
         raise _MalformedError(f"a connection record is malformed ({error_text(err)})") from err
@@ -686,7 +693,13 @@ def read_rosbag1(path: Path, options: ReadOptions) -> Recording:
     try:
         channels, collected = _ros1_fast(path, options.wanted, limit)
     except _UnsupportedError as err:
-        return _read_walked(path, options, limit, err)
+        # Drop the traceback (and what it was raised from): its frames hold the chunk just refused.
+        reason = err.with_traceback(None)
+        reason.__cause__ = reason.__context__ = None
+    else:
+        reason = None
+    if reason is not None:
+        return _read_walked(path, options, limit, reason)
     if sum(c.count for c in channels) == 0:
         raise _empty_error(where, "holds no messages")
     metadata = {"format": "rosbag1", "container_reader": "pocli (index records, verified, numpy)"}
