@@ -690,6 +690,7 @@ def read_rosbag1(path: Path, options: ReadOptions) -> Recording:
             "check the file or its suffix (ROS 1 bags of format 1.2 need `rosbag fix`)"
         )
     limit = _max_chunk_bytes(options)
+    reason: _UnsupportedError | None
     try:
         channels, collected = _ros1_fast(path, options.wanted, limit)
     except _UnsupportedError as err:
