@@ -16,6 +16,7 @@ back to rosbags' standard typestore (ROS 1 Noetic, ROS 2 Humble) with a
 
 from __future__ import annotations
 
+import functools
 import struct
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -136,8 +137,30 @@ _MSG_FIELDS = {"op": (b"op=", 1), "conn": (b"conn=", 4), "time": (b"time=", 8)}
 
 
 class _Layout(NamedTuple):
+    """One field order of a message record's head, as a numpy structured dtype.
+
+    ``words`` cover every byte before the data length except the time: the
+    constant bytes and the connection id, so one connection's heads must all
+    equal :meth:`expected` word by word. ``time`` (sec and nsec as one uint64)
+    must equal the index entry's, ``dl`` is the data length.
+    """
+
     dtype: np.dtype[Any]
-    constants: tuple[tuple[str, int], ...]
+    words: tuple[tuple[str, int, int], ...]
+    template: bytes
+    conn_at: int
+
+    @functools.lru_cache(maxsize=256)  # noqa: B019 (a few layouts, a few connections)
+    def expected(self, cid: int) -> list[tuple[str, int]]:
+        head = bytearray(self.template)
+        head[self.conn_at : self.conn_at + 4] = struct.pack("<I", cid)
+        return [(name, int.from_bytes(head[at : at + width], "little")) for name, at, width in self.words]
+
+    def matches(self, row: npt.NDArray[np.uint8]) -> bool:
+        """Whether one head has this layout (any connection)."""
+        rec = row.view(self.dtype)[0]
+        cid = int.from_bytes(bytes(row[self.conn_at : self.conn_at + 4]), "little")
+        return all(int(rec[name]) == value for name, value in self.expected(cid))
 
 
 def _layouts() -> list[_Layout]:
@@ -145,40 +168,30 @@ def _layouts() -> list[_Layout]:
 
     out = []
     for order in itertools.permutations(_MSG_FIELDS):
-        expect = bytearray(_MSG_HEAD)
-        fixed = [False] * _MSG_HEAD
-
-        def put(at: int, raw: bytes, expect: bytearray = expect, fixed: list[bool] = fixed) -> None:
-            expect[at : at + len(raw)] = raw
-            fixed[at : at + len(raw)] = [True] * len(raw)
-
-        put(0, struct.pack("<I", _MSG_HEAD - 8))
+        head = bytearray(_MSG_HEAD)
+        head[0:4] = struct.pack("<I", _MSG_HEAD - 8)
         pos, where = 4, {}
         for name in order:
             key, size = _MSG_FIELDS[name]
-            put(pos, struct.pack("<I", len(key) + size) + key)
+            head[pos : pos + 4 + len(key)] = struct.pack("<I", len(key) + size) + key
             where[name] = pos + 4 + len(key)
             pos = where[name] + size
-        put(where["op"], b"\x02")
-        names, formats, offsets = ["conn", "sec", "nsec", "dl"], ["<u4"] * 4, [where["conn"], where["time"]]
-        offsets += [where["time"] + 4, pos]
-        constants = []
-        at = 0
-        while at < _MSG_HEAD:  # cover the constant bytes with as few wide integers as fit
-            if not fixed[at]:
-                at += 1
-                continue
-            for width, fmt in ((8, "<u8"), (4, "<u4"), (1, "u1")):
-                if all(fixed[at : at + width]) and at + width <= _MSG_HEAD:
-                    name = f"c{at}"
-                    names.append(name)
-                    formats.append(fmt)
-                    offsets.append(at)
-                    constants.append((name, int.from_bytes(bytes(expect[at : at + width]), "little")))
-                    at += width
-                    break
+        head[where["op"]] = 2
+        t = where["time"]
+        names, formats, offsets = ["time", "dl"], ["<u8", "<u4"], [t, pos]
+        words = []
+        # Cover [0, 42) but the time with as few wide integers as fit.
+        for lo, hi in ((0, t), (t + 8, pos)):
+            at = lo
+            while at < hi:
+                width = next(w for w in (8, 4, 2, 1) if at + w <= hi)
+                names.append(f"w{at}")
+                formats.append({8: "<u8", 4: "<u4", 2: "<u2", 1: "u1"}[width])
+                offsets.append(at)
+                words.append((f"w{at}", at, width))
+                at += width
         dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": _MSG_HEAD})
-        out.append(_Layout(dtype, tuple(constants)))
+        out.append(_Layout(dtype, tuple(words), bytes(head), where["conn"]))
     return out
 
 
@@ -187,11 +200,11 @@ _LAYOUTS = _layouts()
 
 def _layout_of(buf: npt.NDArray[np.uint8], at: int) -> _Layout | None:
     row = buf[at : at + _MSG_HEAD]
-    for layout in _LAYOUTS:
-        rec = row.view(layout.dtype)[0]
-        if all(int(rec[name]) == value for name, value in layout.constants):
-            return layout
-    return None
+    found = next((layout for layout in _LAYOUTS if layout.matches(row)), None)
+    if found is not None and found is not _LAYOUTS[0]:  # a bag keeps one order: try it first next time
+        _LAYOUTS.remove(found)
+        _LAYOUTS.insert(0, found)
+    return found
 
 
 class _ChunkIndex(NamedTuple):
@@ -338,18 +351,20 @@ def _check_chunk(
                     "message data record"
                 )
         rec = _heads(buf, offs, layout)
-        ok = rec["conn"] == cid
-        ok &= rec["sec"] == index[:, 0]
-        ok &= rec["nsec"] == index[:, 1]
-        for name, value in layout.constants:
+        # The entries' (sec, nsec) as one uint64 each, read in place from the (n, 3) uint32 rows.
+        stamps = np.ndarray((offs.shape[0],), "<u8", buffer=index, strides=(12,))
+        ok = rec["time"] == stamps
+        for name, value in layout.expected(cid):
             ok &= rec[name] == value
         if not ok.all():
             k = int(np.argmin(ok))
             at = int(offs[k])
-            if not all(int(rec[name][k]) == value for name, value in layout.constants):
+            row = buf[at : at + _MSG_HEAD]
+            other = int.from_bytes(bytes(row[layout.conn_at : layout.conn_at + 4]), "little")
+            if not layout.matches(row):
                 detail = "no message data record"
-            elif int(rec["conn"][k]) != cid:
-                detail = f"a message of connection {int(rec['conn'][k])}"
+            elif other != cid:
+                detail = f"a message of connection {other}"
             else:
                 detail = "a message with another time"
             raise _IndexMismatchError(
@@ -385,8 +400,10 @@ def _check_tiling(
     s = np.concatenate(starts) if starts else np.empty(0, np.int64)
     e = np.concatenate(ends) if ends else np.empty(0, np.int64)
     if len(starts) > 1:
-        order = np.argsort(s, kind="stable")
-        s, e = s[order], e[order]
+        # Sort (start, length) pairs packed in one int64 (a chunk is under 4 GiB): cheaper than argsort.
+        key = np.sort((s << 32) | (e - s), kind="stable")  # one sorted run per connection: merged in O(n)
+        s = key >> 32
+        e = s + (key & 0xFFFFFFFF)
     nxt = np.append(s[1:], total)
     if s.shape[0] and int(e[-1]) > total:
         raise _IndexMismatchError(f"a message runs past the end of {where}")
@@ -472,38 +489,60 @@ def _ros1_fast(
     import mmap
 
     where = str(path)
-    with path.open("rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
-        size = len(mm)
-        conns, chunks, _ = _index_layout(mm, size)
-        counts: dict[int, int] = {}
-        for c in chunks:
-            for cid, e in c.entries.items():
-                counts[cid] = counts.get(cid, 0) + int(e.shape[0])
-        conn_list = [replace(c, count=counts.get(c.id, 0)) for c in conns.values()]
-        want = {c.id for c in conn_list if wants_topic(c.topic, wanted)}
-        out = {cid: RawMessages() for cid in want}
-        for chunk in sorted(chunks, key=lambda c: c.pos):
-            if not want.intersection(chunk.entries):
+    with path.open("rb") as fh:
+        # Not closed explicitly: numpy views of it (uncompressed chunks are read in place) may
+        # outlive this call in a traceback; the map goes when the last view does.
+        mm = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+    size = len(mm)
+    conns, chunks, _ = _index_layout(mm, size)
+    counts: dict[int, int] = {}
+    for c in chunks:
+        for cid, e in c.entries.items():
+            counts[cid] = counts.get(cid, 0) + int(e.shape[0])
+    conn_list = [replace(c, count=counts.get(c.id, 0)) for c in conns.values()]
+    want = {c.id for c in conn_list if wants_topic(c.topic, wanted)}
+    out = {cid: RawMessages() for cid in want}
+    whole = np.frombuffer(mm, dtype=np.uint8) if size else np.empty(0, np.uint8)
+    for chunk in sorted(chunks, key=lambda c: c.pos):
+        if not want.intersection(chunk.entries):
+            continue
+        try:
+            if chunk.header.get("compression", b"none") == b"none":
+                # Nothing to decompress: check the size claim, then read the records where they lie.
+                _check_claim(chunk, limit, where)
+                buf = whole[chunk.start : chunk.start + chunk.length]
+            else:
+                buf = np.frombuffer(_chunk_data(mm, chunk, limit, where), dtype=np.uint8)
+        except ChunkError as err:
+            raise _UnsupportedError(f"the chunk at byte {chunk.pos} is corrupt ({err})") from err
+        located = _check_chunk(chunk, buf, conns)
+        for cid, (begin, dl) in located.items():
+            if cid not in want:
                 continue
-            try:
-                data = _chunk_data(mm, chunk, limit, where)
-            except ChunkError as err:
-                raise _UnsupportedError(f"the chunk at byte {chunk.pos} is corrupt ({err})") from err
-            buf = np.frombuffer(data, dtype=np.uint8)
-            located = _check_chunk(chunk, buf, conns)
-            for cid, (begin, dl) in located.items():
-                if cid not in want:
-                    continue
-                index = chunk.entries[cid]
-                log_ns = index[:, 0].astype(np.int64) * 1_000_000_000 + index[:, 1].astype(np.int64)
-                if np.all(dl == dl[0]):
-                    out[cid].pieces.append((log_ns, rows(buf, begin, int(dl[0]))))
-                else:
-                    msgs: list[bytes | memoryview] = [
-                        data[b : b + n] for b, n in zip(begin.tolist(), dl.tolist(), strict=True)
-                    ]
-                    out[cid].pieces.append((log_ns, msgs))
-        return conn_list, out
+            index = chunk.entries[cid]
+            log_ns = index[:, 0].astype(np.int64) * 1_000_000_000 + index[:, 1].astype(np.int64)
+            if np.all(dl == dl[0]):
+                out[cid].pieces.append((log_ns, rows(buf, begin, int(dl[0]))))
+            else:
+                msgs: list[bytes | memoryview] = [
+                    buf[b : b + n].tobytes() for b, n in zip(begin.tolist(), dl.tolist(), strict=True)
+                ]
+                out[cid].pieces.append((log_ns, msgs))
+    return conn_list, out
+
+
+def _check_claim(chunk: _ChunkIndex, limit: int, where: str) -> None:
+    """An uncompressed chunk's ``size`` must be its length (and within ``limit``)."""
+    claimed = _u32(chunk.header, "size")
+    if claimed > limit:
+        raise RecordingError(
+            f"{where!r} has a chunk (at byte {chunk.pos}) that claims {claimed} bytes, over the "
+            f"limit of {limit} bytes; raise --max-chunk-bytes if the file is genuine"
+        )
+    if claimed != chunk.length:
+        raise ChunkError(
+            f"{where!r}: the uncompressed chunk at byte {chunk.pos} is {chunk.length} bytes, not {claimed}"
+        )
 
 
 @dataclass
