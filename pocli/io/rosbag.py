@@ -178,7 +178,7 @@ def _layouts() -> list[_Layout]:
             pos = where[name] + size
         head[where["op"]] = 2
         t = where["time"]
-        names, formats, offsets = ["time", "dl"], ["<u8", "<u4"], [t, pos]
+        names, formats, offsets = ["time", "dl", "conn"], ["<u8", "<u4", "<u4"], [t, pos, where["conn"]]
         words = []
         # Cover [0, 42) but the time with as few wide integers as fit.
         for lo, hi in ((0, t), (t + 8, pos)):
@@ -322,7 +322,7 @@ def _heads(buf: npt.NDArray[np.uint8], offs: npt.NDArray[np.int64], layout: _Lay
 
 
 def _check_chunk(
-    chunk: _ChunkIndex, buf: npt.NDArray[np.uint8], conns: dict[int, Channel]
+    chunk: _ChunkIndex, buf: npt.NDArray[np.uint8], conns: dict[int, Channel], want: set[int] | None = None
 ) -> dict[int, tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]]:
     """Verify a decompressed chunk against its IndexData; per connection (data starts, data lengths).
 
@@ -330,7 +330,9 @@ def _check_chunk(
     time and a data length that fits, and together with the chunk's other
     records (connection records) the records must tile the chunk exactly, so no
     message is left unindexed or read twice. Raises ``_IndexMismatchError``
-    naming the first disagreement.
+    naming the first disagreement. Entries of connections not in ``want``
+    (``None``: all wanted) are checked for their connection id and length only:
+    enough that none hides a wanted message.
     """
     total = buf.shape[0]
     where = f"the chunk at byte {chunk.pos}"
@@ -352,10 +354,13 @@ def _check_chunk(
                 )
         rec = _heads(buf, offs, layout)
         # The entries' (sec, nsec) as one uint64 each, read in place from the (n, 3) uint32 rows.
-        stamps = np.ndarray((offs.shape[0],), "<u8", buffer=index, strides=(12,))
-        ok = rec["time"] == stamps
-        for name, value in layout.expected(cid):
-            ok &= rec[name] == value
+        if want is None or cid in want:
+            stamps = np.ndarray((offs.shape[0],), "<u8", buffer=index, strides=(12,))
+            ok = rec["time"] == stamps
+            for name, value in layout.expected(cid):
+                ok &= rec[name] == value
+        else:
+            ok = rec["conn"] == cid
         if not ok.all():
             k = int(np.argmin(ok))
             at = int(offs[k])
@@ -515,7 +520,7 @@ def _ros1_fast(
                 buf = np.frombuffer(_chunk_data(mm, chunk, limit, where), dtype=np.uint8)
         except ChunkError as err:
             raise _UnsupportedError(f"the chunk at byte {chunk.pos} is corrupt ({err})") from err
-        located = _check_chunk(chunk, buf, conns)
+        located = _check_chunk(chunk, buf, conns, want)
         for cid, (begin, dl) in located.items():
             if cid not in want:
                 continue
