@@ -449,7 +449,7 @@ _BOMB_RATIO = 1000
 
 
 def _max_chunk_bytes(options: ReadOptions) -> int:
-    return int(getattr(options, "max_chunk_bytes", None) or DEFAULT_MAX_CHUNK_BYTES)
+    return int(options.max_chunk_bytes)
 
 
 def _chunk_data(mm: Any, chunk: _ChunkIndex, limit: int, where: str, partial: bool = False) -> bytes:
@@ -780,7 +780,7 @@ _CONTAINER_CODES = ("index_mismatch", "corrupt_chunk", "unknown_channel")
 
 def _strict(options: ReadOptions, issues: list[DataIssue]) -> None:
     """Under ``strict``, a failed container check is an error, not an issue."""
-    if getattr(options, "strict", False):
+    if options.strict:
         for issue in issues:
             if issue.code in _CONTAINER_CODES:
                 raise RecordingError(f"{issue.message} (--strict makes this an error)")

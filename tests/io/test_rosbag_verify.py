@@ -238,7 +238,7 @@ def test_seeded_damage_never_crashes_or_lies(tmp_path: Path, compression: str | 
         try:
             rec = read(p, ReadOptions(wanted=("/force.wrench.force",)))
         except RecordingError as err:
-            assert "cut.bag" not in str(err) and str(p) in str(err)
+            assert str(p) in str(err) and "\n" not in str(err)
             continue
         s = rec["/force.wrench.force"]
         np.testing.assert_array_equal(s.values, f[: len(s)])
