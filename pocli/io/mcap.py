@@ -1,4 +1,4 @@
-"""MCAP reader: ROS 2 (CDR), ROS 1 and JSON message encodings.
+"""MCAP reader: ROS 2 (CDR), ROS 1 and JSON message encodings, verified as it is read.
 
 pocli parses the MCAP records itself (the format is a flat sequence of
 ``opcode, length, body`` records; https://mcap.dev/spec) rather than through
@@ -11,11 +11,33 @@ pocli parses the MCAP records itself (the format is a flat sequence of
   data section, with padded records, or cut off by a crash are read by one
   linear walk, which stops at the last complete message and says how much it
   recovered (python ``mcap`` 1.6 raises on several of these);
-- decoding only what is asked: only the chunks and channels of wanted topics are
-  touched.
+- trust: nothing the file says is taken on faith.
 
-Message definitions come from the file's Schema records and are parsed with
-rosbags (``get_types_from_msg``, ``get_types_from_idl``); decoding is
+What is verified (all on by default; ``ReadOptions.strict`` turns every failed
+check into an error):
+
+- every chunk's ``uncompressed_crc`` (CRC-32 of its decompressed records; 0 =
+  not set), on the worker threads that decompress it; a chunk that fails is
+  left out and reported (``crc_mismatch``, with the time span and messages
+  lost), as is one that does not decompress (``corrupt_chunk``); the
+  data-section CRC of the DataEnd record and the summary CRC of the Footer,
+  when set;
+- decompression is bounded (:func:`pocli.io.compression.decompress`): a chunk
+  may claim at most ``ReadOptions.max_chunk_bytes`` and gives no more than it
+  claims; at most a few chunks (and 256 MiB of claims) are in flight at once;
+- indexes are hints: each ChunkIndex must point at a Chunk record with the
+  same length, times, compression and sizes; each MessageIndex at a
+  MessageIndex record of its channel behind its chunk; each index entry at a
+  Message record inside the chunk of that channel with that log time and a
+  length that fits; the indexed messages and the Schema/Channel records between
+  them must tile each chunk, and the chunks and their indexes the data section
+  (so no message is outside the index). All of it is checked with numpy over
+  the offsets. On any disagreement pocli reads the file by the linear walk
+  instead and reports ``index_mismatch`` saying what disagreed. Statistics
+  counts are compared, never used.
+
+Message definitions come from the file's Schema records; typestores, topic
+merging and the Recording are :mod:`pocli.io.pipeline`, decoding
 :mod:`pocli.io.cdr`.
 """
 
@@ -25,10 +47,12 @@ import contextlib
 import mmap
 import os
 import struct
+import zlib
 from collections import deque
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Generator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from enum import IntEnum
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -38,10 +62,11 @@ import numpy.typing as npt
 from pocli.errors import RecordingError
 from pocli.io import ReadOptions
 from pocli.io.buffers import rows, untyped_module, values_at
+from pocli.io.compression import DEFAULT_MAX_CHUNK_BYTES, ChunkError, decompress
 from pocli.io.pipeline import Channel, RawMessages, build_recording, wants_topic
 from pocli.recording import DataIssue, Recording
 
-__all__ = ["McapContents", "read_mcap", "scan_mcap"]
+__all__ = ["McapContents", "Opcode", "read_mcap", "scan_mcap"]
 
 # TEMPORARY: removed when rosbag.py is ported (rosbag.py imports these names from here).
 _rows = rows
@@ -49,10 +74,39 @@ _untyped = untyped_module
 
 _T = TypeVar("_T")
 MAGIC = b"\x89MCAP0\r\n"
-_OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 3, 4, 5, 6
-_OP_MESSAGE_INDEX, _OP_CHUNK_INDEX, _OP_STATISTICS, _OP_DATA_END = 7, 8, 11, 15
+
+
+class Opcode(IntEnum):
+    """MCAP record opcodes (https://mcap.dev/spec#records)."""
+
+    HEADER = 0x01
+    FOOTER = 0x02
+    SCHEMA = 0x03
+    CHANNEL = 0x04
+    MESSAGE = 0x05
+    CHUNK = 0x06
+    MESSAGE_INDEX = 0x07
+    CHUNK_INDEX = 0x08
+    ATTACHMENT = 0x09
+    ATTACHMENT_INDEX = 0x0A
+    STATISTICS = 0x0B
+    METADATA = 0x0C
+    METADATA_INDEX = 0x0D
+    SUMMARY_OFFSET = 0x0E
+    DATA_END = 0x0F
+
+
+# Plain ints for the record loops (an IntEnum comparison costs an attribute lookup).
+_OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL = 1, 2, 3, 4
+_OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX, _OP_CHUNK_INDEX = 5, 6, 7, 8
+_OP_STATISTICS, _OP_DATA_END = 11, 15
+_IN_CHUNK = (_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE)
 _REC = struct.Struct("<BQ")
 _MSG = struct.Struct("<HIQQ")  # channel, sequence, log_time, publish_time
+_MSG_HEAD = 9 + 22  # record header + message fields before the payload
+# Decompressed chunks held at once (besides the one being gathered): count and bytes.
+_AHEAD = 4
+_AHEAD_BYTES = 256 << 20
 
 
 @dataclass(frozen=True)
@@ -71,20 +125,40 @@ class _Channel:
     message_encoding: str
 
 
-@dataclass
+@dataclass(frozen=True)
 class _ChunkIndex:
+    message_start_time: int
+    message_end_time: int
     start: int
     length: int
     message_index_offsets: dict[int, int]
+    message_index_length: int
     compression: str
+    compressed_size: int
+    uncompressed_size: int
+
+
+@dataclass(frozen=True)
+class _Chunk:
+    """A Chunk record's header, and where its compressed records lie in the file."""
+
+    message_start_time: int
+    message_end_time: int
+    uncompressed_size: int
+    uncompressed_crc: int
+    compression: str
+    data_start: int
+    data_end: int
+    cut: bool = False  # the file ends inside the chunk
 
 
 @dataclass
 class McapContents:
     """What a scan of an MCAP file found, before decoding.
 
-    ``counts`` is messages per channel id; ``collected`` holds the raw
-    messages of the channels that were asked for.
+    ``counts`` is messages per channel id (of the chunks read and verified, or
+    of the verified index for chunks no wanted channel needed); ``collected``
+    holds the raw messages of the channels that were asked for.
     """
 
     profile: str = ""
@@ -95,85 +169,87 @@ class McapContents:
     issues: list[DataIssue] = field(default_factory=list)
     unknown_channel_messages: int = 0
     indexed: bool = False
+    # (index into ``issues``, first and last log time lost), made relative to t0 later.
+    lost_spans: list[tuple[int, int, int]] = field(default_factory=list)
 
 
-def _string(buf: Any, pos: int) -> tuple[str, int]:
+class _IndexMismatchError(Exception):
+    """The summary's indexes disagree with the records: read the data section instead."""
+
+
+def _string(buf: Any, pos: int, end: int) -> tuple[str, int]:
     (n,) = struct.unpack_from("<I", buf, pos)
+    if pos + 4 + n > end:
+        raise ValueError("a string runs past the end of its record")
     return bytes(buf[pos + 4 : pos + 4 + n]).decode("utf-8", "replace"), pos + 4 + n
 
 
 def _schema(body: Any) -> _Schema:
+    end = len(body)
     (sid,) = struct.unpack_from("<H", body, 0)
-    name, pos = _string(body, 2)
-    encoding, pos = _string(body, pos)
+    name, pos = _string(body, 2, end)
+    encoding, pos = _string(body, pos, end)
     (n,) = struct.unpack_from("<I", body, pos)
+    if pos + 4 + n > end:
+        raise ValueError("a schema's data runs past the end of its record")
     return _Schema(sid, name, encoding, bytes(body[pos + 4 : pos + 4 + n]))
 
 
 def _channel(body: Any) -> _Channel:
+    end = len(body)
     cid, sid = struct.unpack_from("<HH", body, 0)
-    topic, pos = _string(body, 4)
-    encoding, pos = _string(body, pos)
+    topic, pos = _string(body, 4, end)
+    encoding, pos = _string(body, pos, end)
     return _Channel(cid, sid, topic, encoding)
 
 
 def _chunk_index(body: Any) -> _ChunkIndex:
-    _, _, start, length, nmap = struct.unpack_from("<QQQQI", body, 0)
+    end = len(body)
+    t0, t1, start, length, nmap = struct.unpack_from("<QQQQI", body, 0)
     pos = 36
+    if pos + nmap > end or nmap % 10:
+        raise ValueError("a chunk index's offset map runs past its record")
     offsets: dict[int, int] = {}
-    end = pos + nmap
-    while pos < end:
+    stop = pos + nmap
+    while pos < stop:
         cid, off = struct.unpack_from("<HQ", body, pos)
         offsets[cid] = off
         pos += 10
-    pos += 8  # message_index_length
-    compression, _ = _string(body, pos)
-    return _ChunkIndex(start, length, offsets, compression)
+    (index_length,) = struct.unpack_from("<Q", body, pos)
+    compression, pos = _string(body, pos + 8, end)
+    csize, usize = struct.unpack_from("<QQ", body, pos)
+    return _ChunkIndex(t0, t1, start, length, offsets, index_length, compression, csize, usize)
 
 
-def _decompress(compression: str, data: Any, size: int, where: str, partial: bool = False) -> bytes:
-    if compression == "":
-        return bytes(data)
-    try:
-        if compression == "zstd":
-            import zstandard
-
-            if partial:
-                return zstandard.ZstdDecompressor().decompressobj().decompress(bytes(data))
-            return zstandard.ZstdDecompressor().decompress(bytes(data), max_output_size=max(size, 1))
-        if compression == "lz4":
-            lz4_frame = untyped_module("lz4.frame")
-
-            if partial:
-                return bytes(lz4_frame.LZ4FrameDecompressor().decompress(bytes(data)))
-            return bytes(lz4_frame.decompress(bytes(data)))
-    except ImportError as err:
-        raise RecordingError(
-            f"{where!r} has {compression}-compressed chunks, but the {err.name} package is not "
-            f"installed; install it (pip install {err.name})"
-        ) from err
-    except Exception as err:
-        if partial:
-            return b""
-        raise RecordingError(
-            f"{where!r} has a {compression} chunk that does not decompress ({err}); "
-            "the file is corrupt, re-record or re-export it"
-        ) from err
-    raise RecordingError(
-        f"{where!r} uses the chunk compression {compression!r}, which pocli does not know; "
-        "re-export the file with zstd, lz4 or no compression"
-    )
+def _chunk_header(buf: Any, body: int, end: int) -> _Chunk:
+    """The header of the Chunk record whose body starts at ``body`` and ends at ``end`` (or the file's end)."""
+    t0, t1, usize, crc = struct.unpack_from("<QQQI", buf, body)
+    compression, pos = _string(buf, body + 28, end)
+    (n,) = struct.unpack_from("<Q", buf, pos)
+    stop = pos + 8 + n
+    return _Chunk(t0, t1, usize, crc, compression, pos + 8, min(stop, end), stop > end)
 
 
 class _Scanner:
-    """One pass over an MCAP file that collects what the caller wants."""
+    """One pass over an MCAP file that collects what the caller wants, verifying it."""
 
-    def __init__(self, path: Path, wanted: tuple[str, ...] | None) -> None:
+    def __init__(
+        self,
+        path: Path,
+        wanted: tuple[str, ...] | None,
+        *,
+        strict: bool = False,
+        max_chunk_bytes: int = DEFAULT_MAX_CHUNK_BYTES,
+    ) -> None:
         self.path = path
         self.where = str(path)
         self.wanted_paths = wanted
+        self.strict = strict
+        self.limit = max_chunk_bytes
         self.out = McapContents()
         self._wanted: dict[int, bool] = {}
+        # (position, CRC) of the DataEnd record, found while verifying the layout.
+        self.data_end: tuple[int, int] | None = None
 
     def wanted(self, cid: int) -> bool:
         known = self._wanted.get(cid)
@@ -182,8 +258,7 @@ class _Scanner:
         ch = self.out.channels.get(cid)
         if ch is None:
             return False
-        paths = self.wanted_paths
-        answer = wants_topic(ch.topic, paths)
+        answer = wants_topic(ch.topic, self.wanted_paths)
         self._wanted[cid] = answer
         return answer
 
@@ -193,24 +268,80 @@ class _Scanner:
             got = self.out.collected[cid] = RawMessages()
         return got
 
+    def problem(self, code: str, message: str, count: int = 0, span: tuple[int, int] | None = None) -> None:
+        """A failed check: an issue, or with ``strict`` an error."""
+        if self.strict:
+            raise RecordingError(f"{message} (--strict makes this an error; without it pocli reports it and goes on)")
+        if span is not None:
+            self.out.lost_spans.append((len(self.out.issues), span[0], span[1]))
+        self.out.issues.append(DataIssue(code, message, "", count))
+
+    # -- chunks ---------------------------------------------------------------
+
+    def unpack(self, mm: Any, chunk: _Chunk) -> tuple[bytes | None, str]:
+        """The verified records of a chunk, or ``(None, why)``; runs on worker threads.
+
+        Decompression and the CRC both release the GIL, so chunks are checked
+        while the main thread gathers the previous one.
+        """
+        data = mm[chunk.data_start : chunk.data_end]
+        try:
+            records = decompress(
+                chunk.compression, data, chunk.uncompressed_size, limit=self.limit, where=self.where, partial=chunk.cut
+            )
+        except ChunkError as err:
+            return None, str(err)
+        finally:
+            _release(mm, chunk.data_start, chunk.data_end)
+        if chunk.uncompressed_crc and not chunk.cut and zlib.crc32(records) != chunk.uncompressed_crc:
+            return None, "crc"
+        return records, ""
+
+    def excluded(self, chunk: _Chunk, why: str, count: int | None) -> None:
+        """Report a chunk left out (CRC mismatch, or it does not decompress)."""
+        span_s = (chunk.message_end_time - chunk.message_start_time) * 1e-9
+        lost = f"{count} messages" if count is not None else "its messages"
+        times = (
+            f"log time {chunk.message_start_time} to {chunk.message_end_time} ns, {span_s:.6g} s; "
+            "a gap in every topic it holds"
+        )
+        if why == "crc":
+            self.problem(
+                "crc_mismatch",
+                f"{self.where!r} has a chunk whose records do not match their CRC (corrupt bytes); "
+                f"pocli left out {lost} ({times})",
+                count or 0,
+                (chunk.message_start_time, chunk.message_end_time),
+            )
+        else:
+            self.problem(
+                "corrupt_chunk",
+                f"{why}; pocli left out {lost} ({times})",
+                count or 0,
+                (chunk.message_start_time, chunk.message_end_time),
+            )
+
     # -- linear walk -------------------------------------------------------
 
     def inner(self, buf: Any, start: int, end: int) -> tuple[int, bool]:
-        """Walk records in ``buf[start:end]``; return (messages read, cut short)."""
+        """Walk records in ``buf[start:end]``; return (messages read, cut short or malformed)."""
         pos = start
         count = 0
         counts = self.out.counts
+        channels = self.out.channels
         while pos < end:
             if pos + 9 > end:
                 return count, True
             op, length = _REC.unpack_from(buf, pos)
             body = pos + 9
-            if body + length > end:
+            if body + length > end or op == 0:
                 return count, True
             if op == _OP_MESSAGE:
+                if length < 22:
+                    return count, True
                 cid, _, log_time, _ = _MSG.unpack_from(buf, body)
                 count += 1
-                if cid not in self.out.channels:
+                if cid not in channels:
                     self.out.unknown_channel_messages += 1
                 else:
                     counts[cid] = counts.get(cid, 0) + 1
@@ -223,7 +354,7 @@ class _Scanner:
                 self.out.schemas.setdefault(s.id, s)
             elif op == _OP_CHANNEL:
                 c = _channel(buf[body : body + length])
-                self.out.channels.setdefault(c.id, c)
+                channels.setdefault(c.id, c)
             pos = body + length
         return count, False
 
@@ -232,6 +363,7 @@ class _Scanner:
         messages = 0
         truncated_at: int | None = None
         ended = False
+        data_crc = 0
         while pos < size:
             if pos + 9 > size:
                 truncated_at = pos
@@ -239,6 +371,9 @@ class _Scanner:
             op, length = _REC.unpack_from(mm, pos)
             body = pos + 9
             if op in (_OP_FOOTER, _OP_DATA_END):
+                if op == _OP_DATA_END and length >= 4 and body + 4 <= size:
+                    (data_crc,) = struct.unpack_from("<I", mm, body)
+                    self.check_data_crc(mm, pos, data_crc)
                 ended = True
                 break
             if body + length > size:
@@ -247,11 +382,13 @@ class _Scanner:
                     messages += self.partial_chunk(mm, body, size)
                 break
             if op == _OP_HEADER:
-                self.out.profile, _ = _string(mm, body)
+                self.out.profile, _ = _string(mm, body, body + length)
             elif op == _OP_CHUNK:
                 messages += self.chunk(mm, body, length)
             elif op in (_OP_MESSAGE, _OP_SCHEMA, _OP_CHANNEL):
-                n, _ = self.inner(mm, pos, body + length)
+                n, bad = self.inner(mm, pos, body + length)
+                if bad:
+                    raise ValueError(f"a record at byte {pos} is malformed")
                 messages += n
             pos = body + length
         if truncated_at is None and not ended:
@@ -271,126 +408,350 @@ class _Scanner:
             )
 
     def chunk_records(self, mm: Any, body: int, length: int, partial: bool = False) -> tuple[bytes, int]:
-        _, _, usize, _ = struct.unpack_from("<QQQI", mm, body)
-        compression, pos = _string(mm, body + 28)
-        (n,) = struct.unpack_from("<Q", mm, pos)
-        end = min(pos + 8 + n, body + length)
-        data = mm[pos + 8 : end]
-        _release(mm, body, end)
-        return _decompress(compression, data, usize, self.where, partial), usize
+        """The decompressed records of the chunk whose body starts at ``body`` (no CRC check)."""
+        chunk = _chunk_header(mm, body, body + length)
+        records = decompress(
+            chunk.compression,
+            mm[chunk.data_start : chunk.data_end],
+            chunk.uncompressed_size,
+            limit=self.limit,
+            where=self.where,
+            partial=partial or chunk.cut,
+        )
+        return records, chunk.uncompressed_size
 
     def chunk(self, mm: Any, body: int, length: int) -> int:
-        records, _ = self.chunk_records(mm, body, length)
-        n, cut = self.inner(records, 0, len(records))
+        try:
+            chunk = _chunk_header(mm, body, body + length)
+        except (struct.error, ValueError):
+            self.problem("corrupt_chunk", f"{self.where!r} has a chunk with a malformed header; pocli left it out")
+            return 0
+        records, why = self.unpack(mm, chunk)
+        if records is None:
+            self.excluded(chunk, why, None)
+            return 0
+        try:
+            n, cut = self.inner(records, 0, len(records))
+        except (struct.error, ValueError):
+            n, cut = 0, True
         if cut:
-            self.out.issues.append(
-                DataIssue("corrupt_chunk", f"{self.where!r} has a chunk whose last record is incomplete")
+            self.problem(
+                "corrupt_chunk",
+                f"{self.where!r} has a chunk whose records are malformed after message {n}; "
+                "pocli kept the messages before that",
             )
         return n
 
     def partial_chunk(self, mm: Any, body: int, size: int) -> int:
         try:
-            records, _ = self.chunk_records(mm, body, size - body, partial=True)
-        except (RecordingError, struct.error):
+            chunk = _chunk_header(mm, body, size)
+            records, _ = self.unpack(mm, replace(chunk, cut=True))
+        except (RecordingError, struct.error, ValueError):
+            return 0
+        if records is None:
             return 0
         n, _ = self.inner(records, 0, len(records))
         return n
 
+    def check_data_crc(self, mm: Any, data_end: int, crc: int) -> None:
+        """The DataEnd record's CRC of every byte before it (0 = not set)."""
+        if crc and zlib.crc32(mm[:data_end]) != crc:
+            self.problem(
+                "crc_mismatch",
+                f"{self.where!r}: the data section does not match the CRC of its DataEnd record "
+                "(corrupt bytes outside the chunks, or in a chunk's compressed bytes); the chunks "
+                "pocli read passed their own checks",
+            )
+
     # -- indexed path -------------------------------------------------------
 
     def summary(self, mm: Any, size: int) -> tuple[list[_ChunkIndex], int | None] | None:
-        """Parse the summary section; ``None`` when the file has none."""
+        """Parse the summary section; ``None`` when the file has none.
+
+        Raises
+        ------
+        _IndexMismatchError
+            If the summary is malformed or fails its CRC.
+        """
         if size < 8 + 9 + 20 + 8 or bytes(mm[size - 8 : size]) != MAGIC:
             return None
         footer = size - 8 - 29
         op, length = _REC.unpack_from(mm, footer)
         if op != _OP_FOOTER or length < 20:
             return None
-        summary_start, offset_start = struct.unpack_from("<QQ", mm, footer + 9)
+        summary_start, offset_start, summary_crc = struct.unpack_from("<QQI", mm, footer + 9)
         if summary_start == 0:
             return None
+        if not 8 <= summary_start <= footer or (offset_start and not summary_start <= offset_start <= footer):
+            raise _IndexMismatchError("the footer points outside the file")
+        if summary_crc and zlib.crc32(mm[summary_start : footer + 9 + 16]) != summary_crc:
+            raise _IndexMismatchError("the summary section does not match its CRC")
         end = offset_start if offset_start else footer
         chunks: list[_ChunkIndex] = []
         message_count: int | None = None
         pos = summary_start
-        while pos + 9 <= end:
-            op, length = _REC.unpack_from(mm, pos)
-            body = pos + 9
-            if body + length > end:
-                return None
-            rec = mm[body : body + length]
-            if op == _OP_SCHEMA:
-                s = _schema(rec)
-                self.out.schemas.setdefault(s.id, s)
-            elif op == _OP_CHANNEL:
-                c = _channel(rec)
-                self.out.channels.setdefault(c.id, c)
-            elif op == _OP_CHUNK_INDEX:
-                chunks.append(_chunk_index(rec))
-            elif op == _OP_STATISTICS:
-                (message_count,) = struct.unpack_from("<Q", rec, 0)
-            pos = body + length
+        try:
+            while pos + 9 <= end:
+                op, length = _REC.unpack_from(mm, pos)
+                body = pos + 9
+                if body + length > end:
+                    raise _IndexMismatchError(f"a summary record at byte {pos} runs past the summary")
+                rec = mm[body : body + length]
+                if op == _OP_SCHEMA:
+                    s = _schema(rec)
+                    self.out.schemas.setdefault(s.id, s)
+                elif op == _OP_CHANNEL:
+                    c = _channel(rec)
+                    self.out.channels.setdefault(c.id, c)
+                elif op == _OP_CHUNK_INDEX:
+                    chunks.append(_chunk_index(rec))
+                elif op == _OP_STATISTICS:
+                    (message_count,) = struct.unpack_from("<Q", rec, 0)
+                pos = body + length
+        except (struct.error, ValueError) as err:
+            raise _IndexMismatchError(f"a summary record is malformed ({err})") from err
         return chunks, message_count
 
-    def message_index(self, mm: Any, offset: int) -> npt.NDArray[np.uint64]:
-        op, _ = _REC.unpack_from(mm, offset)
-        if op != _OP_MESSAGE_INDEX:
-            raise ValueError("not a message index")
-        (n,) = struct.unpack_from("<I", mm, offset + 11)
-        arr = np.frombuffer(mm[offset + 15 : offset + 15 + n], dtype="<u8")
-        return arr.reshape(-1, 2)
+    def verify_layout(self, mm: Any, size: int, chunks: list[_ChunkIndex]) -> dict[int, _Chunk]:
+        """Check each ChunkIndex against its Chunk record and that chunks + indexes tile the data section.
+
+        Returns the chunk headers by start offset.
+
+        Raises
+        ------
+        _IndexMismatchError
+            On the first disagreement.
+        """
+        heads: dict[int, _Chunk] = {}
+        pos = 8
+        for ci in chunks:
+            if ci.start < pos or ci.length < 9 or ci.start + ci.length + ci.message_index_length > size:
+                raise _IndexMismatchError(f"a chunk index points at byte {ci.start}, outside the data section")
+            self.gap(mm, pos, ci.start)
+            op, length = _REC.unpack_from(mm, ci.start)
+            if op != _OP_CHUNK or 9 + length != ci.length:
+                raise _IndexMismatchError(f"the chunk index for byte {ci.start} points at no chunk of its length")
+            try:
+                head = _chunk_header(mm, ci.start + 9, ci.start + 9 + length)
+            except (struct.error, ValueError) as err:
+                raise _IndexMismatchError(f"the chunk at byte {ci.start} is malformed ({err})") from err
+            if head.cut or (head.message_start_time, head.message_end_time, head.compression) != (
+                ci.message_start_time,
+                ci.message_end_time,
+                ci.compression,
+            ):
+                raise _IndexMismatchError(f"the chunk at byte {ci.start} has other times or compression than its index")
+            if (head.data_end - head.data_start, head.uncompressed_size) != (ci.compressed_size, ci.uncompressed_size):
+                raise _IndexMismatchError(f"the chunk at byte {ci.start} has other sizes than its index")
+            index_start = ci.start + 9 + length
+            index_end = index_start + ci.message_index_length
+            for cid, off in ci.message_index_offsets.items():
+                if not index_start <= off <= index_end - 15:
+                    raise _IndexMismatchError(
+                        f"the message index of channel {cid} for the chunk at byte {ci.start} lies outside "
+                        "the chunk's index records"
+                    )
+                op, ilen = _REC.unpack_from(mm, off)
+                (icid,) = struct.unpack_from("<H", mm, off + 9)
+                (n,) = struct.unpack_from("<I", mm, off + 11)
+                if op != _OP_MESSAGE_INDEX or icid != cid or n % 16 or ilen < 6 + n or off + 9 + ilen > index_end:
+                    raise _IndexMismatchError(
+                        f"the message index of channel {cid} for the chunk at byte {ci.start} points at "
+                        "another record (or another channel's index)"
+                    )
+            heads[ci.start] = head
+            pos = index_end
+        # Between the last chunk's indexes and DataEnd: only records that hold no message.
+        self.gap(mm, pos, size, stop_at_end=True)
+        return heads
+
+    def gap(self, mm: Any, start: int, end: int, stop_at_end: bool = False) -> None:
+        """The records in ``[start, end)`` between indexed chunks: none may be a message or a chunk."""
+        pos = start
+        while pos < end:
+            if pos + 9 > end:
+                raise _IndexMismatchError(f"the record at byte {pos} runs into an indexed chunk")
+            op, length = _REC.unpack_from(mm, pos)
+            if stop_at_end and op == _OP_DATA_END:
+                if length >= 4:
+                    self.data_end = (pos, struct.unpack_from("<I", mm, pos + 9)[0])
+                return
+            if op in (_OP_MESSAGE, _OP_CHUNK) or op == 0:
+                kind = "message" if op == _OP_MESSAGE else "chunk" if op == _OP_CHUNK else "malformed record"
+                raise _IndexMismatchError(f"a {kind} at byte {pos} is in no chunk index")
+            if pos + 9 + length > end:
+                raise _IndexMismatchError(f"the record at byte {pos} runs into an indexed chunk")
+            if op == _OP_HEADER:
+                with contextlib.suppress(struct.error, ValueError):
+                    self.out.profile, _ = _string(mm, pos + 9, pos + 9 + length)
+            pos += 9 + length
+        if stop_at_end:
+            raise _IndexMismatchError("the data section has no DataEnd record after its last chunk")
+
+    def message_indexes(self, mm: Any, ci: _ChunkIndex) -> dict[int, npt.NDArray[np.uint64]]:
+        """``(log_time, offset)`` rows of each channel of a chunk (verified by :meth:`verify_layout`)."""
+        out: dict[int, npt.NDArray[np.uint64]] = {}
+        for cid, off in ci.message_index_offsets.items():
+            (n,) = struct.unpack_from("<I", mm, off + 11)
+            out[cid] = np.frombuffer(mm[off + 15 : off + 15 + n], dtype="<u8").reshape(-1, 2)
+        return out
+
+    def verify_entries(
+        self, buf: npt.NDArray[np.uint8], records: bytes, start: int, entries: dict[int, npt.NDArray[np.uint64]]
+    ) -> dict[int, tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64]]]:
+        """Check every index entry against the decompressed chunk (numpy over the offsets).
+
+        Returns ``(offsets, payload lengths, log times)`` per channel.
+
+        Raises
+        ------
+        _IndexMismatchError
+            If an entry points at no message of its channel and time, or the
+            indexed messages and the other records do not tile the chunk.
+        """
+        size = buf.shape[0]
+        out = {}
+        spans: list[tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]] = []
+        for cid, rows_ in entries.items():
+            if not rows_.shape[0]:
+                continue
+            if int(rows_[:, 1].max()) > size:
+                raise _IndexMismatchError(f"an index entry of channel {cid} points past the chunk at byte {start}")
+            offs = rows_[:, 1].astype(np.int64)
+            if int(offs.min()) < 0 or int(offs.max()) + _MSG_HEAD > size:
+                raise _IndexMismatchError(f"an index entry of channel {cid} points past the chunk at byte {start}")
+            lens = values_at(buf, offs + 1, "<u8")
+            if int(lens.min()) < 22 or int(lens.max()) > size:
+                raise _IndexMismatchError(f"an index entry of channel {cid} points at no message (chunk at {start})")
+            lens = lens.astype(np.int64)
+            ends = offs + 9 + lens
+            log_ns = values_at(buf, offs + 15, "<u8")
+            if (
+                not np.all(buf[offs] == _OP_MESSAGE)
+                or int(ends.max()) > size
+                or not np.all(values_at(buf, offs + 9, "<u2") == cid)
+                or not np.array_equal(log_ns, rows_[:, 0])
+            ):
+                raise _IndexMismatchError(
+                    f"the index of channel {cid} points at messages of another channel or time (chunk at byte {start})"
+                )
+            out[cid] = (offs, lens - 22, log_ns.astype(np.int64))
+            spans.append((offs, ends))
+        # The indexed messages and the records between them must tile the chunk.
+        if spans:
+            starts = np.concatenate([s for s, _ in spans])
+            stops = np.concatenate([e for _, e in spans])
+            order = np.argsort(starts, kind="stable")
+            starts, stops = starts[order], stops[order]
+            if np.any(starts[1:] < stops[:-1]):
+                raise _IndexMismatchError(f"index entries overlap in the chunk at byte {start}")
+            gaps = np.flatnonzero(starts[1:] != stops[:-1])
+            holes = [(0, int(starts[0]))] + [(int(stops[i]), int(starts[i + 1])) for i in gaps.tolist()]
+            holes.append((int(stops[-1]), size))
+        else:
+            holes = [(0, size)]
+        for a, b in holes:
+            pos = a
+            while pos < b:
+                if pos + 9 > b:
+                    raise _IndexMismatchError(f"the chunk at byte {start} has records the index does not account for")
+                op, length = _REC.unpack_from(records, pos)
+                if op not in (_OP_SCHEMA, _OP_CHANNEL) or pos + 9 + length > b:
+                    what = "a message" if op == _OP_MESSAGE else "records"
+                    raise _IndexMismatchError(f"the chunk at byte {start} holds {what} no index entry points at")
+                pos += 9 + length
+        return out
 
     def indexed(self, mm: Any, size: int) -> bool:
-        """Read through the summary's indexes; ``False`` if they cannot be trusted."""
+        """Read through the summary's indexes; ``False`` if the file has none.
+
+        Raises
+        ------
+        _IndexMismatchError
+            If they disagree with the records (the caller walks instead).
+        """
         found = self.summary(mm, size)
         if found is None:
             return False
         chunks, message_count = found
-        if not chunks or message_count is None:
+        if not chunks:
             return False
-        # Every channel a chunk indexes must be known, and the indexes must account
-        # for every message (else messages sit outside chunks: walk instead).
-        total = 0
-        for ci in chunks:
-            for cid, off in ci.message_index_offsets.items():
-                if cid not in self.out.channels or off + 15 > size:
-                    return False
-                (n,) = struct.unpack_from("<I", mm, off + 11)
-                total += n // 16
-                self.out.counts[cid] = self.out.counts.get(cid, 0) + n // 16
-        if total != message_count:
-            self.out.counts.clear()
-            return False
-        todo = []
-        for ci in sorted(chunks, key=lambda c: c.start):
-            wanted = [cid for cid in ci.message_index_offsets if self.wanted(cid)]
-            if not wanted:
-                continue
-            op, length = _REC.unpack_from(mm, ci.start)
-            if op != _OP_CHUNK:
-                return False
-            todo.append((ci, wanted, length))
-
-        def unpack(item: tuple[_ChunkIndex, list[int], int]) -> bytes:
-            return self.chunk_records(mm, item[0].start + 9, item[2])[0]
-
-        for (ci, wanted, _), records in zip(todo, _prefetch(unpack, todo), strict=True):
-            buf = np.frombuffer(records, dtype=np.uint8)
-            for cid in wanted:
-                index = self.message_index(mm, ci.message_index_offsets[cid])
-                if not index.shape[0]:
-                    continue
-                self.gather(cid, buf, records, index[:, 1].astype(np.int64))
+        chunks = sorted(chunks, key=lambda c: c.start)
+        if any(not ci.message_index_offsets for ci in chunks) or any(
+            cid not in self.out.channels for ci in chunks for cid in ci.message_index_offsets
+        ):
+            return False  # chunks without message indexes, or channels only in the data section: walk
+        heads = self.verify_layout(mm, size, chunks)
+        data_crc: Future[int] | None = None
+        pool: ThreadPoolExecutor | None = None
+        if self.data_end is not None and self.data_end[1]:
+            # The data-section CRC reads the whole file: on a thread of its own, alongside.
+            pool = ThreadPoolExecutor(max_workers=1)
+            data_crc = pool.submit(zlib.crc32, mm[: self.data_end[0]])
+        try:
+            self.indexed_chunks(mm, chunks, heads, message_count)
+        finally:
+            if pool is not None:
+                pool.shutdown(wait=True)
+        if data_crc is not None and self.data_end is not None and data_crc.result() != self.data_end[1]:
+            self.check_data_crc(mm, self.data_end[0], self.data_end[1])
         self.out.indexed = True
         return True
 
-    def gather(self, cid: int, buf: npt.NDArray[np.uint8], records: bytes, offs: npt.NDArray[np.int64]) -> None:
+    def indexed_chunks(
+        self, mm: Any, chunks: list[_ChunkIndex], heads: dict[int, _Chunk], message_count: int | None
+    ) -> None:
+        entries = [self.message_indexes(mm, ci) for ci in chunks]
+        counts = self.out.counts
+        total = 0
+        todo: list[tuple[_ChunkIndex, dict[int, npt.NDArray[np.uint64]]]] = []
+        for ci, ent in zip(chunks, entries, strict=True):
+            if any(self.wanted(cid) and e.shape[0] for cid, e in ent.items()):
+                todo.append((ci, ent))
+            else:  # not read: its counts are the (layout-verified) index's
+                for cid, e in ent.items():
+                    counts[cid] = counts.get(cid, 0) + int(e.shape[0])
+                    total += int(e.shape[0])
+
+        def unpack(item: tuple[_ChunkIndex, dict[int, npt.NDArray[np.uint64]]]) -> tuple[bytes | None, str]:
+            return self.unpack(mm, heads[item[0].start])
+
+        jobs = _prefetch(unpack, todo, weight=lambda item: item[0].uncompressed_size)
+        try:
+            for (ci, ent), (records, why) in zip(todo, jobs, strict=True):
+                n_chunk = sum(int(e.shape[0]) for e in ent.values())
+                if records is None:
+                    self.excluded(heads[ci.start], why, n_chunk)
+                    continue
+                buf = np.frombuffer(records, dtype=np.uint8)
+                found = self.verify_entries(buf, records, ci.start, ent)
+                for cid, e in ent.items():
+                    counts[cid] = counts.get(cid, 0) + int(e.shape[0])
+                total += n_chunk
+                for cid, (offs, lens, log_ns) in found.items():
+                    if self.wanted(cid):
+                        self.gather(cid, buf, records, offs, lens, log_ns)
+        finally:
+            jobs.close()
+        lost = sum(i.count for i in self.out.issues if i.code in ("crc_mismatch", "corrupt_chunk"))
+        if message_count is not None and message_count != total + lost:
+            self.problem(
+                "index_mismatch",
+                f"{self.where!r}: its statistics count {message_count} messages but its chunks hold "
+                f"{total + lost}; pocli used the messages it found (the statistics are stale)",
+            )
+
+    def gather(
+        self,
+        cid: int,
+        buf: npt.NDArray[np.uint8],
+        records: bytes,
+        offs: npt.NDArray[np.int64],
+        lens: npt.NDArray[np.int64],
+        log_ns: npt.NDArray[np.int64],
+    ) -> None:
         got = self.collected(cid)
-        lens = values_at(buf, offs + 1, "<u8").astype(np.int64) - 22
-        log_ns = values_at(buf, offs + 15, "<u8").astype(np.int64)
-        start = offs + 31
-        if int((start + lens).max()) > buf.shape[0]:
-            raise ValueError("a message index points past its chunk")
+        start = offs + _MSG_HEAD
         if np.all(lens == lens[0]):
             got.pieces.append((log_ns, rows(buf, start, int(lens[0]))))
         else:
@@ -412,11 +773,27 @@ class _Scanner:
                     "MCAP file; check the file or its suffix"
                 )
             try:
-                if not self.indexed(mm, size):
-                    self.out = McapContents(issues=self.out.issues)
+                try:
+                    done = self.indexed(mm, size)
+                except (_IndexMismatchError, struct.error) as err:
+                    issues = list(self.out.issues)
+                    self.out = McapContents(issues=issues)
+                    self._wanted.clear()
+                    self.problem(
+                        "index_mismatch",
+                        f"{self.where!r}: its index disagrees with its records ({err}); pocli read the "
+                        "records one by one instead",
+                    )
+                    done = False
+                if not done:
+                    kept = self.out.issues
+                    spans = self.out.lost_spans
+                    self.out = McapContents(issues=kept, lost_spans=spans)
                     self._wanted.clear()
                     self.walk(mm, size)
-            except (struct.error, ValueError) as err:
+            except RecordingError:
+                raise
+            except (struct.error, ValueError, IndexError) as err:
                 raise RecordingError(
                     f"{self.where!r} has a malformed MCAP record ({err}); the file is corrupt, "
                     "re-record or re-export it"
@@ -439,43 +816,59 @@ def _release(mm: Any, start: int, end: int) -> None:
         advise(flag, first, end - first)
 
 
-def _prefetch(fn: Callable[[_T], bytes], items: Sequence[_T], ahead: int = 4) -> Iterator[bytes]:
-    """``map(fn, items)`` with a few items decompressed ahead on worker threads.
+def _prefetch(
+    fn: Callable[[_T], Any], items: Sequence[_T], weight: Callable[[_T], int], ahead: int = _AHEAD
+) -> Generator[Any, None, None]:
+    """``map(fn, items)`` with a few items worked on ahead on worker threads.
 
-    zstd and lz4 release the GIL while they decompress, so the next chunks
-    decompress while the current one is gathered; at most ``ahead`` chunks are
-    held at once, which bounds the memory.
+    zstd, lz4 and zlib's CRC release the GIL, so the next chunks decompress and
+    are checked while the current one is gathered; at most ``ahead`` chunks and
+    ``_AHEAD_BYTES`` of claimed output (at least one chunk) are in flight, which
+    bounds the memory.
     """
     workers = min(ahead, os.cpu_count() or 1)
     if workers < 2 or len(items) < 2:
         yield from (fn(item) for item in items)
         return
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        pending: deque[Future[bytes]] = deque()
+        pending: deque[tuple[Future[Any], int]] = deque()
         it = iter(items)
-        for item in it:
-            pending.append(pool.submit(fn, item))
-            if len(pending) >= ahead:
-                break
-        while pending:
-            done = pending.popleft().result()
-            nxt = next(it, None)
-            if nxt is not None:
-                pending.append(pool.submit(fn, nxt))
-            yield done
+        held = 0
+        nxt = next(it, None)
+        while nxt is not None or pending:
+            while nxt is not None and (not pending or (len(pending) < ahead and held + weight(nxt) <= _AHEAD_BYTES)):
+                w = weight(nxt)
+                pending.append((pool.submit(fn, nxt), w))
+                held += w
+                nxt = next(it, None)
+            future, w = pending.popleft()
+            held -= w
+            try:
+                yield future.result()
+            except GeneratorExit:
+                for f, _ in pending:
+                    f.cancel()
+                raise
 
 
-def scan_mcap(path: Path, wanted: tuple[str, ...] | None = None) -> McapContents:
+def scan_mcap(
+    path: Path,
+    wanted: tuple[str, ...] | None = None,
+    *,
+    strict: bool = False,
+    max_chunk_bytes: int = DEFAULT_MAX_CHUNK_BYTES,
+) -> McapContents:
     """Read an MCAP file's records, collecting the raw messages ``wanted`` paths need.
 
-    ``wanted=None`` collects every message.
+    ``wanted=None`` collects every message. See the module docstring for what is verified.
 
     Raises
     ------
     RecordingError
-        If the file is empty, not MCAP, or corrupt beyond its last complete record.
+        If the file is empty, not MCAP, corrupt beyond its last complete record,
+        or (with ``strict``) fails a check.
     """
-    return _Scanner(path, wanted).run()
+    return _Scanner(path, wanted, strict=strict, max_chunk_bytes=max_chunk_bytes).run()
 
 
 def read_mcap(path: Path, options: ReadOptions) -> Recording:
@@ -488,15 +881,16 @@ def read_mcap(path: Path, options: ReadOptions) -> Recording:
     options
         ``wanted`` message paths (only their topics are decoded; ``None``
         reads every numeric field of every decodable topic), ``time_source``,
-        ``units``.
+        ``units``, ``strict``, ``max_chunk_bytes``.
 
     Raises
     ------
     RecordingError
-        If the file is empty, not MCAP, corrupt, holds no messages, or a wanted
-        topic or field does not exist or cannot be decoded.
+        If the file is empty, not MCAP, corrupt, holds no messages, a wanted
+        topic or field does not exist or cannot be decoded, or (``strict``)
+        a chunk or index fails its check.
     """
-    contents = scan_mcap(path, options.wanted)
+    contents = scan_mcap(path, options.wanted, strict=options.strict, max_chunk_bytes=options.max_chunk_bytes)
     return _recording(path, contents, options)
 
 
@@ -528,7 +922,7 @@ def _recording(path: Path, contents: McapContents, options: ReadOptions) -> Reco
     }
     channels = []
     for cid, ch in sorted(contents.channels.items()):
-        schema = contents.schemas.get(ch.schema_id)
+        schema = contents.schemas.get(ch.schema_id) if ch.schema_id else None
         channels.append(
             Channel(
                 cid,
@@ -540,4 +934,8 @@ def _recording(path: Path, contents: McapContents, options: ReadOptions) -> Reco
                 contents.counts.get(cid, 0),
             )
         )
-    return build_recording(where, channels, contents.collected, options, issues=issues, metadata=metadata)
+    rec = build_recording(where, channels, contents.collected, options, issues=issues, metadata=metadata)
+    t0 = int(rec.t0_ns or 0)
+    for i, first, last in contents.lost_spans:
+        rec.issues[i] = replace(rec.issues[i], times_s=((first - t0) * 1e-9, (last - t0) * 1e-9))
+    return rec
