@@ -67,6 +67,21 @@ sidecar RUN.pocli.toml beside the run. Exit status: 0 when the audit ran
 """
 
 
+def _add_verify(p: Any) -> None:
+    """--strict and --max-chunk-bytes: container checks for every file the command reads."""
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="a log that fails a container check (chunk CRC, index against records) is an error, not a reported gap",
+    )
+    p.add_argument(
+        "--max-chunk-bytes",
+        type=_at_least_one,
+        metavar="N",
+        help="largest decompressed chunk a log may claim (default 1073741824 = 1 GiB)",
+    )
+
+
 def _add_audit(sub: Any) -> None:
     p = sub.add_parser(
         "audit",
@@ -108,6 +123,7 @@ def _add_audit(sub: Any) -> None:
         help="with --emit-mcap, write every Nth sample (default 1)",
     )
     p.add_argument("--quiet", "-q", action="store_true", help="print nothing but errors")
+    _add_verify(p)
     p.set_defaults(handler=_cmd_audit)
 
 
@@ -223,6 +239,7 @@ def _add_replay(sub: Any) -> None:
         "--emit-mcap", metavar="OUT.mcap", help="write energies and each variant's PC force as MCAP channels"
     )
     p.add_argument("--quiet", "-q", action="store_true", help="print nothing but errors")
+    _add_verify(p)
     p.set_defaults(handler=_cmd_replay)
 
 
@@ -352,6 +369,7 @@ def _add_gate(sub: Any) -> None:
     p.add_argument("--junit", metavar="OUT.xml", help="write a JUnit XML file (one test case per budget per run)")
     p.add_argument("--markdown", metavar="OUT.md", help="write a Markdown summary (for CI step summaries)")
     p.add_argument("--quiet", "-q", action="store_true", help="print nothing but errors")
+    _add_verify(p)
     p.set_defaults(handler=_cmd_gate)
 
 
@@ -398,6 +416,7 @@ def _add_inspect(sub: Any) -> None:
     p.add_argument("--emit-network", metavar="NET.toml", help="write the candidate ports as a network file")
     p.add_argument("--json", metavar="OUT.json", help="write what was found as JSON; '-' for stdout")
     p.add_argument("--time-source", choices=("header", "log"), help="message logs: header.stamp or log time")
+    _add_verify(p)
     p.set_defaults(handler=_cmd_inspect)
 
 
@@ -451,7 +470,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return EXIT_INPUT
     try:
-        return handler(args)
+        from pocli.io import verification
+
+        with verification(getattr(args, "strict", False), getattr(args, "max_chunk_bytes", None)):
+            return handler(args)
     except PocliError as err:
         _error(str(err))
         return EXIT_INPUT

@@ -7,10 +7,12 @@ pay for mcap or rosbags.
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import importlib
 import os
 import stat
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,7 +20,44 @@ from pocli.errors import RecordingError
 from pocli.io.compression import DEFAULT_MAX_CHUNK_BYTES
 from pocli.recording import Recording
 
-__all__ = ["FORMATS", "ReadOptions", "detect_format", "is_recording", "read"]
+__all__ = ["FORMATS", "ReadOptions", "detect_format", "is_recording", "read", "verification"]
+
+# (strict, max_chunk_bytes) that ReadOptions built without them get: see ``verification``.
+_VERIFY: contextvars.ContextVar[tuple[bool, int]] = contextvars.ContextVar(
+    "pocli_verification", default=(False, DEFAULT_MAX_CHUNK_BYTES)
+)
+
+
+@contextlib.contextmanager
+def verification(strict: bool = False, max_chunk_bytes: int | None = None) -> Iterator[None]:
+    """Within the block, :class:`ReadOptions` default to these container checks.
+
+    The CLI sets ``--strict`` and ``--max-chunk-bytes`` once this way for every
+    file a command reads (the run, its split parts, a gate's runs), whatever
+    library call builds the options; a library caller can pass them to
+    ``ReadOptions`` directly.
+
+    Raises
+    ------
+    RecordingError
+        If ``max_chunk_bytes`` is not a positive integer.
+    """
+    limit = DEFAULT_MAX_CHUNK_BYTES if max_chunk_bytes is None else max_chunk_bytes
+    if isinstance(limit, bool) or not isinstance(limit, int) or limit <= 0:
+        raise RecordingError(f"max_chunk_bytes must be a positive number of bytes, not {max_chunk_bytes!r}")
+    token = _VERIFY.set((bool(strict), limit))
+    try:
+        yield
+    finally:
+        _VERIFY.reset(token)
+
+
+def _default_strict() -> bool:
+    return _VERIFY.get()[0]
+
+
+def _default_max_chunk_bytes() -> int:
+    return _VERIFY.get()[1]
 
 
 @dataclass(frozen=True)
@@ -43,9 +82,11 @@ class ReadOptions:
         ``None`` = header when the message has one.
     strict
         Container checks (chunk CRCs, indexes against records) that fail are
-        errors instead of reported, skipped data.
+        errors instead of reported, skipped data (default: off, or what
+        :func:`verification` set).
     max_chunk_bytes
-        The largest decompressed chunk a container may claim (default 1 GiB).
+        The largest decompressed chunk a container may claim (default 1 GiB,
+        or what :func:`verification` set).
     """
 
     time_column: str | None = None
@@ -53,8 +94,8 @@ class ReadOptions:
     units: dict[str, str] = field(default_factory=dict)
     wanted: tuple[str, ...] | None = None
     time_source: str | None = None
-    strict: bool = False
-    max_chunk_bytes: int = DEFAULT_MAX_CHUNK_BYTES
+    strict: bool = field(default_factory=_default_strict)
+    max_chunk_bytes: int = field(default_factory=_default_max_chunk_bytes)
 
 
 ReaderFn = Callable[[Path, ReadOptions], Recording]
