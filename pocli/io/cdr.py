@@ -278,15 +278,45 @@ def stack_fixed(raws: Sequence[bytes | memoryview]) -> ByteMatrix | None:
     return np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(len(raws), size)
 
 
-def _column(matrix: ByteMatrix, offset: int, name: str, count: int | None, little: bool) -> FloatArray:
+def _raw_view(matrix: ByteMatrix, offset: int, name: str, count: int | None, little: bool) -> npt.NDArray[Any]:
+    """The field's values in their stored type, as a view of ``matrix`` (no copy)."""
     n = matrix.shape[0]
     width = 1 if count is None else count
-    nbytes = _SIZES[name] * width
-    block = np.ascontiguousarray(matrix[:, offset : offset + nbytes])
     dtype = np.dtype(("<" if little else ">") + _DTYPES[name])
-    values = block.view(dtype).reshape(n, width) if width else np.empty((n, 0), dtype)
-    out = values.astype(np.float64, copy=False)
-    return out[:, 0] if count is None else out
+    if not width:
+        return np.empty((n, 0), dtype)
+    values = matrix[:, offset : offset + dtype.itemsize * width].view(dtype)
+    return values[:, 0] if count is None else values
+
+
+def _column(matrix: ByteMatrix, offset: int, name: str, count: int | None, little: bool) -> FloatArray:
+    return np.asarray(_raw_view(matrix, offset, name, count, little), dtype=np.float64)
+
+
+def _same_layout(matrix: ByteMatrix, layout: Layout) -> bool:
+    """Whether every message of ``matrix`` has ``layout``'s size and length prefixes."""
+    if matrix.shape[1] != layout.size:
+        return False
+    for offset, value in layout.lengths:
+        got = matrix[:, offset : offset + 4].view("<u4" if layout.little_endian else ">u4")
+        if not np.all(got == value):
+            return False
+    return True
+
+
+def _locate(layout: Layout, chain: tuple[Element, ...]) -> tuple[int, str, int | None] | None:
+    """``(offset, base type, count)`` of a chain in the layout, or ``None``."""
+    where = layout.fields.get(chain)
+    if where is None and chain and isinstance(chain[-1], int):
+        # One element of a numeric array: [i] of the array's bytes.
+        whole = layout.fields.get(chain[:-1])
+        if whole is None or whole[2] is None:
+            return None
+        index = chain[-1] + whole[2] if chain[-1] < 0 else chain[-1]
+        if not 0 <= index < whole[2]:
+            return None
+        where = (whole[0] + index * _SIZES[whole[1]], whole[1], None)
+    return where
 
 
 def decode_fixed(
@@ -297,24 +327,11 @@ def decode_fixed(
     Returns ``None`` when any message differs in a length prefix (its layout
     differs), so the caller decodes per message.
     """
-    if matrix.shape[1] != layout.size:
+    if not _same_layout(matrix, layout):
         return None
-    for offset, value in layout.lengths:
-        got = np.ascontiguousarray(matrix[:, offset : offset + 4]).view("<u4" if layout.little_endian else ">u4")
-        if not np.all(got == value):
-            return None
     out: dict[tuple[Element, ...], FloatArray] = {}
     for chain in chains:
-        where = layout.fields.get(chain)
-        if where is None and chain and isinstance(chain[-1], int):
-            # One element of a numeric array: [i] of the array's bytes.
-            whole = layout.fields.get(chain[:-1])
-            if whole is None or whole[2] is None:
-                return None
-            index = chain[-1] + whole[2] if chain[-1] < 0 else chain[-1]
-            if not 0 <= index < whole[2]:
-                return None
-            where = (whole[0] + index * _SIZES[whole[1]], whole[1], None)
+        where = _locate(layout, chain)
         if where is None:
             return None
         out[chain] = _column(matrix, where[0], where[1], where[2], layout.little_endian)
@@ -478,14 +495,17 @@ def decode_topic(data: TopicData, plans: Sequence[Plan], source: str, strict: bo
         for chain in _HEADER_CHAINS:
             chains[chain] = None
     n = len(data)
-    names_chains = {
-        p.resolved.names_chain for p in plans if p.resolved.is_array and p.resolved.names_chain is not None
-    }
+    names_chains = {p.resolved.names_chain for p in plans if p.resolved.is_array and p.resolved.names_chain is not None}
     columns: dict[tuple[Element, ...], FloatArray] | None = None
     decoder = "per-message (rosbags)" if data.encoding != "json" else "per-message (json)"
     names: dict[tuple[Element, ...], tuple[str, ...]] = {}
     if data.encoding in ("cdr", "ros1") and n:
-        columns, names = _try_fixed(data, chains, names_chains)
+        groups = [
+            tuple(leaf.chain for leaf in p.resolved.leaves)
+            for p in plans
+            if not p.resolved.is_array and len(p.resolved.leaves) > 1
+        ]
+        columns, names = _try_fixed(data, chains, names_chains, groups)
         if columns is not None:
             decoder = "vectorised (fixed layout, checked against rosbags)"
     if columns is None:
@@ -559,16 +579,48 @@ def decode_topic(data: TopicData, plans: Sequence[Plan], source: str, strict: bo
         elif len(r.leaves) == 1:
             out[plan.name] = (columns[r.leaves[0].chain], ())
         else:
-            out[plan.name] = (np.column_stack([columns[leaf.chain] for leaf in r.leaves]), r.axes)
+            block = columns.get(group_key(tuple(leaf.chain for leaf in r.leaves)))
+            if block is None:
+                block = np.column_stack([columns[leaf.chain] for leaf in r.leaves])
+            out[plan.name] = (block, r.axes)
     return Decoded(data, out, header_ns, decoder, issues)
+
+
+def group_key(group: tuple[tuple[Element, ...], ...]) -> tuple[Element, ...]:
+    """The ``columns`` key of a multi-axis block (no field chain starts with ``"\0"``)."""
+    return ("\0", *(chain_text(c) for c in group))
+
+
+def _runs(
+    layout: Layout, groups: Sequence[tuple[tuple[Element, ...], ...]]
+) -> list[tuple[tuple[tuple[Element, ...], ...], int, str]]:
+    """The groups whose leaves are adjacent scalars of one type: ``(group, offset, type)``."""
+    out = []
+    for g in groups:
+        where = [layout.fields.get(c) for c in g]
+        if not where or any(w is None or w[2] is not None for w in where):
+            continue
+        first = where[0]
+        assert first is not None
+        size = _SIZES[first[1]]
+        if all(w is not None and w[1] == first[1] and w[0] == first[0] + k * size for k, w in enumerate(where)):
+            out.append((g, first[0], first[1]))
+    return out
 
 
 def _try_fixed(
     data: TopicData,
     chains: Mapping[tuple[Element, ...], int | None],
     names_chains: set[tuple[Element, ...]],
+    groups: Sequence[tuple[tuple[Element, ...], ...]] = (),
 ) -> tuple[dict[tuple[Element, ...], FloatArray] | None, dict[tuple[Element, ...], tuple[str, ...]]]:
-    """The vectorised path, checked against rosbags; ``(None, {})`` when it does not apply."""
+    """The vectorised path, checked against rosbags; ``(None, {})`` when it does not apply.
+
+    ``groups`` are the leaves of multi-axis signals (a Vector3's x, y, z): when
+    they sit next to each other with one type, they are gathered as one
+    ``(n, k)`` block, returned as ``columns[group_key(group)]`` (the leaves'
+    own columns are views of it), which saves a gather per leaf and a stack.
+    """
     blocks = data.blocks()
     if blocks is None:
         stacked = stack_fixed(data.raws or [])
@@ -592,17 +644,38 @@ def _try_fixed(
             labels.append(first[start : start + length].decode("utf-8", "replace"))
             i += 1
         names[nchain] = tuple(labels)
-    parts: list[dict[tuple[Element, ...], FloatArray]] = []
+    runs = _runs(layout, groups)
+    grouped = {c for g, _, _ in runs for c in g}
+    # (key, offset, base type, count) of every column to fill, each written once into its output.
+    wanted: list[tuple[tuple[Element, ...], int, str, int | None]] = [
+        (group_key(g), offset, name, len(g)) for g, offset, name in runs
+    ]
+    for c in chains:
+        if c not in grouped:
+            where = _locate(layout, c)
+            if where is None:
+                return None, {}
+            wanted.append((c, *where))
+    total = sum(int(b.shape[0]) for b in blocks)
+    columns: dict[tuple[Element, ...], FloatArray] = {
+        key: np.empty((total,) if count is None else (total, count), np.float64) for key, _, _, count in wanted
+    }
+    at = 0
     for block in blocks:
-        # Encapsulation and axis names must repeat in every message.
+        # Encapsulation and axis names must repeat in every message, and the length prefixes.
         for a, b in ranges:
             if not np.all(block[:, a:b] == head[a:b]):
                 return None, {}
-        got = decode_fixed(block, layout, list(chains))
-        if got is None:
+        if not _same_layout(block, layout):
             return None, {}
-        parts.append(got)
-    columns = {c: np.concatenate([p[c] for p in parts]) if len(parts) > 1 else parts[0][c] for c in chains}
+        rows_here = int(block.shape[0])
+        for key, offset, name, count in wanted:
+            columns[key][at : at + rows_here] = _raw_view(block, offset, name, count, layout.little_endian)
+        at += rows_here
+    for g, _, _ in runs:
+        whole = columns[group_key(g)]
+        for j, c in enumerate(g):
+            columns[c] = whole[:, j]
     # Check against rosbags on the first, middle and last message.
     decode = _deserializer(data)
     n = sum(b.shape[0] for b in blocks)
@@ -617,7 +690,6 @@ def _try_fixed(
         except Exception:  # any disagreement means: decode per message
             return None, {}
     return columns, names
-
 
 
 # TEMPORARY: removed when rosbag.py is ported (rosbag.py imports these names from here;

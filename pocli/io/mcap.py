@@ -61,7 +61,7 @@ import numpy.typing as npt
 
 from pocli.errors import RecordingError
 from pocli.io import ReadOptions
-from pocli.io.buffers import rows, untyped_module, values_at
+from pocli.io.buffers import rows, untyped_module
 from pocli.io.compression import DEFAULT_MAX_CHUNK_BYTES, ChunkError, decompress
 from pocli.io.pipeline import Channel, RawMessages, build_recording, wants_topic
 from pocli.recording import DataIssue, Recording
@@ -601,55 +601,65 @@ class _Scanner:
     ) -> dict[int, tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64]]]:
         """Check every index entry against the decompressed chunk (numpy over the offsets).
 
-        Returns ``(offsets, payload lengths, log times)`` per channel.
+        One gather reads the 31 header bytes of every indexed message; each must
+        be a Message record of the indexed channel and time whose length fits,
+        and the indexed messages plus the Schema/Channel records between them
+        must tile the chunk. Returns ``(offsets, payload lengths, log times)``
+        per channel.
 
         Raises
         ------
         _IndexMismatchError
-            If an entry points at no message of its channel and time, or the
-            indexed messages and the other records do not tile the chunk.
+            On the first disagreement.
         """
         size = buf.shape[0]
         out = {}
-        spans: list[tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]] = []
+        starts: list[npt.NDArray[np.int64]] = []
+        stops: list[npt.NDArray[np.int64]] = []
         for cid, rows_ in entries.items():
-            if not rows_.shape[0]:
+            n = int(rows_.shape[0])
+            if not n:
                 continue
-            if int(rows_[:, 1].max()) > size:
+            if int(rows_[:, 1].max()) > size - _MSG_HEAD:
                 raise _IndexMismatchError(f"an index entry of channel {cid} points past the chunk at byte {start}")
             offs = rows_[:, 1].astype(np.int64)
-            if int(offs.min()) < 0 or int(offs.max()) + _MSG_HEAD > size:
-                raise _IndexMismatchError(f"an index entry of channel {cid} points past the chunk at byte {start}")
-            lens = values_at(buf, offs + 1, "<u8")
-            if int(lens.min()) < 22 or int(lens.max()) > size:
-                raise _IndexMismatchError(f"an index entry of channel {cid} points at no message (chunk at {start})")
-            lens = lens.astype(np.int64)
-            ends = offs + 9 + lens
-            log_ns = values_at(buf, offs + 15, "<u8")
-            if (
-                not np.all(buf[offs] == _OP_MESSAGE)
-                or int(ends.max()) > size
-                or not np.all(values_at(buf, offs + 9, "<u2") == cid)
-                or not np.array_equal(log_ns, rows_[:, 0])
-            ):
+            op, lens, chans, log_ns = _message_heads(records, buf, offs)
+            if not (np.all(op == _OP_MESSAGE) and np.all(chans == cid)):
                 raise _IndexMismatchError(
-                    f"the index of channel {cid} points at messages of another channel or time (chunk at byte {start})"
+                    f"the index of channel {cid} points at messages of another channel, or at no message "
+                    f"(chunk at byte {start})"
                 )
-            out[cid] = (offs, lens - 22, log_ns.astype(np.int64))
-            spans.append((offs, ends))
-        # The indexed messages and the records between them must tile the chunk.
-        if spans:
-            starts = np.concatenate([s for s, _ in spans])
-            stops = np.concatenate([e for _, e in spans])
-            order = np.argsort(starts, kind="stable")
-            starts, stops = starts[order], stops[order]
-            if np.any(starts[1:] < stops[:-1]):
-                raise _IndexMismatchError(f"index entries overlap in the chunk at byte {start}")
-            gaps = np.flatnonzero(starts[1:] != stops[:-1])
-            holes = [(0, int(starts[0]))] + [(int(stops[i]), int(starts[i + 1])) for i in gaps.tolist()]
-            holes.append((int(stops[-1]), size))
-        else:
-            holes = [(0, size)]
+            if not np.array_equal(log_ns, rows_[:, 0]):
+                raise _IndexMismatchError(
+                    f"an index entry of channel {cid} has another time than its message (chunk at byte {start})"
+                )
+            if int(lens.min()) < 22 or int(lens.max()) > size:
+                raise _IndexMismatchError(
+                    f"an indexed message of channel {cid} has a length that does not fit (chunk at byte {start})"
+                )
+            length = lens.astype(np.int64)
+            out[cid] = (offs, length - 22, log_ns.astype(np.int64))
+            starts.append(offs)
+            stops.append(offs + 9 + length)
+        # The indexed messages and the Schema/Channel records between them must tile the chunk.
+        if not starts:
+            self.walk_holes(records, [(0, size)], start)
+            return out
+        first = np.concatenate(starts) if len(starts) > 1 else starts[0]
+        last = np.concatenate(stops) if len(stops) > 1 else stops[0]
+        order = np.argsort(first, kind="stable")
+        first, last = first[order], last[order]
+        if int(last[-1]) > size or np.any(first[1:] < last[:-1]):
+            raise _IndexMismatchError(f"indexed messages overlap or run past the chunk at byte {start}")
+        gaps = np.flatnonzero(first[1:] != last[:-1])
+        holes = [(0, int(first[0]))] + [(int(last[i]), int(first[i + 1])) for i in gaps.tolist()]
+        holes.append((int(last[-1]), size))
+        self.walk_holes(records, holes, start)
+        return out
+
+    @staticmethod
+    def walk_holes(records: bytes, holes: list[tuple[int, int]], start: int) -> None:
+        """The bytes of a chunk no index entry covers: only whole Schema and Channel records."""
         for a, b in holes:
             pos = a
             while pos < b:
@@ -660,7 +670,6 @@ class _Scanner:
                     what = "a message" if op == _OP_MESSAGE else "records"
                     raise _IndexMismatchError(f"the chunk at byte {start} holds {what} no index entry points at")
                 pos += 9 + length
-        return out
 
     def indexed(self, mm: Any, size: int) -> bool:
         """Read through the summary's indexes; ``False`` if the file has none.
@@ -799,6 +808,32 @@ class _Scanner:
                     "re-record or re-export it"
                 ) from err
         return self.out
+
+
+def _message_heads(
+    records: bytes, buf: npt.NDArray[np.uint8], offs: npt.NDArray[np.int64]
+) -> tuple[npt.NDArray[Any], npt.NDArray[Any], npt.NDArray[Any], npt.NDArray[Any]]:
+    """Opcode, length, channel id and log time of the records at ``offs`` (all within ``buf``).
+
+    Messages of one channel interleaved at a fixed rate sit at a constant stride:
+    then the fields are strided views of the chunk (no copy); else one gather.
+    """
+    n = offs.shape[0]
+    first = int(offs[0])
+    step = (int(offs[-1]) - first) // (n - 1) if n > 1 else 1
+    if step > 0 and (n == 1 or np.array_equal(offs, first + step * np.arange(n))):
+
+        def view(at: int, dtype: str) -> npt.NDArray[Any]:
+            return np.ndarray((n,), dtype, buffer=records, offset=first + at, strides=(step,))
+
+        return view(0, "u1"), view(1, "<u8"), view(9, "<u2"), view(15, "<u8")
+    head = np.lib.stride_tricks.sliding_window_view(buf, _MSG_HEAD)[offs]
+    return (
+        head[:, 0],
+        np.ascontiguousarray(head[:, 1:9]).view("<u8")[:, 0],
+        np.ascontiguousarray(head[:, 9:11]).view("<u2")[:, 0],
+        np.ascontiguousarray(head[:, 15:23]).view("<u8")[:, 0],
+    )
 
 
 def _release(mm: Any, start: int, end: int) -> None:
