@@ -498,3 +498,49 @@ def test_corrupt_db3_is_a_one_line_error(tmp_path: Path, damage: str) -> None:
     with pytest.raises(RecordingError, match=re.escape(str(db3)) + r".* is not a readable SQLite database") as info:
         read(bag, ReadOptions(wanted=WANTED))
     assert "\n" not in str(info.value)
+
+
+# --------------------------------------------------------------------------
+# The CLI: exit codes
+
+
+def _lying_bag(tmp_path: Path) -> Path:
+    clean = _bag(tmp_path)
+    buf = bytearray(clean.read_bytes())
+    ids = _conn_ids(buf)
+    by_conn = {struct.unpack("<I", r["fields"]["conn"][1])[0]: r for r in _index_data(buf)}
+    force, vel = by_conn[ids["/force"]], by_conn[ids["/vel"]]
+    buf[force["start"] : force["start"] + force["len"]] = buf[vel["start"] : vel["start"] + vel["len"]]
+    lying = tmp_path / "lying.bag"
+    lying.write_bytes(bytes(buf))
+    return lying
+
+
+def test_cli_lying_bag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from pocli.cli import main
+
+    lying = _lying_bag(tmp_path)
+    out = tmp_path / "a.json"
+    assert main(["audit", str(lying), "--port", PORT[0], "--json", str(out), "-q"]) != 2
+    doc = json.loads(out.read_text())
+    assert doc["verdict"] == "active"
+    capsys.readouterr()
+    assert main(["audit", str(lying), "--port", PORT[0], "--strict", "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "index disagrees" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_cli_inspect_uses_storage_counts(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from pocli.cli import main
+
+    bag = _ros2(tmp_path)
+    _edit_counts(bag, {"/force": 0, "/vel": 7}, total=7)
+    out = tmp_path / "i.json"
+    assert main(["inspect", str(bag), "--json", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    counts = {t["topic"]: t["count"] for t in doc["topics"]}
+    assert counts == {"/force": N, "/vel": N}
