@@ -508,9 +508,9 @@ def _ros1_fast(
     want = {c.id for c in conn_list if wants_topic(c.topic, wanted)}
     out = {cid: RawMessages() for cid in want}
     whole = np.frombuffer(mm, dtype=np.uint8) if size else np.empty(0, np.uint8)
+    # Every chunk is checked, also one whose index lists no wanted connection: an index that
+    # leaves a connection out of a chunk altogether is seen only in the chunk's records.
     for chunk in sorted(chunks, key=lambda c: c.pos):
-        if not want.intersection(chunk.entries):
-            continue
         try:
             if chunk.header.get("compression", b"none") == b"none":
                 # Nothing to decompress: check the size claim, then read the records where they lie.

@@ -544,3 +544,50 @@ def test_cli_inspect_uses_storage_counts(tmp_path: Path, capsys: pytest.CaptureF
     doc = json.loads(out.read_text())
     counts = {t["topic"]: t["count"] for t in doc["topics"]}
     assert counts == {"/force": N, "/vel": N}
+
+
+def test_index_that_leaves_a_connection_out_of_a_chunk(tmp_path: Path) -> None:
+    """The force topic's IndexData record and its ChunkInfo pair removed from a chunk: its messages are still read."""
+    clean = _bag(tmp_path, n=6000)  # several chunks
+    buf = bytearray(clean.read_bytes())
+    ids = _conn_ids(buf)
+    recs = _records(buf)
+    chunk_at = [r["pos"] for r in recs if r["op"] == b"\x05"]
+    assert len(chunk_at) >= 2
+    # The IndexData record of /force after the second chunk goes; everything after it moves down.
+    target = next(
+        r
+        for r in recs
+        if r["op"] == b"\x04"
+        and r["pos"] > chunk_at[1]
+        and struct.unpack("<I", r["fields"]["conn"][1])[0] == ids["/force"]
+    )
+    gone = target["start"] + target["len"] - target["pos"]
+    del buf[target["pos"] : target["start"] + target["len"]]
+    header = _records(buf)[0]
+    at = header["fields"]["index_pos"][0]
+    (index_pos,) = struct.unpack_from("<Q", buf, at)
+    buf[at : at + 8] = struct.pack("<Q", index_pos - gone)
+    for info in [r for r in _records(buf) if r["op"] == b"\x06"]:
+        p_at = info["fields"]["chunk_pos"][0]
+        (cpos,) = struct.unpack_from("<Q", buf, p_at)
+        if cpos > target["pos"]:
+            buf[p_at : p_at + 8] = struct.pack("<Q", cpos - gone)
+    # Then the second chunk's ChunkInfo loses its /force pair (the one edit that changes a length).
+    info = next(
+        r
+        for r in _records(buf)
+        if r["op"] == b"\x06" and struct.unpack("<Q", r["fields"]["chunk_pos"][1])[0] == chunk_at[1]
+    )
+    pairs = np.frombuffer(bytes(buf[info["start"] : info["start"] + info["len"]]), "<u4").reshape(-1, 2)
+    kept = pairs[pairs[:, 0] != ids["/force"]]
+    c_at = info["fields"]["count"][0]
+    buf[c_at : c_at + 4] = struct.pack("<I", kept.shape[0])
+    buf[info["start"] - 4 : info["start"]] = struct.pack("<I", kept.nbytes)
+    buf[info["start"] : info["start"] + info["len"]] = kept.tobytes()
+    lying = tmp_path / "left-out.bag"
+    lying.write_bytes(bytes(buf))
+    rec = read(lying, ReadOptions(wanted=("/force.wrench.force",)))
+    assert _codes(rec) == ["index_mismatch"]
+    assert "that no IndexData entry lists" in rec.issues[0].message
+    assert rec.topics["/force"].count == 6000 and len(rec["/force.wrench.force"]) == 6000
