@@ -117,3 +117,37 @@ def test_emitted_network_loads_when_a_wrench_has_several_twists(tmp_path: Path) 
     names = [b.name for b in net.blocks]
     assert len(names) == len(set(names)) > 2
     assert main(["inspect", str(log), "--emit-network", str(out)]) == 2  # never overwrites
+
+
+def test_counts_come_from_the_records_not_the_statistics(log: Path, tmp_path: Path) -> None:
+    """The Statistics record is a hint: a stale one is reported, and inspect shows what the file holds."""
+    import struct
+    import zlib
+
+    buf = bytearray(log.read_bytes())
+    footer = len(buf) - 8 - 29
+    start, offsets, _ = struct.unpack_from("<QQI", buf, footer + 9)
+    pos = start
+    while pos < (offsets or footer):
+        op, length = struct.unpack_from("<BQ", buf, pos)
+        if op == 0x0B:  # Statistics: message_count first
+            struct.pack_into("<Q", buf, pos + 9, 999_999)
+        pos += 9 + length
+    struct.pack_into("<I", buf, footer + 25, zlib.crc32(bytes(buf[start : footer + 25])))
+    stale = tmp_path / "stale.mcap"
+    stale.write_bytes(bytes(buf))
+    res = inspect(stale)
+    by = {t.topic: t.count for t in res.topics}
+    assert by == {"/ve/wrench": 66, "/device/twist": 1000, "/other/wrench": 1000, "/joint_states": 1000}
+    stale_issues = [i for i in res.issues if i.code == "index_mismatch"]
+    assert len(stale_issues) == 1
+    assert "statistics count 999999 messages but its chunks hold 3066" in stale_issues[0].message
+
+
+def test_topics_are_typed_not_parsed_from_metadata(log: Path) -> None:
+    from pocli.io import read
+
+    rec = read(log)
+    assert not [k for k in rec.metadata if ":" in k]  # no "type:/t", "count:/t" string keys
+    assert rec.topics["/ve/wrench"].msgtype == "geometry_msgs/msg/WrenchStamped"
+    assert rec.signal_sources["/ve/wrench.wrench.force.x"].topic == "/ve/wrench"
