@@ -1,17 +1,22 @@
-"""ROS 1 bags and ROS 2 bags, read through rosbags.
+"""ROS 1 bags and ROS 2 bags: the containers, verified; decoding is the shared pipeline's.
 
-- ROS 1 ``.bag`` (format 2.0, uncompressed, bz2 or lz4 chunks):
-  ``rosbags.rosbag1.Reader`` yields the raw messages of the wanted
-  connections; message definitions come from the connection records.
+- ROS 1 ``.bag`` (format 2.0, uncompressed, bz2 or lz4 chunks): the index
+  records (ChunkInfo, IndexData) locate the messages with numpy, and every
+  record they point at is checked against them (``_index_layout``,
+  ``_check_chunk``); on any disagreement, or without an index, the bag is
+  walked record by record (``_ros1_walk``) and the issue reported. Chunks are
+  decompressed through :func:`pocli.io.compression.decompress`, bounded by
+  their stated size and ``ReadOptions.max_chunk_bytes``.
 - ROS 2 bag directories (``metadata.yaml`` with SQLite3 ``.db3`` or MCAP
-  storage files), or a ``.db3`` file inside one: SQLite3 storage goes through
+  storage files), or a ``.db3`` file inside one: plain SQLite3 storage is read
+  with SQL (one query per wanted topic), compressed bags through
   ``rosbags.rosbag2.Reader``; MCAP storage files are read by
-  :mod:`pocli.io.mcap` one by one and joined (faster, and robust to schemas
-  rosbags cannot parse, such as service events).
+  :mod:`pocli.io.mcap` one by one and joined. Message counts come from the
+  storage; ``metadata.yaml``'s are checked against them.
 
-Types come from the definitions stored in the bag; a bag without them falls
-back to rosbags' standard typestore (ROS 1 Noetic, ROS 2 Humble) with a
-``definition_missing`` issue. Decoding is :mod:`pocli.io.cdr`.
+Each reader hands its connections (:class:`~pocli.io.pipeline.Channel`) and
+raw messages to :func:`pocli.io.pipeline.build_recording`, which builds the
+typestores, merges topics, decodes and builds the Recording.
 """
 
 from __future__ import annotations
