@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -93,6 +94,9 @@ class AuditResult:
             "samples": self.samples,
             "sample_rate_hz": self.sample_rate_hz,
             "clock": self.bound.clock,
+            "max_gap_s": obs.clock.max_gap_s if math.isfinite(obs.clock.max_gap_s) else None,
+            "gaps_split": int(obs.clock.gaps.size),
+            "gap_time_s": obs.clock.gap_time_s,
             "time": {
                 "unit": self.recording.metadata.get("time_unit", ""),
                 "unit_source": self.recording.metadata.get("time_unit_source", ""),

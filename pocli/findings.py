@@ -15,8 +15,8 @@ import numpy as np
 import numpy.typing as npt
 
 from pocli.network import BoundNetwork, BoundPort
-from pocli.observer import Figures, Observation, Tolerances, flow
-from pocli.recording import DataIssue
+from pocli.observer import GAP_LIMIT_FACTOR, Figures, Observation, Tolerances, flow
+from pocli.recording import MAX_LOCATIONS, DataIssue
 
 __all__ = ["SEVERITIES", "Finding", "diagnose"]
 
@@ -380,7 +380,12 @@ def _compare_reference(
     v = cp.velocity
     if cp.dim == 1:
         f2, v = f2[:, 0], v[:, 0]
-    ref = run(PCVariant(causality="series", beta=beta), f2, v, dt).fpc
+    # dt is 0 over a time gap (the clock's split), which run's dt > 0 check refuses and the kernel takes as
+    # "no step": check the rest here.
+    gapped = obs.clock.gaps.size > 0
+    if gapped and not (np.isfinite(f2).all() and np.isfinite(v).all()):
+        return {}
+    ref = run(PCVariant(causality="series", beta=beta), f2, v, dt, check=not gapped).fpc
     ref2 = ref.reshape(len(dt), -1)
     dep = pc_port.force * pc_port.port.sign
     den = float(np.einsum("ij,ij->", ref2, ref2))
@@ -426,6 +431,37 @@ def _issue_finding(issue: DataIssue) -> Finding:
         {"count": issue.count, "rows": list(issue.rows), "times_s": list(issue.times_s)},
         start,
         start,
+    )
+
+
+def _time_gaps(bound: BoundNetwork, obs: Observation) -> Finding | None:
+    """The steps of the network clock longer than ``max_gap_s``, where the observer was split (eq. 3 not integrated)."""
+    clock = obs.clock
+    n = int(clock.gaps.size)
+    if n == 0:
+        return None
+    starts = clock.t_s[clock.gaps - 1]
+    steps = clock.gap_steps_s
+    longest = int(np.argmax(steps))
+    how = "[audit] max_gap_s" if bound.network.max_gap_s is not None else f"{GAP_LIMIT_FACTOR:g}x the median step"
+    return Finding(
+        "time_gap_split",
+        "",
+        "warning",
+        f"the clock {bound.clock!r} has {n} gap{'s' if n != 1 else ''} longer than {clock.max_gap_s:.6g} s "
+        f"({how}), the longest {float(steps[longest]):.6g} s at {float(starts[longest]):.6g} s; the power over a "
+        f"gap is unknown, so pocli split every observer there and counted no energy over "
+        f"{clock.gap_time_s:.6g} s of the run; set [audit] max_gap_s in the network file to change the limit",
+        {
+            "count": n,
+            "max_gap_s": clock.max_gap_s,
+            "longest_s": float(steps[longest]),
+            "time_lost_s": clock.gap_time_s,
+            "times_s": [float(x) for x in starts[:MAX_LOCATIONS]],
+            "steps_s": [float(x) for x in steps[:MAX_LOCATIONS]],
+        },
+        float(starts[0]),
+        float(clock.t_s[clock.gaps[0]]),
     )
 
 
@@ -500,6 +536,9 @@ def diagnose(bound: BoundNetwork, obs: Observation, issues: list[DataIssue], tol
                 "zero; add [[connection]] tables to check the bookkeeping",
             )
         )
+    gaps = _time_gaps(bound, obs)
+    if gaps is not None:
+        found.append(gaps)
     found.extend(_issue_finding(i) for i in issues)
     order = {s: i for i, s in enumerate(SEVERITIES)}
     found.sort(key=lambda f: order[f.severity])

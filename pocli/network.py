@@ -137,6 +137,7 @@ class Network:
     settings: dict[str, Any] = field(default_factory=dict)
     recording_options: dict[str, Any] = field(default_factory=dict)
     source: str = "<inline>"
+    max_gap_s: float | None = None
 
     # ---- construction -------------------------------------------------
 
@@ -196,10 +197,19 @@ class Network:
         audit = _table(where, data, "audit")
         settings = dict(audit)
         clock = settings.pop("clock", None)
+        max_gap = settings.pop("max_gap_s", None)
+        if max_gap is not None and not (
+            isinstance(max_gap, (int, float)) and not isinstance(max_gap, bool) and 0 < max_gap < float("inf")
+        ):
+            raise NetworkFileError(
+                f"{where}: [audit] max_gap_s must be a finite number of seconds > 0 (e.g. max_gap_s = 0.05), "
+                f"not {max_gap!r}"
+            )
         for key, value in settings.items():
             if key not in ("tol_abs_J", "tol_rel", "tol_residual_rel"):
                 raise NetworkFileError(
-                    f"{where}: unknown key {key!r} in [audit]; known: clock, tol_abs_J, tol_rel, tol_residual_rel"
+                    f"{where}: unknown key {key!r} in [audit]; known: clock, max_gap_s, tol_abs_J, tol_rel, "
+                    "tol_residual_rel"
                 )
             if not isinstance(value, (int, float)) or value < 0:
                 raise NetworkFileError(f"{where}: [audit] {key} must be a number >= 0")
@@ -209,7 +219,10 @@ class Network:
                 raise NetworkFileError(
                     f"{where}: unknown key {key!r} in [recording]; known: time_column, time_unit, units"
                 )
-        return cls(blocks, connections, derived, clock, settings, recording, source)
+        return cls(
+            blocks, connections, derived, clock, settings, recording, source,
+            float(max_gap) if max_gap is not None else None,
+        )  # fmt: skip
 
     @classmethod
     def from_port_specs(cls, specs: list[str]) -> Network:

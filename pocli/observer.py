@@ -9,6 +9,7 @@ Interfaces", IEEE T-RA 18(1), 2002. Equation numbers are the paper's.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
@@ -19,6 +20,7 @@ from pocli._jit import compiled
 from pocli.network import BoundNetwork, BoundPort
 
 __all__ = [
+    "GAP_LIMIT_FACTOR",
     "Clock",
     "Figures",
     "Interval",
@@ -60,28 +62,65 @@ class Tolerances:
         return max(self.tol_abs_J, self.tol_rel * flow_J)
 
 
+# A step longer than this many median steps is a gap the observer does not integrate across.
+GAP_LIMIT_FACTOR = 10.0
+
+
 @dataclass(frozen=True)
 class Clock:
-    """Sample times and per-sample steps (``dt_0`` = the median step)."""
+    """Sample times and per-sample steps (``dt_0`` = the median step), split at time gaps.
+
+    A step ``t_k - t_{k-1}`` longer than ``max_gap_s`` (default ``GAP_LIMIT_FACTOR``
+    times the median step) is a gap: the power over it is unknown, so eq. (3) is
+    not integrated across it and ``dt_k = 0`` there (docs/method.md). Every
+    observer, the Tellegen sum and the replayed PC read this one ``dt_s``, so they
+    all skip the same gaps. ``gaps`` holds the indices ``k`` of the split steps,
+    ``gap_steps_s`` their lengths.
+    """
 
     t_s: FloatArray
     dt_s: FloatArray
     uniform_dt: float | None
+    max_gap_s: float = math.inf
+    gaps: npt.NDArray[np.intp] = field(default_factory=lambda: np.empty(0, dtype=np.intp))
+    gap_steps_s: FloatArray = field(default_factory=lambda: np.empty(0, dtype=np.float64))
 
     @classmethod
-    def from_bound(cls, bound: BoundNetwork) -> Clock:
-        dt = bound.dt_s()
-        uniform = float(dt[0]) if bool(np.all(dt == dt[0])) else None
-        return cls(bound.t_s, dt, uniform)
+    def from_bound(cls, bound: BoundNetwork, max_gap_s: float | None = None) -> Clock:
+        """The clock of a bound network; ``max_gap_s`` defaults to its ``[audit] max_gap_s``."""
+        limit = max_gap_s if max_gap_s is not None else bound.network.max_gap_s
+        return cls._split(bound.t_s, bound.dt_s(), limit)
 
     @classmethod
-    def from_seconds(cls, t_s: npt.ArrayLike) -> Clock:
+    def from_seconds(cls, t_s: npt.ArrayLike, max_gap_s: float | None = None) -> Clock:
         t = np.asarray(t_s, dtype=np.float64)
         dt = np.empty_like(t)
         dt[1:] = np.diff(t)
         dt[0] = np.median(dt[1:]) if t.size > 1 else 0.0
-        uniform = float(dt[0]) if bool(np.all(dt == dt[0])) else None
-        return cls(t, dt, uniform)
+        return cls._split(t, dt, max_gap_s)
+
+    @classmethod
+    def _split(cls, t: FloatArray, dt: FloatArray, max_gap_s: float | None) -> Clock:
+        if max_gap_s is not None:
+            limit = float(max_gap_s)
+        else:  # dt[0] is the median step: the default limit costs no second median
+            limit = GAP_LIMIT_FACTOR * float(dt[0]) if dt.size else 0.0
+        if dt.size > 1 and limit > 0.0:
+            gaps = np.flatnonzero(dt[1:] > limit) + 1
+        else:
+            gaps = np.empty(0, dtype=np.intp)
+        steps = dt[gaps]
+        if gaps.size:
+            dt[gaps] = 0.0
+            uniform = None
+        else:
+            uniform = float(dt[0]) if dt.size and bool(np.all(dt == dt[0])) else None
+        return cls(t, dt, uniform, limit if limit > 0.0 else math.inf, gaps, steps)
+
+    @property
+    def gap_time_s(self) -> float:
+        """Time not integrated: the summed length of the split steps."""
+        return float(self.gap_steps_s.sum())
 
 
 def port_power(force: FloatArray, velocity: FloatArray, sign: float = 1.0) -> FloatArray:

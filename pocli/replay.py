@@ -209,9 +209,15 @@ def replay(result: AuditResult, blocks: list[str], variants: list[PCVariant]) ->
     v = bp.velocity if bp.dim > 1 else bp.velocity[:, 0]
     e_sub = obs.port_energy[key]
     before = figures(",".join(blocks), "subnetwork", e_sub, None, clock.t_s, result.tolerances)
+    # Over a time gap the clock's dt is 0 (docs/method.md): the kernel takes it as "no step" (no energy, no PC
+    # action), but run's own dt > 0 check would refuse it, so the finiteness half of that check is made here.
+    gapped = clock.gaps.size > 0
+    if gapped and not (np.isfinite(f2).all() and np.isfinite(v).all()):
+        raise UsageError("f2 and v must be finite; clean the recording (NaN or inf found)")
+    live = dt > 0.0 if gapped else None
     out = []
     for variant in variants:
-        tr = run(variant, f2, v, dt)
+        tr = run(variant, f2, v, dt, check=not gapped)
         fpc = tr.fpc if tr.fpc.ndim == 1 else np.linalg.norm(tr.fpc, axis=1)
         vpc = tr.vpc if tr.vpc.ndim == 1 else np.linalg.norm(tr.vpc, axis=1)
         controlled = tr.controlled_energy_J
@@ -230,7 +236,7 @@ def replay(result: AuditResult, blocks: list[str], variants: list[PCVariant]) ->
                 pc_force_peak_N=float(np.max(np.abs(fpc))) if fpc.size else 0.0,
                 pc_force_rms_N=float(np.sqrt(np.mean(fpc**2))) if fpc.size else 0.0,
                 pc_velocity_peak=float(np.max(np.abs(vpc))) if vpc.size else 0.0,
-                pc_power_peak_W=float(np.max(tr.dissipated_J / dt)) if dt.size else 0.0,
+                pc_power_peak_W=_peak_power(tr.dissipated_J, dt, live),
                 pc_energy_dissipated_J=float(np.sum(tr.dissipated_J)),
                 active_fraction=float(np.count_nonzero(tr.mode)) / max(len(tr), 1),
                 saturation_time_s=float(np.dot(tr.saturated.astype(np.float64), dt)),
@@ -239,6 +245,13 @@ def replay(result: AuditResult, blocks: list[str], variants: list[PCVariant]) ->
             )
         )
     return ReplayResult(result, list(blocks), key, before, out)
+
+
+def _peak_power(dissipated_J: FloatArray, dt: FloatArray, live: npt.NDArray[np.bool_] | None) -> float:
+    """Peak PC power ``max d(n) / dt_n``, over the steps that were integrated (``live``; None: all)."""
+    if live is not None:
+        dissipated_J, dt = dissipated_J[live], dt[live]
+    return float(np.max(dissipated_J / dt)) if dt.size else 0.0
 
 
 def load_variants(path: str | Path) -> list[PCVariant]:
