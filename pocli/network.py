@@ -22,6 +22,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pocli._toml import read_toml
+from pocli._values import finite_number
 from pocli.errors import NetworkFileError, UsageError
 from pocli.recording import DataIssue, Recording, Signal
 from pocli.units import parse_unit
@@ -198,13 +199,8 @@ class Network:
         settings = dict(audit)
         clock = settings.pop("clock", None)
         max_gap = settings.pop("max_gap_s", None)
-        if max_gap is not None and not (
-            isinstance(max_gap, (int, float)) and not isinstance(max_gap, bool) and 0 < max_gap < float("inf")
-        ):
-            raise NetworkFileError(
-                f"{where}: [audit] max_gap_s must be a finite number of seconds > 0 (e.g. max_gap_s = 0.05), "
-                f"not {max_gap!r}"
-            )
+        if max_gap is not None:  # seconds; a step longer than this is not integrated across (docs/method.md)
+            max_gap = finite_number(max_gap, f"{where}: [audit] max_gap_s", NetworkFileError, positive=True)
         for key, value in settings.items():
             if key not in ("tol_abs_J", "tol_rel", "tol_residual_rel"):
                 raise NetworkFileError(
@@ -219,10 +215,7 @@ class Network:
                 raise NetworkFileError(
                     f"{where}: unknown key {key!r} in [recording]; known: time_column, time_unit, units"
                 )
-        return cls(
-            blocks, connections, derived, clock, settings, recording, source,
-            float(max_gap) if max_gap is not None else None,
-        )  # fmt: skip
+        return cls(blocks, connections, derived, clock, settings, recording, source, max_gap)
 
     @classmethod
     def from_port_specs(cls, specs: list[str]) -> Network:
