@@ -9,7 +9,10 @@ gaps are reported as :class:`~pocli.recording.DataIssue`, never dropped silently
 
 from __future__ import annotations
 
+import codecs
+from collections import Counter
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -24,6 +27,7 @@ __all__ = ["TIME_NAMES", "read_csv"]
 # Stems (after any unit suffix) that name a time column.
 TIME_NAMES = ("t", "time", "timestamp", "stamp", "time_stamp", "sec", "seconds")
 _TIME_UNITS = {"s": 1_000_000_000, "ms": 1_000_000, "us": 1_000, "ns": 1}
+_INT64_NS = 9.2e18  # just under 2**63 ns
 
 
 def _delimiter(path: Path, header: str) -> str:
@@ -50,36 +54,44 @@ def _line_of_row(path: Path, row: int) -> int:
 def _numeric(path: Path, name: str, col_index: int, column: object) -> npt.NDArray[np.float64]:
     """The column as float64, or a RecordingError naming the first bad cell."""
     import pyarrow as pa
-    import pyarrow.compute as pc
 
     assert isinstance(column, pa.ChunkedArray)
     typ = column.type
     if pa.types.is_integer(typ) or pa.types.is_floating(typ) or pa.types.is_null(typ):
         # combine_chunks: ChunkedArray.to_numpy would import pandas (half a second).
-        arr = column.cast(pa.float64()).combine_chunks().to_numpy(zero_copy_only=False)
+        # safe=False: integers beyond 2**53 round to the nearest float64 instead of raising.
+        arr = column.cast(pa.float64(), safe=False).combine_chunks().to_numpy(zero_copy_only=False)
         return np.asarray(arr, dtype=np.float64)
     if pa.types.is_boolean(typ):
         raise RecordingError(
-            f"{str(path)!r}: column {col_index + 1} ({name!r}) holds true/false values, "
+            f"{str(path)!r}: column {col_index + 1} ({_clip(name)!r}) holds true/false values, "
             "not numbers; remove it or give it numeric values"
         )
-    # Strings: find the first cell that is not a number (empty cells become NaN).
-    text = column.cast(pa.string())
-    stripped = pc.utf8_trim_whitespace(text)
-    values = np.empty(len(text), dtype=np.float64)
+    if not (pa.types.is_string(typ) or pa.types.is_large_string(typ) or pa.types.is_binary(typ)):
+        raise RecordingError(
+            f"{str(path)!r}: column {col_index + 1} ({_clip(name)!r}) holds {typ} values, not numbers; "
+            "remove it or give it numeric values"
+        )
+    # Text: find the first cell that is not a number (empty cells become NaN). A column that is not valid
+    # text in the file's encoding arrives as bytes, which float() parses the same way.
+    values = np.empty(len(column), dtype=np.float64)
     pos = 0
-    for chunk in stripped.chunks:
+    for chunk in column.chunks:
         for cell in chunk.to_pylist():
-            if cell is None or cell == "":
+            if cell is None or not cell.strip():
                 values[pos] = np.nan
             else:
                 try:
                     values[pos] = float(cell)
                 except ValueError:
                     line = _line_of_row(path, pos)
+                    if isinstance(cell, bytes):  # not text in the file's encoding: show the bytes
+                        shown = repr(cell.strip()[:60]) + (f" ({len(cell)} bytes)" if len(cell) > 60 else "")
+                    else:
+                        shown = repr(_clip(cell.strip()))
                     raise RecordingError(
-                        f"{str(path)!r}, line {line}, column {col_index + 1} ({name!r}): "
-                        f"{cell!r} is not a number; fix the cell or drop the column"
+                        f"{str(path)!r}, line {line}, column {col_index + 1} ({_clip(name)!r}): "
+                        f"{shown} is not a number; fix the cell or drop the column"
                     ) from None
             pos += 1
     return values
@@ -107,20 +119,60 @@ def _infer_time_unit(raw: npt.NDArray[np.float64]) -> tuple[str, str]:
     return "s", f"median step {step:.6g}"
 
 
-def _time_to_ns(raw: npt.NDArray[np.float64], exact: npt.NDArray[np.int64] | None, unit: str) -> npt.NDArray[np.int64]:
-    """Time in int64 ns; an integer column is scaled in integers (epoch ns exceed float64's 53 bits)."""
+def _time_to_ns(
+    path: Path, raw: npt.NDArray[np.float64], exact: npt.NDArray[np.int64] | None, unit: str
+) -> npt.NDArray[np.int64]:
+    """Time in int64 ns; an integer column is scaled in integers (epoch ns exceed float64's 53 bits).
+
+    A time beyond int64 nanoseconds (about 292 years either side of zero) is an error, not a wrapped value.
+    """
     scale = _TIME_UNITS[unit]
+    if raw.size:
+        top = max(abs(float(raw.min())), abs(float(raw.max())))
+        if not top * scale < _INT64_NS:
+            raise RecordingError(
+                f"{str(path)!r}: the time column holds {top:.6g} {unit}, beyond what int64 nanoseconds hold "
+                f"(about 9.2e18 ns); check its unit (--time-unit) or the values"
+            )
     if exact is not None:
         return exact * np.int64(scale)
     return np.rint(raw * scale).astype(np.int64)
 
 
+def _precision_loss(name: str, unit: str, t_ns: npt.NDArray[np.int64]) -> DataIssue | None:
+    """``time_precision_loss`` when a float time column cannot resolve 1 ns at its largest value.
+
+    A float64 holds 53 bits: at 1.7e9 s (a Unix epoch in seconds) its spacing is
+    238 ns, at 1.7e18 ns 256 ns; the times read are rounded to that, and so is
+    every ``dt`` of eq. (3). An integer column is kept exact instead.
+    """
+    scale = _TIME_UNITS[unit]
+    top = max(abs(int(t_ns.min())), abs(int(t_ns.max())))
+    ulp_ns = float(np.spacing(top / scale)) * scale
+    if not ulp_ns > PRECISION_LOSS_NS:
+        return None
+    steps = np.diff(np.sort(t_ns))
+    steps = steps[steps > 0]
+    step_ns = float(np.median(steps)) if steps.size else 0.0
+    share = f", {100.0 * ulp_ns / step_ns:.2g}% of the median step of {step_ns * 1e-9:.6g} s" if step_ns else ""
+    return DataIssue(
+        "time_precision_loss",
+        f"time column {name!r} holds floating-point values up to {top / scale:.6g} {unit}, where a float64 "
+        f"resolves only {ulp_ns:.3g} ns{share}: every time (and step) is rounded to that; write the time as "
+        "integer nanoseconds (a t_ns column) to keep it exact",
+        name,
+        1,
+    )
+
+
 def _integer_time(column: object) -> npt.NDArray[np.int64] | None:
+    """An integer time column as int64, exactly (empty cells as 0; the caller masks them as NaN)."""
     import pyarrow as pa
 
     assert isinstance(column, pa.ChunkedArray)
-    if pa.types.is_integer(column.type) and column.null_count == 0:
-        return np.asarray(column.cast(pa.int64()).combine_chunks().to_numpy(zero_copy_only=False), dtype=np.int64)
+    if pa.types.is_integer(column.type):
+        filled = column.cast(pa.int64()).fill_null(0)
+        return np.asarray(filled.combine_chunks().to_numpy(zero_copy_only=False), dtype=np.int64)
     return None
 
 
@@ -128,7 +180,7 @@ def _find_time_column(path: Path, names: list[str], options: ReadOptions) -> int
     if options.time_column is not None:
         if options.time_column not in names:
             raise RecordingError(
-                f"{str(path)!r} has no column {options.time_column!r} for time; columns: {', '.join(names)}"
+                f"{str(path)!r} has no column {options.time_column!r} for time; columns: {_names(names)}"
             )
         return names.index(options.time_column)
     for i, name in enumerate(names):
@@ -141,40 +193,233 @@ def _find_time_column(path: Path, names: list[str], options: ReadOptions) -> int
     )
 
 
-def read_csv(path: Path, options: ReadOptions) -> Recording:
-    """Read a CSV/TSV run into a :class:`Recording` (SI units, int64 ns clocks)."""
+# pyarrow's default block; a block must hold the header and any one row, so it grows with them.
+DEFAULT_BLOCK_BYTES = 1 << 20
+# The longest row (physical line) read: a longer one is refused, as is a longer header line.
+MAX_ROW_BYTES = 256 << 20
+# Columns read without being told which are needed; a wider file is read only for options.wanted.
+MAX_COLUMNS = 4096
+# A float time column whose spacing (ulp) at its largest value exceeds this many ns cannot hold pocli's
+# int64 ns clock: time_precision_loss.
+PRECISION_LOSS_NS = 1.0
+
+_BOMS = (
+    (codecs.BOM_UTF32_LE, "utf-32"),
+    (codecs.BOM_UTF32_BE, "utf-32"),
+    (codecs.BOM_UTF8, "utf8"),
+    (codecs.BOM_UTF16_LE, "utf-16"),
+    (codecs.BOM_UTF16_BE, "utf-16"),
+)
+
+
+def _clip(text: str, limit: int = 60) -> str:
+    """``text`` cut to ``limit`` characters for a one-line message (with its full length when cut)."""
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
+def _names(names: list[str], limit: int = 20) -> str:
+    """Column names for a message: the first ``limit`` of them, each cut short."""
+    shown = ", ".join(_clip(n) for n in names[:limit])
+    return shown if len(names) <= limit else f"{shown}, ... ({len(names)} columns)"
+
+
+def _read_header(path: Path, issues: list[DataIssue]) -> tuple[str, str, int]:
+    """The header line as text, the file's encoding (pyarrow's name) and the header's length in bytes."""
+    try:
+        with path.open("rb") as fh:
+            raw = fh.readline(MAX_ROW_BYTES + 1)
+    except OSError as err:
+        raise RecordingError(f"{str(path)!r} cannot be read: {err.strerror}") from err
+    if len(raw) > MAX_ROW_BYTES:
+        raise RecordingError(
+            f"{str(path)!r}, line 1: the header is longer than {MAX_ROW_BYTES >> 20} MiB; "
+            "this is not a CSV header pocli can read (check the file is the run's CSV)"
+        )
+    for bom, enc in _BOMS:
+        if raw.startswith(bom):
+            if enc == "utf8":
+                raw = raw[len(bom) :]
+                break
+            try:
+                with path.open("r", encoding=enc, newline="") as fh:
+                    text = fh.readline(MAX_ROW_BYTES)
+            except (UnicodeDecodeError, OSError) as err:
+                raise RecordingError(f"{str(path)!r}, line 1: not readable as {enc.upper()} text ({err})") from err
+            return text, enc, len(text.encode(enc))
+    try:
+        return raw.decode("utf-8"), "utf8", len(raw)
+    except UnicodeDecodeError as err:
+        byte = raw[err.start]
+        issues.append(
+            DataIssue(
+                "encoding_fallback",
+                f"the header is not UTF-8 (byte 0x{byte:02x} at byte offset {err.start} of line 1); pocli read "
+                "the file as Latin-1 (ISO-8859-1): check the column names, or save the file as UTF-8",
+                "",
+                1,
+            )
+        )
+        return raw.decode("latin-1"), "latin1", len(raw)
+
+
+def _header_names(header: str, delim: str) -> list[str]:
+    """Column names of the header line, split as the CSV parser will (quotes honoured)."""
+    import csv
+
+    try:
+        return next(csv.reader([header.rstrip("\r\n")], delimiter=delim), [])
+    except csv.Error:
+        return header.rstrip("\r\n").split(delim)
+
+
+def _wanted_columns(path: Path, names: list[str], options: ReadOptions) -> list[str]:
+    """The columns to read from a header wider than MAX_COLUMNS: the time column and those wanted."""
+    if options.wanted is None:
+        raise RecordingError(
+            f"{str(path)!r} has {len(names)} columns, more than the {MAX_COLUMNS} pocli reads without being told "
+            "which it needs; name the signals in a network file or with --port"
+        )
+    ti = _find_time_column(path, names, options)
+    wanted = set(options.wanted)
+    keep = [n for i, n in enumerate(names) if i == ti or n in wanted]
+    if len(keep) < 2:
+        raise RecordingError(
+            f"{str(path)!r} has {len(names)} columns but none of the signals asked for "
+            f"({', '.join(_clip(w) for w in list(options.wanted)[:5])}); check the column names"
+        )
+    return keep
+
+
+def _longest_line(path: Path) -> tuple[int, int]:
+    """``(length in bytes, 1-based line number)`` of the file's longest physical line, in bounded memory."""
+    best, best_line, line, carry = 0, 1, 1, 0
+    with path.open("rb") as fh:
+        while chunk := fh.read(16 << 20):
+            nl = np.flatnonzero(np.frombuffer(chunk, dtype=np.uint8) == 10)
+            if nl.size == 0:
+                carry += len(chunk)
+                continue
+            lengths = np.diff(nl, prepend=-1)
+            lengths[0] += carry
+            i = int(np.argmax(lengths))
+            if int(lengths[i]) > best:
+                best, best_line = int(lengths[i]), line + i
+            line += int(nl.size)
+            carry = len(chunk) - 1 - int(nl[-1])
+    if carry > best:
+        best, best_line = carry, line
+    return best, best_line
+
+
+def _locate(path: Path, delim: str, encoding: str, ncols: int) -> str:
+    """Where the first malformed row is (``"line N: ..."``), found with the csv module; "" if not found."""
+    import csv
+
+    py_enc = {"utf8": "utf-8", "latin1": "latin-1"}.get(encoding, encoding)
+    limit = csv.field_size_limit()
+    csv.field_size_limit(MAX_ROW_BYTES)
+    line = 1
+    try:
+        with path.open("r", encoding=py_enc, errors="replace", newline="") as fh:
+            reader = csv.reader(fh, delimiter=delim)
+            for row in reader:
+                line = reader.line_num
+                if row and len(row) != ncols and line > 1:
+                    return f"line {line} has {len(row)} fields where the header has {ncols}"
+    except csv.Error as err:
+        return f"line {line + 1}: {err}"  # e.g. a field over the size limit
+    except (OSError, UnicodeError):
+        return ""
+    finally:
+        csv.field_size_limit(limit)
+    return ""
+
+
+def _parse(path: Path, delim: str, encoding: str, block: int, include: list[str] | None, ncols: int) -> Any:
+    """The file as a pyarrow Table; a row longer than the block is retried once with a block that holds it."""
     import pyarrow as pa
     import pyarrow.csv as pacsv
 
-    try:
-        with path.open("r", encoding="utf-8", errors="replace") as fh:
-            header = fh.readline()
-    except OSError as err:
-        raise RecordingError(f"{str(path)!r} cannot be read: {err.strerror}") from err
+    for attempt in range(2):
+        try:
+            return pacsv.read_csv(
+                path,
+                read_options=pacsv.ReadOptions(block_size=block, encoding=encoding),
+                parse_options=pacsv.ParseOptions(delimiter=delim),
+                convert_options=pacsv.ConvertOptions(strings_can_be_null=True, include_columns=include),
+            )
+        except pa.ArrowInvalid as err:
+            text = str(err)
+            if "straddl" in text and attempt == 0:
+                longest, line = _longest_line(path)
+                if longest > MAX_ROW_BYTES:
+                    raise RecordingError(
+                        f"{str(path)!r}, line {line}: the row is {longest / (1 << 20):.1f} MiB long, over the "
+                        f"{MAX_ROW_BYTES >> 20} MiB pocli reads as one row; split the cell or drop the column"
+                    ) from err
+                block = max(block, 2 * longest + 4096)
+                continue
+            reason = _clip(text.splitlines()[0] if text else "unknown error", 200)
+            where = _locate(path, delim, encoding, ncols)
+            if where:
+                raise RecordingError(
+                    f"{str(path)!r} is not a well-formed CSV file: {where}; fix that row ({reason})"
+                ) from err
+            raise RecordingError(f"{str(path)!r} is not a well-formed CSV file: {reason}") from err
+        except (pa.ArrowException, UnicodeDecodeError, LookupError) as err:
+            raise RecordingError(f"{str(path)!r} is not a well-formed CSV file: {_clip(str(err), 200)}") from err
+        except OSError as err:
+            raise RecordingError(f"{str(path)!r} cannot be read: {err.strerror or err}") from err
+    raise RecordingError(f"{str(path)!r}: a row is longer than the block pocli read it in; check the quoting")
+
+
+def read_csv(path: Path, options: ReadOptions) -> Recording:
+    """Read a CSV/TSV run into a :class:`Recording` (SI units, int64 ns clocks).
+
+    The header is read first, in bytes: UTF-8 (with or without a byte-order
+    mark), UTF-16/32 with a byte-order mark, and otherwise Latin-1 with an
+    ``encoding_fallback`` issue. Rows of any length up to ``MAX_ROW_BYTES`` are
+    read; a header of more than ``MAX_COLUMNS`` columns is read only for the
+    columns the caller wants (``options.wanted``). Every failure is one
+    :class:`~pocli.errors.RecordingError` naming the file and, where it has one,
+    the line and column.
+    """
+    issues: list[DataIssue] = []
+    header, encoding, header_bytes = _read_header(path, issues)
     if not header.strip():
         raise RecordingError(f"{str(path)!r} is empty; expected a header line and data rows")
     delim = _delimiter(path, header)
+    header_names = _header_names(header, delim)
+    include: list[str] | None = None
+    if len(header_names) > MAX_COLUMNS:
+        include = _wanted_columns(path, header_names, options)
+    block = max(DEFAULT_BLOCK_BYTES, 2 * header_bytes + 4096)
+    table = _parse(path, delim, encoding, block, include, len(header_names))
     try:
-        table = pacsv.read_csv(
-            path,
-            parse_options=pacsv.ParseOptions(delimiter=delim),
-            convert_options=pacsv.ConvertOptions(strings_can_be_null=True),
-        )
-    except pa.ArrowInvalid as err:
-        raise RecordingError(f"{str(path)!r} is not a well-formed CSV file: {err}") from err
-    names = [str(n) for n in table.column_names]
-    if len(set(names)) != len(names):
-        dup = sorted({n for n in names if names.count(n) > 1})
-        raise RecordingError(f"{str(path)!r} repeats the column name(s) {', '.join(dup)}; rename them")
+        names = [str(n) for n in table.column_names]
+    except UnicodeDecodeError as err:  # a quoted header name running into later lines
+        raise RecordingError(
+            f"{str(path)!r}: the column names are not {encoding} text (byte offset {err.start} of a name); "
+            "check the header line and its quotes"
+        ) from err
+    every = header_names if include is not None else names
+    if len(set(every)) != len(every):
+        dup = sorted(n for n, c in Counter(every).items() if c > 1)
+        shown = ", ".join(_clip(d) for d in dup[:5])
+        raise RecordingError(f"{str(path)!r} repeats the column name(s) {shown}; rename them")
     if table.num_rows == 0:
         raise RecordingError(f"{str(path)!r} has a header but no data rows")
     ti = _find_time_column(path, names, options)
     tname = names[ti]
-    exact_t = _integer_time(table.column(ti))
-    raw_t = exact_t.astype(np.float64) if exact_t is not None else _numeric(path, tname, ti, table.column(ti))
+    tcol = table.column(ti)
+    exact_t = _integer_time(tcol)
+    raw_t = exact_t.astype(np.float64) if exact_t is not None else _numeric(path, tname, ti, tcol)
+    if exact_t is not None and tcol.null_count:
+        raw_t[np.asarray(tcol.is_null().combine_chunks().to_numpy(zero_copy_only=False), dtype=bool)] = np.nan
 
-    issues: list[DataIssue] = []
     metadata: dict[str, str] = {"format": "csv", "time_column": tname}
+    if encoding != "utf8":
+        metadata["encoding"] = encoding
     _, t_suffix = split_suffix(tname)
     if options.time_unit is not None:
         if options.time_unit not in _TIME_UNITS:
@@ -215,9 +460,13 @@ def read_csv(path: Path, options: ReadOptions) -> Recording:
     any_bad_t = bool(bad_t.any())
     valid_rows = np.flatnonzero(~bad_t) if any_bad_t else np.arange(raw_t.size)
     if any_bad_t:
-        t_all = _time_to_ns(raw_t[valid_rows], exact_t[valid_rows] if exact_t is not None else None, tunit)
+        t_all = _time_to_ns(path, raw_t[valid_rows], exact_t[valid_rows] if exact_t is not None else None, tunit)
     else:
-        t_all = _time_to_ns(raw_t, exact_t, tunit)
+        t_all = _time_to_ns(path, raw_t, exact_t, tunit)
+    if exact_t is None and t_all.size:
+        loss = _precision_loss(tname, tunit, t_all)
+        if loss is not None:
+            issues.append(loss)
     t0 = int(t_all.min()) if t_all.size else 0
     order, clock_issues = clean_clock(t_all, tname, t0)
     # Issue rows refer to data rows of the file, not to the rows left after dropping.
