@@ -71,7 +71,7 @@ def test_a_5_mb_text_cell_is_named_not_called_empty(tmp_path: Path) -> None:
     _one_line(e, p)
 
 
-def test_a_row_over_the_limit_is_refused_with_its_line_and_size(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_long_row_is_refused_with_its_line_and_size(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(csv_reader, "MAX_ROW_BYTES", 2 << 20)
     p = _write(tmp_path, "t,f\n0,1\n0.001,1." + "0" * (3 << 20) + "\n")
     with pytest.raises(RecordingError, match=r"line 3: the row is 3\.0 MiB long, over the 2 MiB") as err:
@@ -128,7 +128,7 @@ def test_integer_time_with_an_empty_cell_stays_exact(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(("header", "value"), [("t", "1e30"), ("t_ms", "10000000000000000")])
-def test_times_beyond_int64_nanoseconds_are_an_error_not_a_wrapped_clock(tmp_path: Path, header: str, value: str) -> None:
+def test_times_beyond_int64_ns_are_an_error_not_a_wrapped_clock(tmp_path: Path, header: str, value: str) -> None:
     p = _write(tmp_path, f"{header},f\n0,1\n{value},2\n")
     with pytest.raises(RecordingError, match="beyond what int64 nanoseconds hold") as err:
         read(p)
@@ -175,3 +175,22 @@ def test_precision_threshold_is_one_nanosecond(tmp_path: Path) -> None:
     assert [i.code for i in above.issues].count("time_precision_loss") == 1
     assert [i.code for i in below.issues].count("time_precision_loss") == 0
     assert np.spacing(2.0**23) * 1e9 > csv_reader.PRECISION_LOSS_NS > np.spacing(2.0**22) * 1e9
+
+
+@pytest.mark.parametrize(
+    "data",
+    [
+        b'"f\n"0","1\x8d\n"2"\n',  # found by fuzzing: a quoted name that runs into a non-UTF-8 line
+        b'"t""\n"\x00-\xc30",""\n\n\x00"1",e2"\n',
+        b"t_ns\tf\n1700000000000000000\t1\r\t\r\n170000000000100\t2\n",
+    ],
+)
+def test_fuzz_regressions_are_one_line_errors_or_recordings(tmp_path: Path, data: bytes) -> None:
+    p = _write(tmp_path, data)
+    try:
+        rec = read(p)
+    except RecordingError as err:
+        msg = str(err)
+        assert "\n" not in msg and str(p) in msg
+    else:
+        assert all(np.all(np.diff(s.t_ns) > 0) for s in rec.signals.values())
