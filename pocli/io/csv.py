@@ -225,14 +225,18 @@ def _names(names: list[str], limit: int = 20) -> str:
 
 def _read_header(path: Path, issues: list[DataIssue]) -> tuple[str, str, int]:
     """The header line as text, the file's encoding (pyarrow's name) and the header's length in bytes."""
+    line = 1
     try:
         with path.open("rb") as fh:
             raw = fh.readline(MAX_ROW_BYTES + 1)
+            while raw in (b"\n", b"\r\n"):  # the parser skips empty lines before the header too
+                line += 1
+                raw = fh.readline(MAX_ROW_BYTES + 1)
     except OSError as err:
         raise RecordingError(f"{str(path)!r} cannot be read: {err.strerror}") from err
     if len(raw) > MAX_ROW_BYTES:
         raise RecordingError(
-            f"{str(path)!r}, line 1: the header is longer than {MAX_ROW_BYTES >> 20} MiB; "
+            f"{str(path)!r}, line {line}: the header is longer than {MAX_ROW_BYTES >> 20} MiB; "
             "this is not a CSV header pocli can read (check the file is the run's CSV)"
         )
     for bom, enc in _BOMS:
@@ -253,7 +257,7 @@ def _read_header(path: Path, issues: list[DataIssue]) -> tuple[str, str, int]:
         issues.append(
             DataIssue(
                 "encoding_fallback",
-                f"the header is not UTF-8 (byte 0x{byte:02x} at byte offset {err.start} of line 1); pocli read "
+                f"the header is not UTF-8 (byte 0x{byte:02x} at byte offset {err.start} of line {line}); pocli read "
                 "the file as Latin-1 (ISO-8859-1): check the column names, or save the file as UTF-8",
                 "",
                 1,

@@ -194,3 +194,10 @@ def test_fuzz_regressions_are_one_line_errors_or_recordings(tmp_path: Path, data
         assert "\n" not in msg and str(p) in msg
     else:
         assert all(np.all(np.diff(s.t_ns) > 0) for s in rec.signals.values())
+
+
+def test_empty_lines_before_the_header_are_skipped_as_the_parser_does(tmp_path: Path) -> None:
+    rec = read(_write(tmp_path, "\n\r\nt,f_N\n0,1\n0.001,2\n"))
+    assert_array_equal(rec["f_N"].values, [1.0, 2.0])
+    with pytest.raises(RecordingError, match="is empty"):
+        read(_write(tmp_path, "\n\n", "b.csv"))
