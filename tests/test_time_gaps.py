@@ -326,3 +326,20 @@ def test_pc_kernel_takes_a_zero_step_as_no_step(spec: str) -> None:
     for k in (50, 51, 300):
         assert py.dissipated_J[k] == 0.0 and py.mode[k] == 0
         assert py.energy_J[k] == pytest.approx(py.controlled_energy_J[k - 1], abs=1e-15)
+
+
+@pytest.mark.parametrize(("limit", "split"), [(None, [300, 700]), (0.1, [700]), (5.0, [])])
+def test_max_gap_s_chooses_between_two_gaps(limit: float | None, split: list[int]) -> None:
+    # A 50 ms and a 2 s step in a 1 kHz clock: the default (10 ms) splits both, 0.1 s only the 2 s one.
+    n = 1000
+    steps = np.full(n, 1_000_000, dtype=np.int64)
+    steps[0], steps[300], steps[700] = 0, 50_000_000, 2_000_000_000
+    t_ns = np.cumsum(steps)
+    v = np.ones(n)
+    audit = "" if limit is None else f"[audit]\nmax_gap_s = {limit}\n"
+    result = pocli.audit(_recording(t_ns, f=2.0 * v, v=v), _net(one_port("d", "f", "v") + audit))
+    assert_array_equal(result.observation.clock.gaps, split)
+    # E = sum f v dt = 2 * (the integrated time): dt_0 (the median, 1 ms), the n - 3 steps of 1 ms, and
+    # the gaps that were not split.
+    unsplit = sum(gap for k, gap in ((300, 0.05), (700, 2.0)) if k not in split)
+    assert result.block("d").energy_final_J == pytest.approx(2.0 * ((n - 2) * DT + unsplit), rel=1e-12)
