@@ -127,7 +127,8 @@ class ReplayResult:
         return min(ok, key=lambda v: (_VERDICT_RANK[v.verdict_after], v.pc_power_peak_W, v.pc_energy_dissipated_J))
 
     def to_dict(self, series: bool = False) -> dict[str, Any]:
-        t_s = self.audit.observation.clock.t_s
+        clock = self.audit.observation.clock
+        t_s = clock.t_s
         best = self.best
         return {
             "schema_version": SCHEMA_VERSION,
@@ -140,6 +141,8 @@ class ReplayResult:
             "port": self.port,
             "duration_s": self.audit.duration_s,
             "samples": self.audit.samples,
+            "max_gap_s": clock.max_gap_s if np.isfinite(clock.max_gap_s) else None,
+            "gaps_split": int(clock.gaps.size),
             "before": self.before.to_dict(),
             "best": best.name if best else None,
             "best_rule": BEST_RULE,

@@ -253,7 +253,8 @@ def test_replay_on_the_gapped_log_is_the_replay_with_that_step_removed(tmp_path:
         # ... and close to the clean log's: one sample's worth, not hundreds of joules.
         assert g.pc_energy_dissipated_J == pytest.approx(c.pc_energy_dissipated_J, rel=0.2)
         assert g.pc_force_peak_N < 2 * c.pc_force_peak_N
-    json.loads(gapped.to_json())
+    doc = json.loads(gapped.to_json())
+    assert doc["gaps_split"] == 1 and doc["max_gap_s"] == pytest.approx(10 * DT)
 
 
 def test_replay_with_a_window_and_a_reset_runs_over_a_gap(tmp_path: Path) -> None:
@@ -301,7 +302,8 @@ def test_deployed_pc_check_recomputes_its_reference_pc_over_a_gap(tmp_path: Path
     ref_c, ref_g = c.evidence["reference_pc_force_peak_N"], g.evidence["reference_pc_force_peak_N"]
     assert ref_g == pytest.approx(ref_c, rel=0.2) and ref_g > 1.0
     assert g.evidence["force_ratio_to_reference"] == pytest.approx(c.evidence["force_ratio_to_reference"], rel=0.2)
-    json.loads(gapped.to_json())
+    doc = json.loads(gapped.to_json())
+    assert doc["gaps_split"] == 1 and doc["max_gap_s"] == pytest.approx(10 * DT)
 
 
 @pytest.mark.parametrize(
