@@ -284,7 +284,8 @@ class _Scanner:
         Decompression and the CRC both release the GIL, so chunks are checked
         while the main thread gathers the previous one.
         """
-        data = mm[chunk.data_start : chunk.data_end]
+        # A view of the mapped file, not a copy; released before the map can be closed.
+        data = memoryview(mm)[chunk.data_start : chunk.data_end]
         try:
             records = decompress(
                 chunk.compression, data, chunk.uncompressed_size, limit=self.limit, where=self.where, partial=chunk.cut
@@ -292,6 +293,7 @@ class _Scanner:
         except ChunkError as err:
             return None, str(err)
         finally:
+            data.release()
             _release(mm, chunk.data_start, chunk.data_end)
         if chunk.uncompressed_crc and not chunk.cut and zlib.crc32(records) != chunk.uncompressed_crc:
             return None, "crc"
@@ -455,7 +457,7 @@ class _Scanner:
 
     def check_data_crc(self, mm: Any, data_end: int, crc: int) -> None:
         """The DataEnd record's CRC of every byte before it (0 = not set)."""
-        if crc and zlib.crc32(mm[:data_end]) != crc:
+        if crc and _file_crc(mm, data_end) != crc:
             self.problem(
                 "crc_mismatch",
                 f"{self.where!r}: the data section does not match the CRC of its DataEnd record "
@@ -696,14 +698,19 @@ class _Scanner:
         if self.data_end is not None and self.data_end[1]:
             # The data-section CRC reads the whole file: on a thread of its own, alongside.
             pool = ThreadPoolExecutor(max_workers=1)
-            data_crc = pool.submit(zlib.crc32, mm[: self.data_end[0]])
+            data_crc = pool.submit(_file_crc, mm, self.data_end[0])
         try:
             self.indexed_chunks(mm, chunks, heads, message_count)
         finally:
             if pool is not None:
                 pool.shutdown(wait=True)
         if data_crc is not None and self.data_end is not None and data_crc.result() != self.data_end[1]:
-            self.check_data_crc(mm, self.data_end[0], self.data_end[1])
+            self.problem(
+                "crc_mismatch",
+                f"{self.where!r}: the data section does not match the CRC of its DataEnd record "
+                "(corrupt bytes outside the chunks, or in a chunk's compressed bytes); the chunks "
+                "pocli read passed their own checks",
+            )
         self.out.indexed = True
         return True
 
@@ -834,6 +841,18 @@ def _message_heads(
         np.ascontiguousarray(head[:, 9:11]).view("<u2")[:, 0],
         np.ascontiguousarray(head[:, 15:23]).view("<u8")[:, 0],
     )
+
+
+def _file_crc(mm: Any, end: int, step: int = 64 << 20) -> int:
+    """CRC-32 of ``mm[:end]``, read in steps through a view (no copy of the file, pages dropped after)."""
+    crc = 0
+    with memoryview(mm) as view:
+        for a in range(0, end, step):
+            b = min(a + step, end)
+            with view[a:b] as piece:
+                crc = zlib.crc32(piece, crc)
+            _release(mm, a, b)
+    return crc
 
 
 def _release(mm: Any, start: int, end: int) -> None:

@@ -292,8 +292,12 @@ def test_a_zstd_chunk_with_corrupt_bytes_never_gives_wrong_numbers(tmp_path: Pat
     np.testing.assert_array_equal(force.values, a["f"][keep])
 
 
-def test_data_section_crc(tmp_path: Path) -> None:
+@pytest.mark.parametrize("indexed", [True, False])
+def test_data_section_crc(tmp_path: Path, indexed: bool) -> None:
     clean, a = write_three(tmp_path / "clean.mcap", data_crcs=True)
+    if not indexed:  # cut off the summary: the walk meets DataEnd and checks it
+        data = clean.read_bytes()
+        clean.write_bytes(data[: _summary(data)[0]])
     assert read(clean, ReadOptions(wanted=WANTED)).issues == []
     buf = bytearray(clean.read_bytes())
     # The Header record's library string: covered by the data-section CRC and by nothing else.
@@ -305,6 +309,7 @@ def test_data_section_crc(tmp_path: Path) -> None:
     np.testing.assert_array_equal(rec["/wrench.wrench.force"].values, a["f"])
     assert [i.code for i in rec.issues] == ["crc_mismatch"]
     assert "data section" in rec.issues[0].message
+    assert rec.metadata["container_reader"].endswith("(summary indexes, numpy)" if indexed else "(record walk)")
     with pytest.raises(RecordingError, match="data section"):
         read(bad, ReadOptions(wanted=WANTED, strict=True))
 
