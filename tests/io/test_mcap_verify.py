@@ -445,3 +445,21 @@ def test_bomb_messages_and_strict(tmp_path: Path) -> None:
     clean = write_three(tmp_path / "c.mcap")[0]
     with pytest.raises(RecordingError, match=r"no decodable messages.*over the limit of 1000 bytes.*max-chunk-bytes"):
         read(clean, ReadOptions(wanted=WANTED, max_chunk_bytes=1000))
+
+
+def test_cli_strict_and_max_chunk_bytes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from pocli.cli import main
+
+    clean, _ = write_three(tmp_path / "clean.mcap", compression="")
+    bad = _flip_in_chunk(clean, tmp_path / "bad.mcap", which=1)
+    assert main(["inspect", str(bad), "--json", "-"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert [i["code"] for i in doc["issues"]].count("crc_mismatch") == 1
+    assert main(["inspect", str(bad), "--strict"]) == 2
+    err = capsys.readouterr().err
+    assert "do not match their CRC" in err and len(err.strip().splitlines()) == 1
+    assert main(["audit", str(bad), "--port", PORT[0], "--strict", "-q"]) == 2
+    assert "--strict" in capsys.readouterr().err
+    assert main(["audit", str(clean), "--port", PORT[0], "--max-chunk-bytes", "100", "-q"]) == 2
+    assert "over the limit of 100 bytes" in capsys.readouterr().err
+    assert main(["audit", str(clean), "--port", PORT[0], "--strict", "-q"]) == 0
