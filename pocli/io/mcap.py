@@ -250,6 +250,8 @@ class _Scanner:
         self._wanted: dict[int, bool] = {}
         # (position, CRC) of the DataEnd record, found while verifying the layout.
         self.data_end: tuple[int, int] | None = None
+        # Schemas and channels of a summary not used, for channels whose record a bad chunk took.
+        self.seed: tuple[dict[int, _Schema], dict[int, _Channel]] = ({}, {})
 
     def wanted(self, cid: int) -> bool:
         known = self._wanted.get(cid)
@@ -343,6 +345,8 @@ class _Scanner:
                     return count, True
                 cid, _, log_time, _ = _MSG.unpack_from(buf, body)
                 count += 1
+                if cid not in channels and cid in self.seed[1]:
+                    channels[cid] = self.seed[1][cid]
                 if cid not in channels:
                     self.out.unknown_channel_messages += 1
                 else:
@@ -792,8 +796,10 @@ class _Scanner:
                 try:
                     done = self.indexed(mm, size)
                 except (_IndexMismatchError, struct.error) as err:
-                    issues = list(self.out.issues)
-                    self.out = McapContents(issues=issues)
+                    # What the indexed attempt reported (a bad chunk) the walk finds again. The
+                    # summary's schemas and channels stand in for ones lost with a bad chunk.
+                    self.seed = (dict(self.out.schemas), dict(self.out.channels))
+                    self.out = McapContents()
                     self._wanted.clear()
                     self.problem(
                         "index_mismatch",
@@ -807,6 +813,8 @@ class _Scanner:
                     self.out = McapContents(issues=kept, lost_spans=spans)
                     self._wanted.clear()
                     self.walk(mm, size)
+                    for sid, schema in self.seed[0].items():
+                        self.out.schemas.setdefault(sid, schema)
             except RecordingError:
                 raise
             except (struct.error, ValueError, IndexError) as err:

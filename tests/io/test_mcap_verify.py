@@ -463,3 +463,16 @@ def test_cli_strict_and_max_chunk_bytes(tmp_path: Path, capsys: pytest.CaptureFi
     assert main(["audit", str(clean), "--port", PORT[0], "--max-chunk-bytes", "100", "-q"]) == 2
     assert "over the limit of 100 bytes" in capsys.readouterr().err
     assert main(["audit", str(clean), "--port", PORT[0], "--strict", "-q"]) == 0
+
+
+def test_a_bad_chunk_and_a_lying_index_are_each_reported_once(tmp_path: Path) -> None:
+    clean, a = write_three(tmp_path / "clean.mcap", compression="")
+    crc_bad = _flip_in_chunk(clean, tmp_path / "crc.mcap", which=0)
+    ids = _channel_ids(clean)
+    both = _swap_message_indexes(crc_bad, ids["/wrench"], ids["/decoy"], tmp_path / "both.mcap")
+    rec = read(both, ReadOptions(wanted=WANTED))
+    codes = sorted(i.code for i in rec.issues)
+    assert codes == ["crc_mismatch", "index_mismatch"]
+    force = rec["/wrench.wrench.force"]
+    np.testing.assert_array_equal(force.values, a["f"][np.isin(a["t"], force.t_ns)])
+    assert 0 < len(force) < 400
