@@ -476,3 +476,43 @@ def test_a_bad_chunk_and_a_lying_index_are_each_reported_once(tmp_path: Path) ->
     force = rec["/wrench.wrench.force"]
     np.testing.assert_array_equal(force.values, a["f"][np.isin(a["t"], force.t_ns)])
     assert 0 < len(force) < 400
+
+
+@pytest.mark.parametrize("compression", ["zstd", "", "lz4"])
+def test_seeded_damage_never_gives_a_traceback_or_a_wrong_number(tmp_path: Path, compression: str) -> None:
+    """Bit flips, zeroed words and truncation: a one-line error, or values equal to the clean file's."""
+    import random
+
+    from pocli.errors import PocliError
+
+    clean, a = write_three(tmp_path / "clean.mcap", n=60, compression=compression, chunk_size=2048)
+    data = clean.read_bytes()
+    rng = random.Random(7)
+    outcomes = {"read": 0, "error": 0}
+    for _ in range(40):
+        buf = bytearray(data)
+        kind = rng.choice(["flip", "flip", "cut", "zero"])
+        if kind == "flip":
+            for _ in range(rng.randint(1, 3)):
+                buf[rng.randrange(len(buf))] ^= 1 << rng.randrange(8)
+        elif kind == "cut":
+            buf = buf[: rng.randrange(len(buf))]
+        else:
+            at = rng.randrange(len(buf))
+            buf[at : at + 8] = b"\0" * 8
+        bad = tmp_path / "bad.mcap"
+        bad.write_bytes(bytes(buf))
+        for options in (ReadOptions(wanted=WANTED), ReadOptions()):
+            try:
+                rec = read(bad, options)
+            except PocliError as err:
+                assert "\n" not in str(err) and "bad.mcap" in str(err)
+                outcomes["error"] += 1
+                continue
+            outcomes["read"] += 1
+            if options.wanted is not None:
+                force = rec["/wrench.wrench.force"]
+                kept = np.isin(a["t"], force.t_ns)
+                assert int(kept.sum()) == len(force)
+                np.testing.assert_array_equal(force.values, a["f"][kept])
+    assert outcomes["read"] > outcomes["error"] > 0
