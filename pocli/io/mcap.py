@@ -247,6 +247,8 @@ class _Scanner:
         self._wanted: dict[int, bool] = {}
         # (position, CRC) of the DataEnd record, found while verifying the layout.
         self.data_end: tuple[int, int] | None = None
+        # Schemas and channels of a summary not used, for channels whose record a bad chunk took.
+        self.seed: tuple[dict[int, _Schema], dict[int, _Channel]] = ({}, {})
 
     def wanted(self, cid: int) -> bool:
         known = self._wanted.get(cid)
@@ -281,7 +283,8 @@ class _Scanner:
         Decompression and the CRC both release the GIL, so chunks are checked
         while the main thread gathers the previous one.
         """
-        data = mm[chunk.data_start : chunk.data_end]
+        # A view of the mapped file, not a copy; released before the map can be closed.
+        data = memoryview(mm)[chunk.data_start : chunk.data_end]
         try:
             records = decompress(
                 chunk.compression, data, chunk.uncompressed_size, limit=self.limit, where=self.where, partial=chunk.cut
@@ -289,6 +292,7 @@ class _Scanner:
         except ChunkError as err:
             return None, str(err)
         finally:
+            data.release()
             _release(mm, chunk.data_start, chunk.data_end)
         if chunk.uncompressed_crc and not chunk.cut and zlib.crc32(records) != chunk.uncompressed_crc:
             return None, "crc"
@@ -338,6 +342,8 @@ class _Scanner:
                     return count, True
                 cid, _, log_time, _ = _MSG.unpack_from(buf, body)
                 count += 1
+                if cid not in channels and cid in self.seed[1]:
+                    channels[cid] = self.seed[1][cid]
                 if cid not in channels:
                     self.out.unknown_channel_messages += 1
                 else:
@@ -452,7 +458,7 @@ class _Scanner:
 
     def check_data_crc(self, mm: Any, data_end: int, crc: int) -> None:
         """The DataEnd record's CRC of every byte before it (0 = not set)."""
-        if crc and zlib.crc32(mm[:data_end]) != crc:
+        if crc and _file_crc(mm, data_end) != crc:
             self.problem(
                 "crc_mismatch",
                 f"{self.where!r}: the data section does not match the CRC of its DataEnd record "
@@ -693,14 +699,19 @@ class _Scanner:
         if self.data_end is not None and self.data_end[1]:
             # The data-section CRC reads the whole file: on a thread of its own, alongside.
             pool = ThreadPoolExecutor(max_workers=1)
-            data_crc = pool.submit(zlib.crc32, mm[: self.data_end[0]])
+            data_crc = pool.submit(_file_crc, mm, self.data_end[0])
         try:
             self.indexed_chunks(mm, chunks, heads, message_count)
         finally:
             if pool is not None:
                 pool.shutdown(wait=True)
         if data_crc is not None and self.data_end is not None and data_crc.result() != self.data_end[1]:
-            self.check_data_crc(mm, self.data_end[0], self.data_end[1])
+            self.problem(
+                "crc_mismatch",
+                f"{self.where!r}: the data section does not match the CRC of its DataEnd record "
+                "(corrupt bytes outside the chunks, or in a chunk's compressed bytes); the chunks "
+                "pocli read passed their own checks",
+            )
         self.out.indexed = True
         return True
 
@@ -782,8 +793,10 @@ class _Scanner:
                 try:
                     done = self.indexed(mm, size)
                 except (_IndexMismatchError, struct.error) as err:
-                    issues = list(self.out.issues)
-                    self.out = McapContents(issues=issues)
+                    # What the indexed attempt reported (a bad chunk) the walk finds again. The
+                    # summary's schemas and channels stand in for ones lost with a bad chunk.
+                    self.seed = (dict(self.out.schemas), dict(self.out.channels))
+                    self.out = McapContents()
                     self._wanted.clear()
                     self.problem(
                         "index_mismatch",
@@ -797,6 +810,8 @@ class _Scanner:
                     self.out = McapContents(issues=kept, lost_spans=spans)
                     self._wanted.clear()
                     self.walk(mm, size)
+                    for sid, schema in self.seed[0].items():
+                        self.out.schemas.setdefault(sid, schema)
             except RecordingError:
                 raise
             except (struct.error, ValueError, IndexError) as err:
@@ -831,6 +846,18 @@ def _message_heads(
         np.ascontiguousarray(head[:, 9:11]).view("<u2")[:, 0],
         np.ascontiguousarray(head[:, 15:23]).view("<u8")[:, 0],
     )
+
+
+def _file_crc(mm: Any, end: int, step: int = 64 << 20) -> int:
+    """CRC-32 of ``mm[:end]``, read in steps through a view (no copy of the file, pages dropped after)."""
+    crc = 0
+    with memoryview(mm) as view:
+        for a in range(0, end, step):
+            b = min(a + step, end)
+            with view[a:b] as piece:
+                crc = zlib.crc32(piece, crc)
+            _release(mm, a, b)
+    return crc
 
 
 def _release(mm: Any, start: int, end: int) -> None:

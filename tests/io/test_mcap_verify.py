@@ -292,8 +292,12 @@ def test_a_zstd_chunk_with_corrupt_bytes_never_gives_wrong_numbers(tmp_path: Pat
     np.testing.assert_array_equal(force.values, a["f"][keep])
 
 
-def test_data_section_crc(tmp_path: Path) -> None:
+@pytest.mark.parametrize("indexed", [True, False])
+def test_data_section_crc(tmp_path: Path, indexed: bool) -> None:
     clean, a = write_three(tmp_path / "clean.mcap", data_crcs=True)
+    if not indexed:  # cut off the summary: the walk meets DataEnd and checks it
+        data = clean.read_bytes()
+        clean.write_bytes(data[: _summary(data)[0]])
     assert read(clean, ReadOptions(wanted=WANTED)).issues == []
     buf = bytearray(clean.read_bytes())
     # The Header record's library string: covered by the data-section CRC and by nothing else.
@@ -305,6 +309,7 @@ def test_data_section_crc(tmp_path: Path) -> None:
     np.testing.assert_array_equal(rec["/wrench.wrench.force"].values, a["f"])
     assert [i.code for i in rec.issues] == ["crc_mismatch"]
     assert "data section" in rec.issues[0].message
+    assert rec.metadata["container_reader"].endswith("(summary indexes, numpy)" if indexed else "(record walk)")
     with pytest.raises(RecordingError, match="data section"):
         read(bad, ReadOptions(wanted=WANTED, strict=True))
 
@@ -440,3 +445,74 @@ def test_bomb_messages_and_strict(tmp_path: Path) -> None:
     clean = write_three(tmp_path / "c.mcap")[0]
     with pytest.raises(RecordingError, match=r"no decodable messages.*over the limit of 1000 bytes.*max-chunk-bytes"):
         read(clean, ReadOptions(wanted=WANTED, max_chunk_bytes=1000))
+
+
+def test_cli_strict_and_max_chunk_bytes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from pocli.cli import main
+
+    clean, _ = write_three(tmp_path / "clean.mcap", compression="")
+    bad = _flip_in_chunk(clean, tmp_path / "bad.mcap", which=1)
+    assert main(["inspect", str(bad), "--json", "-"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert [i["code"] for i in doc["issues"]].count("crc_mismatch") == 1
+    assert main(["inspect", str(bad), "--strict"]) == 2
+    err = capsys.readouterr().err
+    assert "do not match their CRC" in err and len(err.strip().splitlines()) == 1
+    assert main(["audit", str(bad), "--port", PORT[0], "--strict", "-q"]) == 2
+    assert "--strict" in capsys.readouterr().err
+    assert main(["audit", str(clean), "--port", PORT[0], "--max-chunk-bytes", "100", "-q"]) == 2
+    assert "over the limit of 100 bytes" in capsys.readouterr().err
+    assert main(["audit", str(clean), "--port", PORT[0], "--strict", "-q"]) == 0
+
+
+def test_a_bad_chunk_and_a_lying_index_are_each_reported_once(tmp_path: Path) -> None:
+    clean, a = write_three(tmp_path / "clean.mcap", compression="")
+    crc_bad = _flip_in_chunk(clean, tmp_path / "crc.mcap", which=0)
+    ids = _channel_ids(clean)
+    both = _swap_message_indexes(crc_bad, ids["/wrench"], ids["/decoy"], tmp_path / "both.mcap")
+    rec = read(both, ReadOptions(wanted=WANTED))
+    codes = sorted(i.code for i in rec.issues)
+    assert codes == ["crc_mismatch", "index_mismatch"]
+    force = rec["/wrench.wrench.force"]
+    np.testing.assert_array_equal(force.values, a["f"][np.isin(a["t"], force.t_ns)])
+    assert 0 < len(force) < 400
+
+
+@pytest.mark.parametrize("compression", ["zstd", "", "lz4"])
+def test_seeded_damage_never_gives_a_traceback_or_a_wrong_number(tmp_path: Path, compression: str) -> None:
+    """Bit flips, zeroed words and truncation: a one-line error, or values equal to the clean file's."""
+    import random
+
+    from pocli.errors import PocliError
+
+    clean, a = write_three(tmp_path / "clean.mcap", n=60, compression=compression, chunk_size=2048)
+    data = clean.read_bytes()
+    rng = random.Random(7)
+    outcomes = {"read": 0, "error": 0}
+    for _ in range(40):
+        buf = bytearray(data)
+        kind = rng.choice(["flip", "flip", "cut", "zero"])
+        if kind == "flip":
+            for _ in range(rng.randint(1, 3)):
+                buf[rng.randrange(len(buf))] ^= 1 << rng.randrange(8)
+        elif kind == "cut":
+            buf = buf[: rng.randrange(len(buf))]
+        else:
+            at = rng.randrange(len(buf))
+            buf[at : at + 8] = b"\0" * 8
+        bad = tmp_path / "bad.mcap"
+        bad.write_bytes(bytes(buf))
+        for options in (ReadOptions(wanted=WANTED), ReadOptions()):
+            try:
+                rec = read(bad, options)
+            except PocliError as err:
+                assert "\n" not in str(err) and "bad.mcap" in str(err)
+                outcomes["error"] += 1
+                continue
+            outcomes["read"] += 1
+            if options.wanted is not None:
+                force = rec["/wrench.wrench.force"]
+                kept = np.isin(a["t"], force.t_ns)
+                assert int(kept.sum()) == len(force)
+                np.testing.assert_array_equal(force.values, a["f"][kept])
+    assert outcomes["read"] > outcomes["error"] > 0
