@@ -17,7 +17,16 @@ from typing import Any
 
 from pocli.errors import RecordingError
 
-__all__ = ["CODECS", "DEFAULT_MAX_CHUNK_BYTES", "ChunkError", "decompress"]
+__all__ = [
+    "BOMB_BYTES",
+    "BOMB_RATIO",
+    "CODECS",
+    "DEFAULT_MAX_CHUNK_BYTES",
+    "ChunkError",
+    "ClaimError",
+    "check_claim",
+    "decompress",
+]
 
 DEFAULT_MAX_CHUNK_BYTES = 1 << 30
 # Chunk compression names as the containers spell them -> pocli's codec name.
@@ -25,8 +34,41 @@ CODECS = {"": "none", "none": "none", "zstd": "zstd", "lz4": "lz4", "bz2": "bz2"
 _PACKAGES = {"zstd": "zstandard", "lz4": "lz4"}
 
 
+# A chunk may claim more than BOMB_BYTES only at a compression ratio that recorded
+# messages reach (lz4 cannot exceed about 255:1; zstd and bz2 of real messages stay far
+# below 1000:1), so a file of 1 MB never makes pocli allocate more than about 200 MB.
+BOMB_BYTES = 64 << 20
+BOMB_RATIO = 1000
+
+
 class ChunkError(RecordingError):
     """A chunk that claims too much, decompresses to other than its claim, or is corrupt."""
+
+
+class ClaimError(ChunkError):
+    """A chunk whose stated size is over the limit, or implausible for its compressed size."""
+
+
+def check_claim(codec: str, claimed: int, compressed: int, *, limit: int, where: str = "") -> None:
+    """Refuse a claimed decompressed size before anything is allocated for it.
+
+    Raises
+    ------
+    ClaimError
+        If ``claimed`` is negative or over ``limit``, or a compressed chunk claims
+        more than ``BOMB_BYTES`` at a ratio over ``BOMB_RATIO``:1.
+    """
+    if claimed < 0 or claimed > limit:
+        raise ClaimError(
+            f"{where!r} has a chunk that claims {claimed} bytes once decompressed, over the limit of "
+            f"{limit} bytes; raise --max-chunk-bytes if the file is genuine"
+        )
+    if codec not in ("", "none") and claimed > BOMB_BYTES and claimed > BOMB_RATIO * compressed:
+        raise ClaimError(
+            f"{where!r} has a {codec} chunk that claims {claimed} bytes from {compressed} compressed bytes, "
+            f"a ratio over {BOMB_RATIO}:1 that recorded messages do not reach (a decompression bomb or a "
+            "corrupt size); check the file's origin"
+        )
 
 
 def _module(name: str) -> Any:
@@ -70,11 +112,7 @@ def decompress(
             f"{where!r} uses the chunk compression {compression!r}, which pocli does not know; "
             "re-export the file with zstd, lz4, bz2 or no compression"
         )
-    if claimed < 0 or claimed > limit:
-        raise ChunkError(
-            f"{where!r} has a chunk that claims {claimed} bytes once decompressed, over the limit of "
-            f"{limit} bytes; raise --max-chunk-bytes if the file is genuine"
-        )
+    check_claim(codec, claimed, len(data), limit=limit, where=where)
     if codec == "none":
         out = bytes(data[: claimed + 1])
     else:

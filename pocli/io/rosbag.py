@@ -33,7 +33,7 @@ import numpy.typing as npt
 from pocli.errors import RecordingError
 from pocli.io import ReadOptions
 from pocli.io.buffers import rows, untyped_module
-from pocli.io.compression import DEFAULT_MAX_CHUNK_BYTES, ChunkError, decompress
+from pocli.io.compression import DEFAULT_MAX_CHUNK_BYTES, ChunkError, ClaimError, check_claim, decompress
 from pocli.io.pipeline import Channel, RawMessages, build_recording, error_text, join_recordings, wants_topic
 from pocli.recording import DataIssue, Recording
 
@@ -446,13 +446,6 @@ def _check_tiling(
             pos = after
 
 
-# A chunk may claim more than _BOMB_BYTES only at a compression ratio recorded
-# data reaches (lz4 cannot exceed about 255:1; bz2 of real messages stays far
-# below 1000:1), so a file of 1 MB never makes pocli allocate more than ~200 MB.
-_BOMB_BYTES = 64 << 20
-_BOMB_RATIO = 1000
-
-
 def _max_chunk_bytes(options: ReadOptions) -> int:
     return int(options.max_chunk_bytes)
 
@@ -465,17 +458,11 @@ def _chunk_data(mm: Any, chunk: _ChunkIndex, limit: int, where: str, partial: bo
     """
     compression = chunk.header.get("compression", b"none").decode("latin-1")
     claimed = _u32(chunk.header, "size")
-    if claimed > limit:
-        raise RecordingError(
-            f"{where!r} has a chunk (at byte {chunk.pos}) that claims {claimed} bytes once decompressed, over the "
-            f"limit of {limit} bytes; raise --max-chunk-bytes if the file is genuine"
-        )
-    if compression != "none" and claimed > _BOMB_BYTES and claimed > _BOMB_RATIO * chunk.length:
-        raise RecordingError(
-            f"{where!r} has a {compression} chunk (at byte {chunk.pos}) that claims {claimed} bytes from "
-            f"{chunk.length} compressed bytes, a ratio over {_BOMB_RATIO}:1 that recorded messages do not reach "
-            "(a decompression bomb or a corrupt size); check the file's origin"
-        )
+    try:
+        # A claim over the limit or a bomb's ratio refuses the whole bag, not just the chunk.
+        check_claim(compression, claimed, chunk.length, limit=limit, where=f"{where} (chunk at byte {chunk.pos})")
+    except ClaimError as err:
+        raise RecordingError(str(err)) from err
     if compression not in ("none", "bz2", "lz4"):
         raise RecordingError(
             f"{where!r} uses the chunk compression {compression!r}, which ROS 1 bags do not define; "

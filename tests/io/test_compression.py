@@ -77,3 +77,22 @@ def test_garbage_is_a_chunk_error_naming_the_file() -> None:
 def test_an_unknown_codec_is_named() -> None:
     with pytest.raises(Exception, match="'brotli'"):
         decompress("brotli", b"", 0, where="run.mcap")
+
+
+@pytest.mark.parametrize("codec", ["zstd", "bz2"])
+def test_an_honest_claim_at_a_bombs_ratio_is_refused_before_allocating(codec: str) -> None:
+    """100 MB of zeros compress to kilobytes: no recorded chunk reaches that ratio, so it is refused."""
+    bomb = CODECS[codec](b"\0" * 100_000_000)
+    tracemalloc.start()
+    with pytest.raises(ChunkError, match=r"a ratio over 1000:1"):
+        decompress(codec, bomb, 100_000_000)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert peak < 5_000_000
+
+
+def test_a_large_chunk_at_a_plausible_ratio_passes_the_claim_check() -> None:
+    from pocli.io.compression import BOMB_BYTES, check_claim
+
+    check_claim("zstd", BOMB_BYTES + 1, (BOMB_BYTES + 1) // 100, limit=1 << 30)
+    check_claim("none", BOMB_BYTES * 4, 0, limit=1 << 30)
