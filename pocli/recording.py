@@ -259,7 +259,8 @@ def clean_clock(t_ns: IntArray, name: str, t0_ns: int) -> tuple[npt.NDArray[np.i
                     "time_gap",
                     f"{gaps.size} gaps longer than {GAP_FACTOR:g}x the median step "
                     f"({median * 1e-9:.6g} s), the longest {longest:.6g} s; "
-                    "energy over a gap assumes the sample after it held throughout",
+                    "the audit integrates across a gap only when it is shorter than [audit] max_gap_s "
+                    "(default 10x the median step); longer gaps are split (time_gap_split)",
                     name,
                     int(gaps.size),
                     r,
