@@ -66,6 +66,7 @@ AUDIT_NUMBERS: dict[str, dict[str, Any]] = {
     "tol_abs_J": {"minimum": 0.0},
     "tol_rel": {"minimum": 0.0},
     "tol_residual_rel": {"minimum": 0.0},
+    "max_gap_s": {"positive": True},
 }
 _AUDIT_KEYS = ("clock", *AUDIT_NUMBERS)
 _RECORDING_KEYS = ("time_column", "time_unit", "units")
@@ -186,6 +187,7 @@ class Network:
         if self.origin is None:
             self.origin = NetworkOrigin(None if self.source.startswith("<") else self.source, "inline")
         _check_derived_graph(f"network {self.source!r}", self.derived)
+    max_gap_s: float | None = None
 
     # ---- construction -------------------------------------------------
 
@@ -260,8 +262,10 @@ class Network:
                 )
             if key != "clock":
                 settings[key] = _audit_number(where, key, value)
+        # seconds; a step longer than this is not integrated across (docs/method.md)
+        max_gap = settings.pop("max_gap_s", None)
         recording = _recording(where, _table(where, data, "recording"))
-        return cls(blocks, connections, derived, clock, settings, recording, source)
+        return cls(blocks, connections, derived, clock, settings, recording, source, max_gap_s=max_gap)
 
     @classmethod
     def from_port_specs(cls, specs: list[str]) -> Network:
