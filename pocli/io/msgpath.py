@@ -219,7 +219,14 @@ def parse_message_path(text: str, topics: Iterable[str], source: str = "") -> Me
 
 
 def _fields(typesdict: Mapping[str, Any], typename: str) -> list[tuple[str, Any]]:
-    return list(typesdict[typename][1])
+    try:
+        return list(typesdict[typename][1])
+    except KeyError:
+        # a damaged or partial message definition names a nested type it does not define
+        raise RecordingError(
+            f"the message definition uses the type {typename!r} but does not define it; "
+            "the definition is damaged or incomplete, re-record or re-export the file"
+        ) from None
 
 
 def _chain_text(chain: Sequence[Element]) -> str:

@@ -220,6 +220,9 @@ def cases() -> list[Case]:
             )
     for name, data in _metadata_lies().items():
         files = with_log("ros2", data, META)
-        out.append(audit(f"index-ros2-{name}", KLASS, 3200, files, EXPECT, "ros2", fast=name in fast))
-        out.append(inspect(f"index-ros2-{name}-inspect", KLASS, 3200, files, EXPECT, "ros2", fast=name in fast))
+        # the bag-wide total is read by neither audit nor inspect: a stale one must not change anything,
+        # and issue 9 leaves open whether it is reported
+        expect = "same" if name == "metadata-total-stale" else EXPECT
+        out.append(audit(f"index-ros2-{name}", KLASS, 3200, files, expect, "ros2", fast=name in fast))
+        out.append(inspect(f"index-ros2-{name}-inspect", KLASS, 3200, files, expect, "ros2", fast=name in fast))
     return out

@@ -99,3 +99,12 @@ def test_fixed_array_index_bounds(types: dict) -> None:  # type: ignore[type-arg
 def test_leaf_paths_skip_header(types: dict) -> None:  # type: ignore[type-arg]
     leaves = leaf_paths(types, "sensor_msgs/msg/JointState")
     assert [c for c, _, _ in leaves] == [("position",), ("velocity",), ("effort",)]
+
+
+def test_undefined_nested_type_is_a_recording_error() -> None:
+    """A definition that names a type it does not define (a fuzzed bag did) is a RecordingError, not a KeyError."""
+    from rosbags.typesys import get_types_from_msg
+
+    types = get_types_from_msg("geometry_msgs/Vector3 force\n", "x/msg/W")
+    with pytest.raises(RecordingError, match="uses the type 'geometry_msgs/msg/Vector3' but does not define it"):
+        leaf_paths(types, "x/msg/W")
