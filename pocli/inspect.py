@@ -166,7 +166,9 @@ def _step_stats(t_ns: np.ndarray[Any, Any]) -> tuple[float | None, float | None]
 
 
 def _slug(topic: str) -> str:
-    return "".join(c if c.isalnum() else "_" for c in topic).strip("_") or "port"
+    """A block name the network file accepts (ASCII letters, digits, ``_``, ``-``; not starting with a digit)."""
+    slug = "".join(c if c.isascii() and c.isalnum() else "_" for c in topic).strip("_") or "port"
+    return f"p_{slug}" if slug[0].isdigit() else slug
 
 
 def _summaries(rec: Recording) -> list[TopicSummary]:

@@ -151,3 +151,15 @@ def test_topics_are_typed_not_parsed_from_metadata(log: Path) -> None:
     assert not [k for k in rec.metadata if ":" in k]  # no "type:/t", "count:/t" string keys
     assert rec.topics["/ve/wrench"].msgtype == "geometry_msgs/msg/WrenchStamped"
     assert rec.signal_sources["/ve/wrench.wrench.force.x"].topic == "/ve/wrench"
+
+
+def test_port_names_from_topics_and_joints_are_valid_block_names() -> None:
+    """Topic and joint names become block names: digits first or non-ASCII letters must not make a bad network."""
+    from pocli.inspect import _slug
+    from pocli.network import parse_port_spec
+
+    for raw in ["/2d/force", "/wrench", "joint_1", "1", "/épaule/état", "///", "a-b.c"]:
+        name = _slug(raw)
+        assert parse_port_spec(f"{name}=f,v").name == name
+    assert _slug("/2d/force") == "p_2d_force"
+    assert _slug("/épaule") == "paule"
