@@ -536,7 +536,7 @@ def _check_derived_graph(where: str, derived: dict[str, DerivedSignal]) -> None:
 
 def _check_shadowing(where: str, derived: dict[str, DerivedSignal], recording: Recording) -> None:
     """Refuse a derived signal named like a signal of the recording (it would hide the recorded one)."""
-    topics = [k[len("type:") :] for k in recording.metadata if k.startswith("type:")]
+    topics = list(recording.topics)
     for name in derived:
         if name in recording.signals:
             hidden = f"the signal {name!r} of {recording.source!r}"

@@ -305,3 +305,22 @@ def test_one_sidecar_network_and_ports_origins(
     assert json.loads(out.read_text())["network_origin"] == {"path": str(other), "how": "--network", "ignored": []}
     assert main(["audit", str(path), "--port", "x=f_ve,v", "--json", str(out), "-q"]) == 0
     assert json.loads(out.read_text())["network_origin"] == {"path": None, "how": "--port", "ignored": []}
+
+
+def test_a_derived_signal_that_shadows_a_message_path_is_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A message path is not read when only the derived signal names it, so the check goes by the log's topics."""
+    import shutil
+
+    root = Path(__file__).resolve().parents[1] / "sample_logs"
+    run = tmp_path / "run.mcap"
+    shutil.copy(root / "excalibur-contact-nopc.mcap", run)
+    net = (
+        '[signals."/pocli/f_ve.wrench.force.y"]\nfrom = "/pocli/f_ve.wrench.force.x"\nscale = -1.0\n'
+        + one_port("ve", "/pocli/f_ve.wrench.force.y", "/pocli/v.twist.linear.x")
+    )
+    (tmp_path / "net.toml").write_text(net, encoding="utf-8")
+    assert main(["audit", str(run), "--network", str(tmp_path / "net.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "[signals./pocli/f_ve.wrench.force.y] has the name of a message path of" in err
