@@ -1,0 +1,126 @@
+"""Cold start: wall time of a fresh ``pocli`` process against ``python -c "import numpy"``, in one run.
+
+Times, each in a fresh interpreter, best of ``--rounds``:
+
+- ``python -c "import numpy"`` (the baseline: pocli cannot start faster than its one hard import),
+- ``python -m pocli --help``,
+- ``python -m pocli audit sample_logs/excalibur-contact-nopc.csv`` and ``... .mcap``,
+
+and prints each as seconds and as a ratio against the baseline of the same run (the goal of
+issue 10: an audit of a sample <= 2x the baseline). With ``--base TREE`` (another checkout, e.g.
+``git worktree add /tmp/base-cold main``) the same commands run from that tree too, alternating
+with this one, so before and after come from one run::
+
+    python benchmarks/bench_coldstart.py --base /tmp/base-cold --rounds 7
+
+Bytecode is cached (``PYTHONPYCACHEPREFIX`` in a temporary folder, one warm-up run per command),
+as for an installed package; ``--no-bytecode`` compiles every module on every start instead (as
+``PYTHONDONTWRITEBYTECODE=1`` with no ``__pycache__`` does). The last column names the heavy
+packages (pandas, matplotlib, numba, pyarrow, rosbags, mcap) each command imported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+HEAVY = ("pandas", "matplotlib", "numba", "pyarrow", "rosbags", "mcap", "scipy")
+# Runs pocli's CLI as `python -m pocli` does, then prints which heavy packages it imported.
+PROBE = """
+import runpy, sys
+sys.argv = ["pocli", *sys.argv[1:]]
+try:
+    runpy.run_module("pocli", run_name="__main__", alter_sys=True)
+except SystemExit:
+    pass
+finally:
+    print("HEAVY " + ",".join(m for m in {heavy!r} if m in sys.modules), file=sys.stderr)
+"""
+
+
+def _commands() -> dict[str, list[str]]:
+    csv = str(ROOT / "sample_logs" / "excalibur-contact-nopc.csv")
+    mcap = str(ROOT / "sample_logs" / "excalibur-contact-nopc.mcap")
+    return {
+        "pocli --help": ["--help"],
+        "audit sample CSV": ["audit", csv],
+        "audit sample MCAP": ["audit", mcap],
+    }
+
+
+def _env(tree: Path | None, pycache: Path | None) -> dict[str, str]:
+    env = dict(os.environ)
+    env.pop("PYTHONPATH", None)
+    if tree is not None:
+        env["PYTHONPATH"] = str(tree)
+    if pycache is None:
+        env["PYTHONDONTWRITEBYTECODE"] = "1"
+        env.pop("PYTHONPYCACHEPREFIX", None)
+    else:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+        env["PYTHONPYCACHEPREFIX"] = str(pycache)
+    return env
+
+
+def _time(argv: list[str], env: dict[str, str], cwd: Path) -> float:
+    t = time.perf_counter()
+    done = subprocess.run(argv, env=env, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, check=False)
+    dt = time.perf_counter() - t
+    if done.returncode not in (0, 1):  # 1: an audit that finds an active block
+        raise SystemExit(f"{' '.join(argv)} failed ({done.returncode}): {done.stderr.decode()[-400:]}")
+    return dt
+
+
+def _heavy(args: list[str], env: dict[str, str], cwd: Path) -> str:
+    done = subprocess.run(
+        [sys.executable, "-c", PROBE.format(heavy=HEAVY), *args],
+        env=env,
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    lines = [ln for ln in done.stderr.splitlines() if ln.startswith("HEAVY ")]
+    return (lines[-1][6:] or "-") if lines else "?"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--base", type=Path, help="another pocli tree to time in the same run (before)")
+    ap.add_argument("--rounds", type=int, default=7, help="fresh processes per command and tree (best is kept)")
+    ap.add_argument("--no-bytecode", action="store_true", help="no cached bytecode: compile every module each start")
+    args, _ = ap.parse_known_args()  # run_all.py passes --scale, which does not apply here
+    trees = {"this": ROOT} if args.base is None else {"base": args.base.resolve(), "this": ROOT}
+    with tempfile.TemporaryDirectory(prefix="pocli-coldstart-") as tmp:
+        pycache = None if args.no_bytecode else Path(tmp)
+        cwd = Path(tmp)
+        base_env = _env(None, pycache)
+        numpy_cmd = [sys.executable, "-c", "import numpy"]
+        jobs: list[tuple[str, str, list[str], dict[str, str]]] = [("import numpy", "-", numpy_cmd, base_env)]
+        for label, cli_args in _commands().items():
+            for tree_name, tree in trees.items():
+                jobs.append((label, tree_name, [sys.executable, "-m", "pocli", *cli_args], _env(tree, pycache)))
+        for _, _, argv, env in jobs:  # warm-up: writes the bytecode cache, loads the OS file cache
+            _time(argv, env, cwd)
+        best = {(label, tree): float("inf") for label, tree, _, _ in jobs}
+        for _ in range(args.rounds):
+            for label, tree, argv, env in jobs:  # interleaved, so that load on the machine hits all alike
+                best[label, tree] = min(best[label, tree], _time(argv, env, cwd))
+        floor = best["import numpy", "-"]
+        print(f"python {sys.version.split()[0]}, best of {args.rounds}, bytecode {'off' if pycache is None else 'cached'}")
+        print(f"{'command':<20} {'tree':<5} {'s':>7} {'x numpy':>8}  heavy imports")
+        for label, tree, argv, env in jobs:
+            heavy = "-" if label == "import numpy" else _heavy(argv[3:], env, cwd)
+            s = best[label, tree]
+            print(f"{label:<20} {tree:<5} {s:7.3f} {s / floor:8.2f}  {heavy}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
