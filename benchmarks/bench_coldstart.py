@@ -113,7 +113,8 @@ def main() -> int:
             for label, tree, argv, env in jobs:  # interleaved, so that load on the machine hits all alike
                 best[label, tree] = min(best[label, tree], _time(argv, env, cwd))
         floor = best["import numpy", "-"]
-        print(f"python {sys.version.split()[0]}, best of {args.rounds}, bytecode {'off' if pycache is None else 'cached'}")
+        cache = "off" if pycache is None else "cached"
+        print(f"python {sys.version.split()[0]}, best of {args.rounds}, bytecode {cache}")
         print(f"{'command':<20} {'tree':<5} {'s':>7} {'x numpy':>8}  heavy imports")
         for label, tree, argv, env in jobs:
             heavy = "-" if label == "import numpy" else _heavy(argv[3:], env, cwd)

@@ -51,17 +51,43 @@ def _line_of_row(path: Path, row: int) -> int:
     return row + 2
 
 
+def _primitive(column: Any) -> tuple[npt.NDArray[Any], npt.NDArray[np.bool_] | None]:
+    """An integer or floating-point column's values as numpy (empty cells hold arbitrary values) and its empty cells.
+
+    Read from the Arrow buffers: pyarrow's own ``to_numpy``, ``cast`` and ``is_null`` would import pandas and
+    pyarrow.compute (a quarter of a second at start-up, more than the whole audit of a small file).
+    """
+    import pyarrow as pa
+
+    arr = column.combine_chunks()
+    typ = arr.type
+    kind = "f" if pa.types.is_floating(typ) else ("i" if pa.types.is_signed_integer(typ) else "u")
+    dtype = np.dtype(f"<{kind}{typ.bit_width // 8}")
+    n, offset = len(arr), arr.offset
+    validity, data = arr.buffers()[:2]
+    vals = np.frombuffer(data, dtype=dtype, count=offset + n)[offset:] if n else np.empty(0, dtype=dtype)
+    empty = None
+    if arr.null_count and validity is not None:
+        bits = np.unpackbits(np.frombuffer(validity, dtype=np.uint8), bitorder="little")
+        empty = bits[offset : offset + n] == 0
+    return vals, empty
+
+
 def _numeric(path: Path, name: str, col_index: int, column: object) -> npt.NDArray[np.float64]:
     """The column as float64, or a RecordingError naming the first bad cell."""
     import pyarrow as pa
 
     assert isinstance(column, pa.ChunkedArray)
     typ = column.type
-    if pa.types.is_integer(typ) or pa.types.is_floating(typ) or pa.types.is_null(typ):
-        # combine_chunks: ChunkedArray.to_numpy would import pandas (half a second).
-        # safe=False: integers beyond 2**53 round to the nearest float64 instead of raising.
-        arr = column.cast(pa.float64(), safe=False).combine_chunks().to_numpy(zero_copy_only=False)
-        return np.asarray(arr, dtype=np.float64)
+    if pa.types.is_null(typ):
+        return np.full(len(column), np.nan)
+    if pa.types.is_integer(typ) or pa.types.is_floating(typ):
+        # Integers beyond 2**53 round to the nearest float64 (as a C cast does); empty cells are NaN.
+        vals, empty = _primitive(column)
+        out = vals.astype(np.float64)
+        if empty is not None:
+            out[empty] = np.nan
+        return out
     if pa.types.is_boolean(typ):
         raise RecordingError(
             f"{str(path)!r}: column {col_index + 1} ({_clip(name)!r}) holds true/false values, "
@@ -165,15 +191,18 @@ def _precision_loss(name: str, unit: str, t_ns: npt.NDArray[np.int64]) -> DataIs
     )
 
 
-def _integer_time(column: object) -> npt.NDArray[np.int64] | None:
-    """An integer time column as int64, exactly (empty cells as 0; the caller masks them as NaN)."""
+def _integer_time(column: object) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.bool_] | None] | None:
+    """An integer time column as int64, exactly (empty cells as 0), and the mask of its empty cells."""
     import pyarrow as pa
 
     assert isinstance(column, pa.ChunkedArray)
-    if pa.types.is_integer(column.type):
-        filled = column.cast(pa.int64()).fill_null(0)
-        return np.asarray(filled.combine_chunks().to_numpy(zero_copy_only=False), dtype=np.int64)
-    return None
+    if not pa.types.is_integer(column.type):
+        return None
+    vals, empty = _primitive(column)
+    out = vals.astype(np.int64)
+    if empty is not None:
+        out[empty] = 0
+    return out, empty
 
 
 def _find_time_column(path: Path, names: list[str], options: ReadOptions) -> int:
@@ -416,10 +445,11 @@ def read_csv(path: Path, options: ReadOptions) -> Recording:
     ti = _find_time_column(path, names, options)
     tname = names[ti]
     tcol = table.column(ti)
-    exact_t = _integer_time(tcol)
+    int_t = _integer_time(tcol)
+    exact_t = int_t[0] if int_t is not None else None
     raw_t = exact_t.astype(np.float64) if exact_t is not None else _numeric(path, tname, ti, tcol)
-    if exact_t is not None and tcol.null_count:
-        raw_t[np.asarray(tcol.is_null().combine_chunks().to_numpy(zero_copy_only=False), dtype=bool)] = np.nan
+    if int_t is not None and int_t[1] is not None:
+        raw_t[int_t[1]] = np.nan
 
     metadata: dict[str, str] = {"format": "csv", "time_column": tname}
     if encoding != "utf8":

@@ -118,3 +118,46 @@ def test_mutated_csv_gives_a_recording_or_a_recording_error(edits: list[tuple[in
     if isinstance(out, Recording):
         for sig in out.signals.values():
             assert np.all(np.diff(sig.t_ns) > 0) and np.isfinite(sig.values).all()
+
+
+_cells = st.one_of(st.none(), st.floats(allow_nan=False, width=64))
+_ints = st.one_of(st.none(), st.integers(min_value=-(2**63), max_value=2**63 - 1))
+
+
+@given(
+    chunks=st.lists(st.lists(_cells | _ints, max_size=20), min_size=1, max_size=4),
+    as_int=st.booleans(),
+    cut=st.integers(min_value=0, max_value=5),
+)
+def test_numeric_columns_read_as_pyarrow_converts_them(
+    chunks: list[list[float | int | None]], as_int: bool, cut: int
+) -> None:
+    """The buffer reader gives pyarrow's own float64 conversion (nulls as NaN), for any chunking, offset and nulls."""
+    import pyarrow as pa
+
+    from pocli.io.csv import _integer_time, _numeric
+
+    typ = pa.int64() if as_int else pa.float64()
+    arrays = []
+    for cells in chunks:
+        kept = [
+            c if c is None else (int(c) if as_int else float(c))
+            for c in cells
+            if c is None or as_int == isinstance(c, int)
+        ]
+        arrays.append(pa.array(kept, type=typ).slice(min(cut, len(kept))))  # a sliced chunk has an offset
+    column = pa.chunked_array(arrays, type=typ)
+    want = column.cast(pa.float64(), safe=False).combine_chunks().to_numpy(zero_copy_only=False)
+    got = _numeric(Path("x.csv"), "c", 0, column)
+    assert got.dtype == np.float64
+    np.testing.assert_array_equal(got, want)
+    exact = _integer_time(column)
+    if as_int:
+        assert exact is not None
+        ints, empty = exact
+        assert ints.tolist() == [0 if c is None else c for c in column.to_pylist()]
+        assert (empty if empty is not None else np.zeros(len(column), bool)).tolist() == [
+            c is None for c in column.to_pylist()
+        ]
+    else:
+        assert exact is None
