@@ -17,6 +17,13 @@ Bytecode is cached (``PYTHONPYCACHEPREFIX`` in a temporary folder, one warm-up r
 as for an installed package; ``--no-bytecode`` compiles every module on every start instead (as
 ``PYTHONDONTWRITEBYTECODE=1`` with no ``__pycache__`` does). The last column names the heavy
 packages (pandas, matplotlib, numba, pyarrow, rosbags, mcap) each command imported.
+
+``--crossover`` measures where numba pays for itself: for runs of N samples, each in a fresh
+process, the PC replay (``pocli.controller.run``, series PC with a threshold and a force limit)
+and the observer's figures (``pocli.observer.figures``) with the plain path (``engine="python"``,
+the numpy/turning-point path) against the compiled one *including* ``import numba`` and loading
+the kernels from numba's cache (run once beforehand, so the cache is warm). The sample counts
+where the compiled path starts winning set ``pocli._jit.JIT_MIN_SAMPLES``.
 """
 
 from __future__ import annotations
@@ -90,11 +97,60 @@ def _heavy(args: list[str], env: dict[str, str], cwd: Path) -> str:
     return (lines[-1][6:] or "-") if lines else "?"
 
 
+# One fresh-process timing of the plain or the compiled path over n samples (a noisy 1 kHz probe).
+CROSS = """
+import sys, time
+import numpy as np
+sys.path.insert(0, sys.argv[1])
+what, path, n = sys.argv[2], sys.argv[3], int(sys.argv[4])
+rng = np.random.default_rng(42)
+t = np.arange(n) * 1e-3
+v = 0.2 * np.sin(2 * np.pi * 1.3 * t) + 0.01 * rng.standard_normal(n)
+f2 = -50.0 * v + 5.0 * rng.standard_normal(n)
+dt = np.full(n, 1e-3)
+e = np.cumsum(f2 * v * dt)
+t0 = time.perf_counter()
+if what == "pc":
+    from pocli.controller import PCVariant, run
+    run(PCVariant.from_spec("series:beta=35,f_max=20"), f2, v, dt, engine="python" if path == "plain" else "numba")
+else:
+    from pocli import _jit
+    from pocli.observer import Tolerances, active_intervals, scan
+    jit = path == "compiled"
+    if jit:
+        _jit.JIT_MIN_SAMPLES["observer"] = 0
+    scan(e, jit=jit)
+    active_intervals(e, Tolerances().tol_J(1.0), jit=jit)
+print(time.perf_counter() - t0)
+"""
+SIZES = {
+    "pc": (1_000, 10_000, 30_000, 60_000, 100_000, 200_000, 1_000_000),
+    "observer": (10_000, 100_000, 1_000_000, 2_000_000, 4_000_000, 8_000_000),
+}
+
+
+def _crossover(rounds: int, env: dict[str, str]) -> None:
+    def once(what: str, path: str, n: int) -> float:
+        argv = [sys.executable, "-c", CROSS, str(ROOT), what, path, str(n)]
+        done = subprocess.run(argv, env=env, capture_output=True, text=True, check=True)
+        return float(done.stdout.split()[-1])
+
+    for what in ("pc", "observer"):
+        once(what, "compiled", 1_000)  # compiles into numba's cache if it is cold
+        print(f"\n{what}: seconds for N samples in a fresh process (compiled = import numba + cached load + run)")
+        print(f"{'N':>10} {'plain s':>9} {'compiled s':>11} {'plain/compiled':>15}")
+        for n in SIZES[what]:
+            plain = min(once(what, "plain", n) for _ in range(rounds))
+            comp = min(once(what, "compiled", n) for _ in range(rounds))
+            print(f"{n:>10,} {plain:9.3f} {comp:11.3f} {plain / comp:15.2f}", flush=True)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--base", type=Path, help="another pocli tree to time in the same run (before)")
     ap.add_argument("--rounds", type=int, default=7, help="fresh processes per command and tree (best is kept)")
     ap.add_argument("--no-bytecode", action="store_true", help="no cached bytecode: compile every module each start")
+    ap.add_argument("--crossover", action="store_true", help="also time plain against compiled kernels by run length")
     args, _ = ap.parse_known_args()  # run_all.py passes --scale, which does not apply here
     trees = {"this": ROOT} if args.base is None else {"base": args.base.resolve(), "this": ROOT}
     with tempfile.TemporaryDirectory(prefix="pocli-coldstart-") as tmp:
@@ -120,6 +176,8 @@ def main() -> int:
             heavy = "-" if label == "import numpy" else _heavy(argv[3:], env, cwd)
             s = best[label, tree]
             print(f"{label:<20} {tree:<5} {s:7.3f} {s / floor:8.2f}  {heavy}", flush=True)
+        if args.crossover:
+            _crossover(max(2, args.rounds // 3), _env(None, pycache))
     return 0
 
 

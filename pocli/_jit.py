@@ -4,7 +4,9 @@ A loop that numpy cannot vectorise (the PC recursion, the zig-zag of active
 intervals) is written once as plain Python over arrays. :func:`compiled` returns
 its numba version (``cache=True``: compiled once per install, then loaded) when
 numba is installed, else the Python function itself, which stays the reference
-the tests compare against. numba is imported only on the first call.
+the tests compare against. numba is imported only on the first call, and only
+for runs of at least ``JIT_MIN_SAMPLES[kernel]`` samples (:func:`use_compiled`):
+below that, importing numba and loading its cache costs more than the plain path.
 """
 
 from __future__ import annotations
@@ -16,7 +18,13 @@ from typing import Any, TypeVar
 
 F = TypeVar("F", bound=Callable[..., Any])
 
-__all__ = ["compiled", "njit_cached"]
+__all__ = ["JIT_MIN_SAMPLES", "compiled", "njit_cached", "use_compiled"]
+
+# Samples from which a compiled kernel pays for ``import numba`` and loading it from numba's cache
+# (0.3-0.4 s in a fresh process), measured by benchmarks/bench_coldstart.py --crossover (docs/controller.md):
+# the plain-Python PC takes about 3.5 us a sample, so the compiled one wins from about 0.1 M samples; the
+# observer's numpy path takes about 0.15 us a sample, so its compiled pass wins only from about 4 M.
+JIT_MIN_SAMPLES: dict[str, int] = {"pc": 100_000, "observer": 4_000_000}
 
 _CACHE: dict[Callable[..., Any], Callable[..., Any]] = {}
 
@@ -42,6 +50,11 @@ def njit_cached(fn: F, **options: Any) -> F:
 
         cache.save_overload = save_or_skip  # type: ignore[union-attr]
     return dispatcher  # type: ignore[no-any-return]
+
+
+def use_compiled(n: int, kernel: str) -> bool:
+    """True if a run of ``n`` samples is long enough for ``kernel``'s compiled version (``JIT_MIN_SAMPLES``)."""
+    return n >= JIT_MIN_SAMPLES[kernel]
 
 
 def compiled(fn: F) -> F:

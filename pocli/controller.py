@@ -30,6 +30,7 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
+from pocli._jit import use_compiled
 from pocli._values import finite_number
 from pocli.errors import UsageError
 
@@ -1063,7 +1064,8 @@ def run(
     engine
         ``"numba"``: the compiled kernel (numba must be installed);
         ``"python"``: the same kernel as plain Python (slow; the reference);
-        ``"auto"``: numba if installed.
+        ``"auto"``: numba if installed and the run has at least
+        ``pocli._jit.JIT_MIN_SAMPLES["pc"]`` samples, else plain Python.
     check
         Check that the inputs are finite and ``dt > 0`` (one extra pass).
 
@@ -1104,7 +1106,8 @@ def run(
     if engine == "python":
         kernel: Callable[..., int] = _pc_kernel
     elif engine in ("auto", "numba"):
-        compiled = _compiled_kernel()
+        # "auto": a short run is faster as plain Python than importing numba and loading the kernel.
+        compiled = _compiled_kernel() if engine == "numba" or use_compiled(n, "pc") else None
         if compiled is None and engine == "numba":
             raise UsageError("engine 'numba' needs the numba package (pip install numba) and POCLI_NO_JIT unset")
         kernel = compiled if compiled is not None else _pc_kernel

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import numpy.typing as npt
 
-from pocli._jit import compiled
+from pocli._jit import compiled, use_compiled
 from pocli.network import BoundNetwork, BoundPort
 
 __all__ = [
@@ -206,10 +206,6 @@ def _extrema(e: FloatArray) -> npt.NDArray[np.intp]:
     return np.concatenate(([0], turn, tail, [ext.size - 1])).astype(np.intp)
 
 
-# Turning points above which the zig-zag runs compiled (when numba is installed).
-JIT_MIN_POINTS = 100_000
-
-
 def _zigzag(
     first: float,
     vals: FloatArray,
@@ -266,11 +262,11 @@ def active_intervals(e: FloatArray, tol_J: float, *, jit: bool = True) -> list[t
     A fall ends at a trough once E has risen back by more than ``tol_J`` (or at
     the end of the run). Returns ``(start, end, generated_J)`` with indices into
     ``e`` (start -1 = before the first sample, where E = 0). Long runs (more than
-    ``JIT_MIN_POINTS`` samples) use the numba-compiled loop over every sample when
+    ``pocli._jit.JIT_MIN_SAMPLES["observer"]`` samples) use the numba-compiled loop over every sample when
     numba is installed; otherwise the Python loop runs over the turning points
     (``jit=False``: always the latter, the reference).
     """
-    if jit and e.shape[0] >= JIT_MIN_POINTS:
+    if jit and use_compiled(e.shape[0], "observer"):
         fn = compiled(_zigzag)
         if fn is not _zigzag:
             return _run_zigzag(fn, e, None, tol_J)
@@ -397,7 +393,7 @@ def scan(e: FloatArray, *, jit: bool = True) -> tuple[int, float, float, int, in
     otherwise (and with ``jit=False``) numpy: ``argmin``, :func:`generated_max`
     and :func:`flow`.
     """
-    if jit and e.shape[0] >= JIT_MIN_POINTS:
+    if jit and use_compiled(e.shape[0], "observer"):
         fn = compiled(_scan)
         if fn is not _scan:
             out = np.empty(6)

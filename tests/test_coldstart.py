@@ -48,3 +48,43 @@ def test_the_probe_sees_pandas_once_a_frame_is_asked_for() -> None:
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.split() == ["False", "True", "False", "False"]
+
+
+def test_a_short_replay_runs_the_pc_as_plain_python_without_numba() -> None:
+    # 3 k samples: importing numba and loading the kernel (0.3 s) would cost more than the whole replay.
+    got = _cli("replay", str(LOGS / "wall-sine-nopc.csv"), "--block", "ve", "--variant", "series", "-q")
+    assert got["code"] in (0, 1)
+    assert got["heavy"] == []
+
+
+def test_the_compiled_kernels_start_at_their_measured_run_lengths() -> None:
+    from pocli._jit import JIT_MIN_SAMPLES, use_compiled
+
+    for kernel, n in JIT_MIN_SAMPLES.items():
+        assert not use_compiled(n - 1, kernel)
+        assert use_compiled(n, kernel)
+    assert JIT_MIN_SAMPLES["pc"] < JIT_MIN_SAMPLES["observer"]  # the PC's plain path is 20x slower a sample
+
+
+def test_auto_engine_gives_the_reference_numbers_on_either_side_of_the_threshold() -> None:
+    import numpy as np
+    from numpy.testing import assert_array_equal
+
+    from pocli import _jit
+    from pocli.controller import PCVariant, run
+
+    rng = np.random.default_rng(7)
+    n = 2_000
+    v = 0.2 * np.sin(np.arange(n) * 2e-3) + 0.01 * rng.standard_normal(n)
+    f2, dt = -50.0 * v + rng.standard_normal(n), np.full(n, 1e-3)
+    pc = PCVariant.from_spec("series:beta=35,f_max=20")
+    ref = run(pc, f2, v, dt, engine="python")
+    saved = dict(_jit.JIT_MIN_SAMPLES)
+    try:
+        for threshold in (n + 1, n):  # plain, then compiled if numba is installed
+            _jit.JIT_MIN_SAMPLES["pc"] = threshold
+            got = run(pc, f2, v, dt)
+            assert_array_equal(got.energy_J, ref.energy_J)
+            assert_array_equal(got.fpc, ref.fpc)
+    finally:
+        _jit.JIT_MIN_SAMPLES.update(saved)
