@@ -16,7 +16,7 @@ import numpy.typing as npt
 
 from pocli.network import BoundNetwork, BoundPort
 from pocli.observer import GAP_LIMIT_FACTOR, Figures, Observation, Tolerances, flow
-from pocli.recording import MAX_LOCATIONS, DataIssue
+from pocli.recording import MAX_LOCATIONS, DataIssue, median
 
 __all__ = ["SEVERITIES", "Finding", "diagnose"]
 
@@ -259,7 +259,7 @@ def _spring_like(bound: BoundNetwork, obs: Observation, fig: Figures, tol: Toler
             fig.generated_max_end_s,
         )
     # A positive spring that still generates energy: look for the force lagging the position.
-    step = float(np.median(dt))
+    step = float(median(dt))
     max_lag = int(min(0.1 / step, 300)) if step > 0 else 0
     if max_lag < 2:
         return None

@@ -25,7 +25,7 @@ from pocli._toml import read_toml
 from pocli._values import finite_number
 from pocli.errors import NetworkFileError, UsageError
 from pocli.io.msgpath import split_topic
-from pocli.recording import DataIssue, Recording, Signal
+from pocli.recording import DataIssue, Recording, Signal, median
 from pocli.units import parse_unit
 
 __all__ = [
@@ -468,7 +468,7 @@ class BoundNetwork:
         """Per-sample steps ``dt_k = t_k - t_{k-1}`` with ``dt_0`` = the median step (DESIGN §2)."""
         d = np.empty(self.t_ns.shape[0], dtype=np.float64)
         np.subtract(self.t_ns[1:], self.t_ns[:-1], out=d[1:], casting="unsafe")
-        d[0] = np.median(d[1:])
+        d[0] = median(d[1:])
         d *= 1e-9
         return d
 

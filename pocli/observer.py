@@ -18,6 +18,7 @@ import numpy.typing as npt
 
 from pocli._jit import compiled, use_compiled
 from pocli.network import BoundNetwork, BoundPort
+from pocli.recording import median
 
 __all__ = [
     "GAP_LIMIT_FACTOR",
@@ -96,7 +97,7 @@ class Clock:
         t = np.asarray(t_s, dtype=np.float64)
         dt = np.empty_like(t)
         dt[1:] = np.diff(t)
-        dt[0] = np.median(dt[1:]) if t.size > 1 else 0.0
+        dt[0] = median(dt[1:]) if t.size > 1 else 0.0
         return cls._split(t, dt, max_gap_s)
 
     @classmethod

@@ -14,10 +14,28 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["DataIssue", "Recording", "Signal", "SignalSource", "TopicInfo", "clean_clock"]
+__all__ = ["DataIssue", "Recording", "Signal", "SignalSource", "TopicInfo", "clean_clock", "median"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
+
+
+def median(x: npt.NDArray[Any]) -> np.float64:
+    """``np.median(x)`` of a non-empty 1-D array, the same number, without importing ``numpy.ma``.
+
+    np.median imports numpy.ma for a floating-point array (8 ms, a tenth of numpy's own import, at every
+    start); this is its algorithm: partition at the middle one or two order statistics and the last (a NaN
+    sorts last, and makes the median NaN), then the mean of the middle ones.
+    """
+    n = x.shape[0]
+    if x.ndim != 1 or n == 0 or x.dtype.kind != "f":
+        return np.float64(np.median(x))  # integers, and the edge cases, do not reach numpy.ma
+    h = n // 2
+    kth = [h - 1, h, n - 1] if n % 2 == 0 else [h, n - 1]
+    part = np.partition(x, kth)
+    if np.isnan(part[-1]):
+        return np.float64(part[-1])
+    return np.float64(np.mean(part[h - 1 : h + 1] if n % 2 == 0 else part[h : h + 1]))
 
 
 @dataclass(frozen=True)
@@ -249,7 +267,7 @@ def clean_clock(t_ns: IntArray, name: str, t0_ns: int) -> tuple[npt.NDArray[np.i
         ts_sorted = ts_sorted[keep]
     if ts_sorted.shape[0] >= 2:
         steps = np.diff(ts_sorted)
-        median = float(np.median(steps))
+        median = float(np.median(steps))  # int64 steps: no numpy.ma
         gaps = np.flatnonzero(steps > GAP_FACTOR * median) + 1
         if gaps.size:
             r, ts = _locations(rows[gaps], t_s)

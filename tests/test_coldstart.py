@@ -7,7 +7,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
 LOGS = Path(__file__).resolve().parent.parent / "sample_logs"
 HEAVY = ("pandas", "matplotlib", "numba", "pyarrow.compute")
@@ -67,7 +71,6 @@ def test_the_compiled_kernels_start_at_their_measured_run_lengths() -> None:
 
 
 def test_auto_engine_gives_the_reference_numbers_on_either_side_of_the_threshold() -> None:
-    import numpy as np
     from numpy.testing import assert_array_equal
 
     from pocli import _jit
@@ -88,3 +91,24 @@ def test_auto_engine_gives_the_reference_numbers_on_either_side_of_the_threshold
             assert_array_equal(got.fpc, ref.fpc)
     finally:
         _jit.JIT_MIN_SAMPLES.update(saved)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    arrays(
+        np.float64,
+        st.integers(1, 60),
+        elements=st.floats(allow_nan=True, allow_infinity=True, width=64) | st.sampled_from([0.0, -0.0, 1e-3, 1e-3]),
+    )
+)
+def test_median_is_numpys_median_bit_for_bit(x: np.ndarray) -> None:
+    # The audit's median (dt_0, the median step) without numpy.ma: the same float, NaN and sign of zero included.
+    from pocli.recording import median
+
+    with np.errstate(all="ignore"):  # two huge middle values overflow in the mean, in both
+        want = np.median(x)
+        got = median(x.copy())
+    assert np.array_equal(got, want, equal_nan=True)
+    assert np.signbit(got) == np.signbit(want) or np.isnan(want)
+    ints = np.round(np.nan_to_num(x, posinf=1e15, neginf=-1e15) % 1e6).astype(np.int64)
+    assert median(ints) == np.median(ints)

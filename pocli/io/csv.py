@@ -19,7 +19,7 @@ import numpy.typing as npt
 
 from pocli.errors import RecordingError, UsageError
 from pocli.io import ReadOptions
-from pocli.recording import MAX_LOCATIONS, DataIssue, Recording, Signal, clean_clock
+from pocli.recording import MAX_LOCATIONS, DataIssue, Recording, Signal, clean_clock, median
 from pocli.units import Unit, parse_unit, split_suffix
 
 __all__ = ["TIME_NAMES", "read_csv"]
@@ -135,7 +135,7 @@ def _infer_time_unit(raw: npt.NDArray[np.float64]) -> tuple[str, str]:
     integral = bool(np.all(finite == np.round(finite)))
     steps = np.diff(finite)
     steps = steps[steps > 0]
-    step = float(np.median(steps)) if steps.size else 0.0
+    step = float(median(steps)) if steps.size else 0.0
     if integral and step >= 1e5:
         return "ns", f"integer values with a median step of {step:.6g}"
     if integral and step >= 100:
