@@ -260,9 +260,11 @@ def test_a_derived_signal_named_like_a_column_is_refused_at_bind() -> None:
 
 
 def test_a_derived_signal_named_like_a_message_path_is_refused() -> None:
+    from pocli.recording import TopicInfo
+
     t = np.arange(5) * 1_000_000
     rec = _rec(**{"/twist.twist.linear.x": (t, np.ones(5)), "f": (t, np.ones(5))})
-    rec.metadata["type:/twist"] = "geometry_msgs/msg/TwistStamped"
+    rec.topics["/twist"] = TopicInfo("/twist", "geometry_msgs/msg/TwistStamped", "cdr")
     net = _net('[signals."/twist.twist.angular.z"]\nfrom = "f"\n' + one_port("p", "f", "/twist.twist.linear.x"))
     with pytest.raises(NetworkFileError, match=r"has the name of a message path of 'rec.csv'"):
         net.bind(rec)
