@@ -15,6 +15,8 @@ noted rather than paired: pocli does not invent the missing half of a port.
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from pocli.io import ReadOptions, detect_format, read
-from pocli.recording import DataIssue, Recording
+from pocli.recording import GAP_FACTOR, DataIssue, Recording
 
 __all__ = ["CandidatePort", "InspectResult", "TopicSummary", "inspect", "joint_ports"]
 
@@ -157,12 +159,52 @@ class InspectResult:
         return "\n".join(out)
 
 
-def _step_stats(t_ns: np.ndarray[Any, Any]) -> tuple[float | None, float | None]:
-    if t_ns.shape[0] < 2:
-        return None, None
+def _steps(t_ns: np.ndarray[Any, Any], windows: Sequence[tuple[int, int]] = ()) -> np.ndarray[Any, Any]:
+    """The steps of a clock in s.
+
+    ``windows`` are the log-time spans of the sampled chunks of an MCAP
+    (:func:`pocli.io.mcap.sample_mcap`): the steps from one window to the next
+    are not steps of the clock and are left out.
+    """
     steps = np.diff(t_ns) * 1e-9
+    if len(windows) > 1 and steps.shape[0]:
+        cuts = [(a_end + b_start) / 2 for (_, a_end), (b_start, _) in itertools.pairwise(windows)]
+        across = np.searchsorted(t_ns, np.array(cuts, dtype=np.float64), side="left") - 1
+        keep = np.ones(steps.shape[0], dtype=bool)
+        keep[across[(across >= 0) & (across < steps.shape[0])]] = False
+        steps = steps[keep]
+    return steps
+
+
+def _step_stats(
+    t_ns: np.ndarray[Any, Any], windows: Sequence[tuple[int, int]] = ()
+) -> tuple[float | None, float | None]:
+    """Rate (1 / median step) and jitter (std of the steps) of a clock (see :func:`_steps`)."""
+    steps = _steps(t_ns, windows)
+    if steps.shape[0] == 0:
+        return None, None
     median = float(np.median(steps))
     return (1.0 / median if median > 0 else None), float(np.std(steps))
+
+
+def _sampled_gap(name: str, t_ns: np.ndarray[Any, Any], windows: Sequence[tuple[int, int]]) -> DataIssue | None:
+    """A ``time_gap`` issue for the gaps inside the sampled chunks of a signal (the steps between them are none)."""
+    steps = _steps(t_ns, windows)
+    if steps.shape[0] == 0:
+        return None
+    median = float(np.median(steps))
+    gaps = int(np.count_nonzero(steps > GAP_FACTOR * median))
+    if not gaps:
+        return None
+    return DataIssue(
+        "time_gap",
+        f"{gaps} gaps longer than {GAP_FACTOR:g}x the median step ({median:.6g} s) in the chunks "
+        f"inspect sampled, the longest {float(steps.max()):.6g} s; the audit integrates across a gap only "
+        "when it is shorter than [audit] max_gap_s (default 10x the median step); longer gaps are split "
+        "(time_gap_split)",
+        name,
+        gaps,
+    )
 
 
 def _slug(topic: str) -> str:
@@ -171,7 +213,7 @@ def _slug(topic: str) -> str:
     return f"p_{slug}" if slug[0].isdigit() else slug
 
 
-def _summaries(rec: Recording) -> list[TopicSummary]:
+def _summaries(rec: Recording, windows: Mapping[str, Sequence[tuple[int, int]]] | None = None) -> list[TopicSummary]:
     out = []
     t0 = int(rec.t0_ns or 0)
     for topic, info in sorted(rec.topics.items()):
@@ -180,7 +222,7 @@ def _summaries(rec: Recording) -> list[TopicSummary]:
         sources: tuple[str, ...] = ()
         if names:
             s = rec.signals[names[0]]
-            step_rate, jitter = _step_stats(s.t_ns)
+            step_rate, jitter = _step_stats(s.t_ns, (windows or {}).get(topic, ()))
             rate = rate if rate is not None else step_rate
             if len(s):
                 start, end = (int(s.t_ns[0]) - t0) * 1e-9, (int(s.t_ns[-1]) - t0) * 1e-9
@@ -269,11 +311,36 @@ def inspect(path: str | Path, time_source: str | None = None) -> InspectResult:
         If the file cannot be read at all (see :func:`pocli.io.read`).
     """
     p = Path(path)
-    rec = read(p, ReadOptions(time_source=time_source))
-    topics = _summaries(rec)
+    options = ReadOptions(time_source=time_source)
+    windows: dict[str, list[tuple[int, int]]] = {}
+    if p.is_file() and detect_format(p) == "mcap" and not options.strict:
+        from pocli.io.mcap import sample_mcap
+
+        rec, windows = sample_mcap(p, options)
+    else:  # --strict verifies every chunk: a full read
+        rec = read(p, options)
+    topics = _summaries(rec, windows)
     ports, notes = _ports(rec, topics)
+    issues = list(rec.issues)
+    sampled = {topic for topic, spans in windows.items() if len(spans) > 1}
+    if sampled:
+        # The steps between sampled chunks are not gaps of the recording.
+        kept: list[DataIssue] = []
+        for i in issues:
+            src = rec.signal_sources.get(i.signal)
+            if i.code != "time_gap" or src is None or src.topic not in sampled:
+                kept.append(i)
+            elif (gap := _sampled_gap(i.signal, rec.signals[i.signal].t_ns, windows[src.topic])) is not None:
+                kept.append(gap)
+        issues = kept
+        notes.append(
+            f"sampled read: counts are the verified MCAP index's; rates, jitter, clocks and frame ids come "
+            f"from the first, middle and last chunk of each topic ({len(sampled)} topics sampled); "
+            "time gaps and chunk CRCs of the other chunks are checked by `pocli audit` "
+            "or `pocli inspect --strict`"
+        )
     fmt = rec.metadata.get("format", "") or detect_format(p)
-    return InspectResult(str(p), fmt, rec.duration_s, topics, ports, notes, list(rec.issues))
+    return InspectResult(str(p), fmt, rec.duration_s, topics, ports, notes, issues)
 
 
 def joint_ports(path: str | Path, topic: str, time_source: str | None = None) -> list[CandidatePort]:

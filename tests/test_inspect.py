@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from pocli.inspect import inspect
+from pocli.io import ReadOptions
 from pocli.io.writers import joint_state_series, twist_series, wrench_series, write_mcap, write_rosbag1
 
 T0 = 1_700_000_000_000_000_000
@@ -163,3 +164,104 @@ def test_port_names_from_topics_and_joints_are_valid_block_names() -> None:
         assert parse_port_spec(f"{name}=f,v").name == name
     assert _slug("/2d/force") == "p_2d_force"
     assert _slug("/épaule") == "paule"
+
+
+def _many_chunks(tmp_path: Path, jitter_ns: int = 0) -> Path:
+    """~50 chunks: a 1 kHz twist and a 1 kHz wrench in one frame, a 66.7 Hz wrench, joint states."""
+    n = 6000
+    rng = np.random.default_rng(7)
+    t = T0 + np.arange(n, dtype=np.int64) * 1_000_000
+    if jitter_ns:
+        t = t + rng.integers(-jitter_ns, jitter_ns + 1, size=n)
+    slow = T0 + np.arange(n // 15, dtype=np.int64) * 15_000_000
+    return write_mcap(
+        tmp_path / "many.mcap",
+        [
+            wrench_series("/ve/wrench", slow, rng.normal(size=(n // 15, 3)), frame_id="tool"),
+            twist_series("/device/twist", t, rng.normal(size=(n, 3)), frame_id="tool"),
+            wrench_series("/other/wrench", t, rng.normal(size=(n, 3)), frame_id="base"),
+            joint_state_series("/joint_states", t, ["a", "b"], velocity=np.ones((n, 2)), effort=np.ones((n, 2))),
+        ],
+        chunk_size=16 * 1024,
+    )
+
+
+def _full(path: Path) -> tuple[list, float]:  # type: ignore[type-arg]
+    """What inspect reported before it sampled: every message of every topic decoded."""
+    from pocli.inspect import _summaries
+    from pocli.io import read
+
+    rec = read(path)
+    return _summaries(rec), rec.duration_s
+
+
+def test_a_sampled_inspect_reports_what_a_full_read_does(tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+
+    from pocli.io.mcap import sample_mcap
+
+    log = _many_chunks(tmp_path)
+    with log.open("rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None and len(summary.chunk_indexes) > 20
+    _, windows = sample_mcap(log, ReadOptions())
+    assert all(len(w) == 3 for w in windows.values())  # first, middle and last chunk: three windows
+    res = inspect(log)
+    topics, duration = _full(log)
+    assert res.duration_s == duration
+    for got, want in zip(res.topics, topics, strict=True):
+        assert got.count == want.count and got.count > 0
+        assert got.rate_hz == pytest.approx(want.rate_hz, rel=1e-12)
+        assert got.jitter_s == pytest.approx(want.jitter_s, abs=1e-12)
+        assert (got.start_s, got.end_s) == (want.start_s, want.end_s)
+        assert (got.msgtype, got.time_sources, got.frame_id, got.signals) == (
+            want.msgtype,
+            want.time_sources,
+            want.frame_id,
+            want.signals,
+        )
+    assert {t.topic: t.count for t in res.topics} == {
+        "/device/twist": 6000,
+        "/joint_states": 6000,
+        "/other/wrench": 6000,
+        "/ve/wrench": 400,
+    }
+    assert not [i for i in res.issues if i.code == "time_gap"]  # the steps between samples are no gaps
+    assert any("sampled read" in n for n in res.notes)
+    assert [p.name for p in res.ports] == ["ve_wrench_linear", "ve_wrench_angular", "joint_states"]
+
+
+def test_a_sampled_inspect_of_a_jittered_clock_is_close_to_the_full_read(tmp_path: Path) -> None:
+    log = _many_chunks(tmp_path, jitter_ns=200_000)
+    res = inspect(log)
+    topics, _ = _full(log)
+    for got, want in zip(res.topics, topics, strict=True):
+        assert got.count == want.count
+        assert got.rate_hz == pytest.approx(want.rate_hz, rel=0.02)
+        if want.topic != "/ve/wrench":  # 15 ms steps: no jitter
+            assert want.jitter_s > 1e-4
+            assert got.jitter_s == pytest.approx(want.jitter_s, rel=0.25)
+
+
+def test_strict_inspect_reads_every_chunk(tmp_path: Path) -> None:
+    from pocli.io import verification
+
+    log = _many_chunks(tmp_path)
+    with verification(strict=True):
+        res = inspect(log)
+    assert not any("sampled read" in n for n in res.notes)
+    topics, _ = _full(log)
+    assert [(t.count, t.rate_hz, t.jitter_s) for t in res.topics] == [(t.count, t.rate_hz, t.jitter_s) for t in topics]
+
+
+def test_a_real_gap_inside_a_sampled_chunk_is_still_reported(tmp_path: Path) -> None:
+    n = 3000
+    t = T0 + np.arange(n, dtype=np.int64) * 1_000_000
+    t[5:] += 50_000_000  # a 50 ms gap in the first chunk
+    log = write_mcap(tmp_path / "gap.mcap", [twist_series("/tw", t, np.ones((n, 3)))], chunk_size=16 * 1024)
+    res = inspect(log)
+    assert any("sampled read" in note for note in res.notes)
+    assert res.topics[0].count == n
+    gaps = [i for i in res.issues if i.code == "time_gap"]
+    assert gaps and all(i.count == 1 for i in gaps)  # the 50 ms gap, once per signal; no gap between samples
+    assert "the longest 0.051 s" in gaps[0].message

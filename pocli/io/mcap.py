@@ -66,7 +66,7 @@ from pocli.io.compression import DEFAULT_MAX_CHUNK_BYTES, ChunkError, decompress
 from pocli.io.pipeline import Channel, RawMessages, build_recording, wants_topic
 from pocli.recording import DataIssue, Recording
 
-__all__ = ["McapContents", "Opcode", "read_mcap", "scan_mcap"]
+__all__ = ["McapContents", "Opcode", "read_mcap", "sample_mcap", "scan_mcap"]
 
 
 _T = TypeVar("_T")
@@ -168,6 +168,8 @@ class McapContents:
     indexed: bool = False
     # (index into ``issues``, first and last log time lost), made relative to t0 later.
     lost_spans: list[tuple[int, int, int]] = field(default_factory=list)
+    # A sampled read (``sample_mcap``): per channel id, the log-time spans of the chunks read.
+    sampled: dict[int, list[tuple[int, int]]] | None = None
 
 
 class _IndexMismatchError(Exception):
@@ -237,8 +239,13 @@ class _Scanner:
         *,
         strict: bool = False,
         max_chunk_bytes: int = DEFAULT_MAX_CHUNK_BYTES,
+        sample: bool = False,
     ) -> None:
         self.path = path
+        # Read only a few chunks per channel (first, middle, last): ``pocli inspect``.
+        self.sample = sample
+        self._rank: dict[int, dict[int, int]] = {}
+        self._last_rank: dict[int, int] = {}
         self.where = str(path)
         self.wanted_paths = wanted
         self.strict = strict
@@ -696,7 +703,7 @@ class _Scanner:
         heads = self.verify_layout(mm, size, chunks)
         data_crc: Future[int] | None = None
         pool: ThreadPoolExecutor | None = None
-        if self.data_end is not None and self.data_end[1]:
+        if self.data_end is not None and self.data_end[1] and not self.sample:
             # The data-section CRC reads the whole file: on a thread of its own, alongside.
             pool = ThreadPoolExecutor(max_workers=1)
             data_crc = pool.submit(_file_crc, mm, self.data_end[0])
@@ -722,9 +729,16 @@ class _Scanner:
         counts = self.out.counts
         total = 0
         todo: list[tuple[_ChunkIndex, dict[int, npt.NDArray[np.uint64]]]] = []
-        for ci, ent in zip(chunks, entries, strict=True):
-            if any(self.wanted(cid) and e.shape[0] for cid, e in ent.items()):
+        chosen = self.sampled_chunks(entries) if self.sample else None
+        todo_k: list[int] = []
+        for k, (ci, ent) in enumerate(zip(chunks, entries, strict=True)):
+            if chosen is not None and k not in chosen:
+                read_it = False
+            else:
+                read_it = any(self.wanted(cid) and e.shape[0] for cid, e in ent.items())
+            if read_it:
                 todo.append((ci, ent))
+                todo_k.append(k)
             else:  # not read: its counts are the (layout-verified) index's
                 for cid, e in ent.items():
                     counts[cid] = counts.get(cid, 0) + int(e.shape[0])
@@ -735,7 +749,7 @@ class _Scanner:
 
         jobs = _prefetch(unpack, todo, weight=lambda item: item[0].uncompressed_size)
         try:
-            for (ci, ent), (records, why) in zip(todo, jobs, strict=True):
+            for k, (ci, ent), (records, why) in zip(todo_k, todo, jobs, strict=True):
                 n_chunk = sum(int(e.shape[0]) for e in ent.values())
                 if records is None:
                     self.excluded(heads[ci.start], why, n_chunk)
@@ -748,6 +762,8 @@ class _Scanner:
                 for cid, (offs, lens, log_ns) in found.items():
                     if self.wanted(cid):
                         self.gather(cid, buf, records, offs, lens, log_ns)
+                        if self.out.sampled is not None and log_ns.shape[0]:
+                            self.sampled_span(cid, k, int(log_ns.min()), int(log_ns.max()))
         finally:
             jobs.close()
         lost = sum(i.count for i in self.out.issues if i.code in ("crc_mismatch", "corrupt_chunk"))
@@ -757,6 +773,35 @@ class _Scanner:
                 f"{self.where!r}: its statistics count {message_count} messages but its chunks hold "
                 f"{total + lost}; pocli used the messages it found (the statistics are stale)",
             )
+
+    def sampled_chunks(self, entries: list[dict[int, npt.NDArray[np.uint64]]]) -> set[int]:
+        """The chunks a sampled read decompresses: each wanted channel's first, middle and last."""
+        self.out.sampled = {}
+        having: dict[int, list[int]] = {}
+        for k, ent in enumerate(entries):
+            for cid, e in ent.items():
+                if e.shape[0] and self.wanted(cid):
+                    having.setdefault(cid, []).append(k)
+        chosen: set[int] = set()
+        for ks in having.values():
+            chosen.update((ks[0], ks[len(ks) // 2], ks[-1]))
+        # Each channel's chunks in order: a run of sampled chunks that follow each other is one window.
+        self._rank = {cid: {k: r for r, k in enumerate(ks)} for cid, ks in having.items()}
+        self._last_rank = {}
+        return chosen
+
+    def sampled_span(self, cid: int, k: int, first: int, last: int) -> None:
+        """Note that chunk ``k`` gave channel ``cid`` messages from ``first`` to ``last`` (log ns)."""
+        if self.out.sampled is None:
+            return
+        spans = self.out.sampled.setdefault(cid, [])
+        rank = self._rank.get(cid, {}).get(k)
+        if spans and rank is not None and self._last_rank.get(cid) == rank - 1:
+            spans[-1] = (min(spans[-1][0], first), max(spans[-1][1], last))
+        else:
+            spans.append((first, last))
+        if rank is not None:
+            self._last_rank[cid] = rank
 
     def gather(
         self,
@@ -928,6 +973,46 @@ def scan_mcap(
         or (with ``strict``) fails a check.
     """
     return _Scanner(path, wanted, strict=strict, max_chunk_bytes=max_chunk_bytes).run()
+
+
+def sample_mcap(path: Path, options: ReadOptions) -> tuple[Recording, dict[str, list[tuple[int, int]]]]:
+    """Read a few chunks per topic of an MCAP file: what ``pocli inspect`` needs, fast.
+
+    With a summary whose indexes pass the layout checks, every topic's count is
+    the verified index's, and only the first, middle and last chunk holding each
+    channel are decompressed (CRC-checked, every index entry checked against
+    the records) and decoded; the data-section CRC, which reads the whole file,
+    is not computed. Without a usable index the whole file is read, as by
+    :func:`read_mcap`.
+
+    Returns the Recording (signals hold the sampled messages only) and, per
+    topic, the sorted log-time spans ``(first, last)`` in ns of the chunks its
+    messages came from (empty when the whole file was read).
+
+    Raises
+    ------
+    RecordingError
+        As :func:`read_mcap`.
+    """
+    contents = _Scanner(
+        path, options.wanted, strict=options.strict, max_chunk_bytes=options.max_chunk_bytes, sample=True
+    ).run()
+    rec = _recording(path, contents, options)
+    spans: dict[str, list[tuple[int, int]]] = {}
+    for cid, got in (contents.sampled or {}).items():
+        ch = contents.channels.get(cid)
+        if ch is not None:
+            spans.setdefault(ch.topic, []).extend(got)
+    windows: dict[str, list[tuple[int, int]]] = {}
+    for topic, got in spans.items():
+        merged: list[tuple[int, int]] = []
+        for a, b in sorted(got):  # channels of one topic: overlapping spans are one window
+            if merged and a <= merged[-1][1]:
+                merged[-1] = (merged[-1][0], max(merged[-1][1], b))
+            else:
+                merged.append((a, b))
+        windows[topic] = merged
+    return rec, windows
 
 
 def read_mcap(path: Path, options: ReadOptions) -> Recording:

@@ -452,9 +452,16 @@ def test_cli_strict_and_max_chunk_bytes(tmp_path: Path, capsys: pytest.CaptureFi
 
     clean, _ = write_three(tmp_path / "clean.mcap", compression="")
     bad = _flip_in_chunk(clean, tmp_path / "bad.mcap", which=1)
-    assert main(["inspect", str(bad), "--json", "-"]) == 0
+    # inspect samples the first, middle and last chunk of each topic: a bad first chunk is reported, ...
+    first_bad = _flip_in_chunk(clean, tmp_path / "first.mcap", which=0)
+    assert main(["inspect", str(first_bad), "--json", "-"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert [i["code"] for i in doc["issues"]].count("crc_mismatch") == 1
+    # ... the second is not read (nor reported) by a sampled inspect, and --strict reads every chunk.
+    assert main(["inspect", str(bad), "--json", "-"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert "crc_mismatch" not in [i["code"] for i in doc["issues"]]
+    assert [t["count"] for t in doc["topics"]] == [400, 400, 400]
     assert main(["inspect", str(bad), "--strict"]) == 2
     err = capsys.readouterr().err
     assert "do not match their CRC" in err and len(err.strip().splitlines()) == 1
