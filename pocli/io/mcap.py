@@ -607,12 +607,21 @@ class _Scanner:
         if stop_at_end:
             raise _IndexMismatchError("the data section has no DataEnd record after its last chunk")
 
+    def index_sizes(self, mm: Any, ci: _ChunkIndex) -> dict[int, int]:
+        """Index entries per channel of a chunk, from its MessageIndex headers (checked by :meth:`verify_layout`)."""
+        return {cid: struct.unpack_from("<I", mm, off + 11)[0] // 16 for cid, off in ci.message_index_offsets.items()}
+
     def message_indexes(self, mm: Any, ci: _ChunkIndex) -> dict[int, npt.NDArray[np.uint64]]:
-        """``(log_time, offset)`` rows of each channel of a chunk (verified by :meth:`verify_layout`)."""
+        """``(log_time, offset)`` rows of each channel of a chunk (verified by :meth:`verify_layout`).
+
+        The rows are copied out of the map and the index's file pages dropped after.
+        """
         out: dict[int, npt.NDArray[np.uint64]] = {}
         for cid, off in ci.message_index_offsets.items():
             (n,) = struct.unpack_from("<I", mm, off + 11)
             out[cid] = np.frombuffer(mm[off + 15 : off + 15 + n], dtype="<u8").reshape(-1, 2)
+        index_start = ci.start + ci.length
+        _release(mm, index_start, index_start + ci.message_index_length)
         return out
 
     def verify_entries(
@@ -749,35 +758,36 @@ class _Scanner:
     def indexed_chunks(
         self, mm: Any, chunks: list[_ChunkIndex], heads: dict[int, _Chunk], message_count: int | None
     ) -> None:
-        entries = [self.message_indexes(mm, ci) for ci in chunks]
+        # Entries per channel of each chunk from its MessageIndex headers; the entries themselves
+        # are read chunk by chunk as each is checked (not all held at once).
+        sizes = [self.index_sizes(mm, ci) for ci in chunks]
         counts = self.out.counts
         total = 0
-        todo: list[tuple[_ChunkIndex, dict[int, npt.NDArray[np.uint64]]]] = []
-        chosen = self.sampled_chunks(entries) if self.sample else None
-        todo_k: list[int] = []
-        for k, (ci, ent) in enumerate(zip(chunks, entries, strict=True)):
+        todo: list[tuple[int, _ChunkIndex]] = []
+        chosen = self.sampled_chunks(sizes) if self.sample else None
+        for k, (ci, size_k) in enumerate(zip(chunks, sizes, strict=True)):
             if chosen is not None and k not in chosen:
                 read_it = False
             else:
-                read_it = any(self.wanted(cid) and e.shape[0] for cid, e in ent.items())
+                read_it = any(self.wanted(cid) and n for cid, n in size_k.items())
             if read_it:
-                todo.append((ci, ent))
-                todo_k.append(k)
+                todo.append((k, ci))
             else:  # not read: its counts are the (layout-verified) index's
-                for cid, e in ent.items():
-                    counts[cid] = counts.get(cid, 0) + int(e.shape[0])
-                    total += int(e.shape[0])
+                for cid, n in size_k.items():
+                    counts[cid] = counts.get(cid, 0) + n
+                    total += n
 
-        def unpack(item: tuple[_ChunkIndex, dict[int, npt.NDArray[np.uint64]]]) -> tuple[bytes | None, str]:
-            return self.unpack(mm, heads[item[0].start])
+        def unpack(item: tuple[int, _ChunkIndex]) -> tuple[bytes | None, str]:
+            return self.unpack(mm, heads[item[1].start])
 
-        jobs = _prefetch(unpack, todo, weight=lambda item: item[0].uncompressed_size)
+        jobs = _prefetch(unpack, todo, weight=lambda item: item[1].uncompressed_size)
         try:
-            for k, (ci, ent), (records, why) in zip(todo_k, todo, jobs, strict=True):
-                n_chunk = sum(int(e.shape[0]) for e in ent.values())
+            for (k, ci), (records, why) in zip(todo, jobs, strict=True):
+                n_chunk = sum(sizes[k].values())
                 if records is None:
                     self.excluded(heads[ci.start], why, n_chunk)
                     continue
+                ent = self.message_indexes(mm, ci)
                 buf = np.frombuffer(records, dtype=np.uint8)
                 found = self.verify_entries(buf, records, ci.start, ent)
                 for cid, e in ent.items():
@@ -798,13 +808,13 @@ class _Scanner:
                 f"{total + lost}; pocli used the messages it found (the statistics are stale)",
             )
 
-    def sampled_chunks(self, entries: list[dict[int, npt.NDArray[np.uint64]]]) -> set[int]:
+    def sampled_chunks(self, sizes: list[dict[int, int]]) -> set[int]:
         """The chunks a sampled read decompresses: each wanted channel's first, middle and last."""
         self.out.sampled = {}
         having: dict[int, list[int]] = {}
-        for k, ent in enumerate(entries):
-            for cid, e in ent.items():
-                if e.shape[0] and self.wanted(cid):
+        for k, size_k in enumerate(sizes):
+            for cid, n in size_k.items():
+                if n and self.wanted(cid):
                     having.setdefault(cid, []).append(k)
         chosen: set[int] = set()
         for ks in having.values():
@@ -1076,7 +1086,7 @@ def _recording(path: Path, contents: McapContents, options: ReadOptions) -> Reco
                 contents.counts.get(cid, 0),
             )
         )
-    rec = build_recording(where, channels, contents.collected, options, issues=issues, metadata=metadata)
+    rec = build_recording(where, channels, contents.collected, options, issues=issues, metadata=metadata, release=True)
     t0 = int(rec.t0_ns or 0)
     for i, first, last in contents.lost_spans:
         rec.issues[i] = replace(rec.issues[i], times_s=((first - t0) * 1e-9, (last - t0) * 1e-9))

@@ -438,6 +438,7 @@ def build_recording(
     *,
     issues: Sequence[DataIssue] = (),
     metadata: Mapping[str, str] | None = None,
+    release: bool = False,
 ) -> Recording:
     """Decode the channels' messages into a :class:`Recording` keyed by message path.
 
@@ -457,6 +458,11 @@ def build_recording(
     issues, metadata
         What the container reader found (truncation, CRC, index mismatches) and
         whole-file facts (``format``, ``container_reader``).
+    release
+        Take the raw messages out of ``messages`` (a dict) as each topic is
+        merged, and drop each topic's merged bytes once it is decoded, so that
+        the bytes of one topic are freed before the next is decoded (peak
+        memory); for a reader that does not use ``messages`` afterwards.
 
     Raises
     ------
@@ -491,6 +497,9 @@ def build_recording(
             all_issues.append(DataIssue("topic_unreadable", str(err), topic, count))
             continue
         data = _merge(topic, chans, messages, types, first.encoding)
+        if release and isinstance(messages, dict):
+            for c in chans:
+                messages.pop(c.id, None)
         infos[topic] = replace(infos[topic], time_sources=("header", "log") if has_header(data) else ("log",))
         datas.append(data)
     signals, sources = _decode(source, datas, infos, options, all_issues)
@@ -536,7 +545,10 @@ def _decode(
     wanted = options.wanted
     strict = wanted is not None
     pending: list[tuple[Plan, FloatArray, tuple[str, ...], IntArray, str, str]] = []
-    for data in datas:
+    for k in range(len(datas)):
+        data = datas[k]
+        if isinstance(datas, list):
+            datas[k] = replace(data, log_ns=data.log_ns[:0], raws=None, matrix=None)  # decoded below: drop the bytes
         if wanted is not None and not len(data):
             raise RecordingError(
                 f"{source!r}: topic {data.topic!r} has no messages, so "
@@ -565,6 +577,7 @@ def _decode(
             got = decoded.values.get(plan.name)
             if got is not None:
                 pending.append((plan, got[0], got[1], t_ns, clock, data.topic))
+        del decoded, data  # this topic's bytes are not needed while the next topic is decoded
     starts = [int(t.min()) for _, _, _, t, _, _ in pending if len(t)]
     t0 = min(starts) if starts else 0
     signals: dict[str, Signal] = {}
