@@ -101,15 +101,6 @@ _IN_CHUNK = (_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE)
 _REC = struct.Struct("<BQ")
 _MSG = struct.Struct("<HIQQ")  # channel, sequence, log_time, publish_time
 _MSG_HEAD = 9 + 22  # record header + message fields before the payload
-# A Message record's first _MSG_HEAD bytes as packed little-endian fields.
-_HEAD_DTYPE = np.dtype(
-    {
-        "names": ["op", "length", "channel", "sequence", "log_time", "publish_time"],
-        "formats": ["u1", "<u8", "<u2", "<u4", "<u8", "<u8"],
-        "offsets": [0, 1, 9, 11, 15, 23],
-        "itemsize": _MSG_HEAD,
-    }
-)
 # Decompressed chunks held at once (besides the one being gathered): count and bytes.
 _AHEAD = 4
 _AHEAD_BYTES = 256 << 20
@@ -641,57 +632,42 @@ class _Scanner:
             On the first disagreement.
         """
         size = buf.shape[0]
-        out: dict[int, tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64]]] = {}
-        present = [(cid, rows_) for cid, rows_ in entries.items() if rows_.shape[0]]
-        if not present:
-            self.walk_holes(records, [(0, size)], start)
-            return out
-        for cid, rows_ in present:  # before any offset becomes a (signed) index
+        out = {}
+        starts: list[npt.NDArray[np.int64]] = []
+        stops: list[npt.NDArray[np.int64]] = []
+        for cid, rows_ in entries.items():
+            n = int(rows_.shape[0])
+            if not n:
+                continue
             if int(rows_[:, 1].max()) > size - _MSG_HEAD:
                 raise _IndexMismatchError(f"an index entry of channel {cid} points past the chunk at byte {start}")
-        counts = [int(rows_.shape[0]) for _, rows_ in present]
-        both = present[0][1] if len(present) == 1 else np.concatenate([rows_ for _, rows_ in present])
-        offs = both[:, 1].astype(np.int64)
-        # One gather of the 31 header bytes of every indexed message, read as packed fields.
-        head = np.lib.stride_tricks.sliding_window_view(buf, _MSG_HEAD)[offs].view(_HEAD_DTYPE)[:, 0]
-        chan_ok = head["channel"] == np.repeat(np.array([cid for cid, _ in present], np.uint16), counts)
-        bad = (head["op"] != _OP_MESSAGE) | ~chan_ok
-        lens = head["length"]
-        bounds = np.cumsum([0, *counts])
-
-        def channel_of(wrong: npt.NDArray[np.bool_]) -> int:
-            """The channel of the first entry that failed a check."""
-            return present[int(np.searchsorted(bounds, int(np.argmax(wrong)), side="right")) - 1][0]
-
-        if bool(bad.any()):
-            cid = channel_of(bad)
-            raise _IndexMismatchError(
-                f"the index of channel {cid} points at messages of another channel, or at no message "
-                f"(chunk at byte {start})"
-            )
-        log_ns = head["log_time"]
-        late = log_ns != both[:, 0]
-        if bool(late.any()):
-            cid = channel_of(late)
-            raise _IndexMismatchError(
-                f"an index entry of channel {cid} has another time than its message (chunk at byte {start})"
-            )
-        if int(lens.min()) < 22 or int(lens.max()) > size:
-            cid = channel_of((lens < 22) | (lens > size))
-            raise _IndexMismatchError(
-                f"an indexed message of channel {cid} has a length that does not fit (chunk at byte {start})"
-            )
-        length = lens.astype(np.int64)
-        logs = log_ns.astype(np.int64)
-        for k, (cid, _) in enumerate(present):
-            a, b = int(bounds[k]), int(bounds[k + 1])
-            out[cid] = (offs[a:b], length[a:b] - 22, logs[a:b])
+            offs = rows_[:, 1].astype(np.int64)
+            op, lens, chans, log_ns = _message_heads(records, buf, offs)
+            if not (np.all(op == _OP_MESSAGE) and np.all(chans == cid)):
+                raise _IndexMismatchError(
+                    f"the index of channel {cid} points at messages of another channel, or at no message "
+                    f"(chunk at byte {start})"
+                )
+            if not np.array_equal(log_ns, rows_[:, 0]):
+                raise _IndexMismatchError(
+                    f"an index entry of channel {cid} has another time than its message (chunk at byte {start})"
+                )
+            if int(lens.min()) < 22 or int(lens.max()) > size:
+                raise _IndexMismatchError(
+                    f"an indexed message of channel {cid} has a length that does not fit (chunk at byte {start})"
+                )
+            length = lens.astype(np.int64)
+            out[cid] = (offs, length - 22, log_ns.astype(np.int64))
+            starts.append(offs)
+            stops.append(offs + 9 + length)
         # The indexed messages and the Schema/Channel records between them must tile the chunk.
-        first = offs
-        last = offs + 9 + length
-        if not bool(np.all(first[1:] > first[:-1])):
-            order = np.argsort(first, kind="stable")
-            first, last = first[order], last[order]
+        if not starts:
+            self.walk_holes(records, [(0, size)], start)
+            return out
+        first = np.concatenate(starts) if len(starts) > 1 else starts[0]
+        last = np.concatenate(stops) if len(stops) > 1 else stops[0]
+        order = np.argsort(first, kind="stable")
+        first, last = first[order], last[order]
         if int(last[-1]) > size or np.any(first[1:] < last[:-1]):
             raise _IndexMismatchError(f"indexed messages overlap or run past the chunk at byte {start}")
         gaps = np.flatnonzero(first[1:] != last[:-1])
@@ -899,6 +875,32 @@ class _Scanner:
                     "re-record or re-export it"
                 ) from err
         return self.out
+
+
+def _message_heads(
+    records: bytes, buf: npt.NDArray[np.uint8], offs: npt.NDArray[np.int64]
+) -> tuple[npt.NDArray[Any], npt.NDArray[Any], npt.NDArray[Any], npt.NDArray[Any]]:
+    """Opcode, length, channel id and log time of the records at ``offs`` (all within ``buf``).
+
+    Messages of one channel interleaved at a fixed rate sit at a constant stride:
+    then the fields are strided views of the chunk (no copy); else one gather.
+    """
+    n = offs.shape[0]
+    first = int(offs[0])
+    step = (int(offs[-1]) - first) // (n - 1) if n > 1 else 1
+    if step > 0 and (n == 1 or np.array_equal(offs, first + step * np.arange(n))):
+
+        def view(at: int, dtype: str) -> npt.NDArray[Any]:
+            return np.ndarray((n,), dtype, buffer=records, offset=first + at, strides=(step,))
+
+        return view(0, "u1"), view(1, "<u8"), view(9, "<u2"), view(15, "<u8")
+    head = np.lib.stride_tricks.sliding_window_view(buf, _MSG_HEAD)[offs]
+    return (
+        head[:, 0],
+        np.ascontiguousarray(head[:, 1:9]).view("<u8")[:, 0],
+        np.ascontiguousarray(head[:, 9:11]).view("<u2")[:, 0],
+        np.ascontiguousarray(head[:, 15:23]).view("<u8")[:, 0],
+    )
 
 
 def _file_crc(mm: Any, end: int, step: int = 64 << 20) -> int:
