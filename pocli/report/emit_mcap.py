@@ -24,7 +24,11 @@ Channels (docs/report.md):
 from __future__ import annotations
 
 import json
+import struct
+import zlib
 from collections.abc import Callable, Mapping
+from fractions import Fraction
+from functools import cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -42,8 +46,15 @@ __all__ = ["PROFILE", "emit_mcap"]
 
 PROFILE = ""  # no ROS profile: plain JSON channels
 FloatArray = npt.NDArray[np.float64]
-# Samples whose payloads are formatted at a time.
-_BLOCK = 65_536
+U8Array = npt.NDArray[np.uint8]
+_MAGIC = b"\x89MCAP0\r\n"
+# MCAP opcodes (https://mcap.dev/spec).
+_HEADER, _FOOTER, _SCHEMA, _CHANNEL, _MESSAGE, _CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
+_CHUNK_INDEX, _STATISTICS, _SUMMARY_OFFSET, _DATA_END = 0x08, 0x0B, 0x0E, 0x0F
+# A Message record's fixed part: opcode, record length, channel id, sequence, log_time, publish_time.
+_MSG_HEADER = np.dtype([("op", "u1"), ("len", "<u8"), ("ch", "<u2"), ("seq", "<u4"), ("log", "<u8"), ("pub", "<u8")])
+# Every number is written in this many bytes: sign or space, 17 significant digits, e, exponent sign, 3 digits.
+NUMBER_WIDTH = 24
 
 _ENERGY_SCHEMA = {
     "title": "pocli.BlockEnergy",
@@ -114,6 +125,180 @@ def _active_mask(fig: Figures, t_s: FloatArray) -> npt.NDArray[np.bool_]:
     return mask
 
 
+# Powers of ten as double-doubles (hi + lo, |lo| <= ulp(hi) / 2) and Dekker's split of hi, for 10^k, |k| <= _KMAX.
+_KMAX = 300
+_SPLIT = 134217729.0  # 2^27 + 1
+
+
+@cache
+def _pow10() -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    hi = np.empty(2 * _KMAX + 1)
+    lo = np.empty(2 * _KMAX + 1)
+    for i, k in enumerate(range(-_KMAX, _KMAX + 1)):
+        exact = Fraction(10) ** k
+        hi[i] = float(exact)
+        lo[i] = float(exact - Fraction(hi[i]))
+    c = _SPLIT * hi
+    h = c - (c - hi)
+    return hi, lo, h, hi - h
+
+
+_DIGIT_POW = 10 ** np.arange(16, -1, -1, dtype=np.int64)
+
+
+def _mantissa(ax: FloatArray, e10: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+    """round(ax * 10^(16 - e10)) to within half a unit plus ~1e-16 (a double-double product)."""
+    p_hi, p_lo, p_h, p_l = (t[16 - e10 + _KMAX] for t in _pow10())
+    hi = ax * p_hi
+    c = _SPLIT * ax
+    a_h = c - (c - ax)
+    a_l = ax - a_h
+    lo = ((a_h * p_h - hi) + a_h * p_l + a_l * p_h) + a_l * p_l + ax * p_lo  # Dekker: hi + lo = ax * p exactly
+    r = np.rint(hi)
+    return r.astype(np.int64) + np.rint((hi - r) + lo).astype(np.int64)
+
+
+def json_numbers(x: npt.ArrayLike) -> U8Array:
+    """Each float64 as a JSON number of exactly :data:`NUMBER_WIDTH` bytes, ``(n, 24)`` uint8.
+
+    17 significant digits rounded to within half a unit of the last digit read
+    back as the same float64 (17 digits are always enough, and half a unit at
+    the 17th digit is less than half an ulp), so ``json.loads`` gives back the
+    exact value. The form is ``" 1.2345678901234567e-005"`` (a leading space or
+    ``-``; JSON allows the space and leading zeros in an exponent). A value
+    outside 1e-280..1e280 in magnitude is written as Python's ``repr`` padded
+    with spaces, zero as ``0.0000000000000000e+000``, and NaN or an infinity as
+    ``null`` (JSON has no such numbers).
+    """
+    v = np.ascontiguousarray(x, dtype=np.float64).reshape(-1)
+    n = v.shape[0]
+    ax = np.abs(v)
+    ok = (ax >= 1e-280) & (ax <= 1e280)
+    safe = np.where(ok, ax, 1.0)
+    e10 = np.floor(np.log10(safe)).astype(np.int64)
+    r = _mantissa(safe, e10)
+    for _ in range(4):  # log10 may be one off near a power of ten, and rounding may carry to 10^17
+        low = r < 10**16
+        high = r >= 10**17
+        bad = np.flatnonzero(low | high)
+        if bad.size == 0:
+            break
+        e10[bad] += high[bad].astype(np.int64) - low[bad].astype(np.int64)
+        r[bad] = _mantissa(safe[bad], e10[bad])
+    r[~ok] = 0
+    e10[~ok] = 0
+    out = np.empty((n, NUMBER_WIDTH), dtype=np.uint8)
+    digits = ((r[:, None] // _DIGIT_POW[None, :]) % 10).astype(np.uint8) + ord("0")
+    out[:, 0] = np.where(np.signbit(v), ord("-"), ord(" "))
+    out[:, 1] = digits[:, 0]
+    out[:, 2] = ord(".")
+    out[:, 3:19] = digits[:, 1:]
+    out[:, 19] = ord("e")
+    out[:, 20] = np.where(e10 < 0, ord("-"), ord("+"))
+    ae = np.abs(e10)
+    out[:, 21] = ae // 100 + ord("0")
+    out[:, 22] = ae // 10 % 10 + ord("0")
+    out[:, 23] = ae % 10 + ord("0")
+    for i in np.flatnonzero(~ok & (v != 0)).tolist():
+        f = float(v[i])
+        text = repr(f) if np.isfinite(f) else "null"
+        out[i] = np.frombuffer(text.ljust(NUMBER_WIDTH).encode(), dtype=np.uint8)
+    return out
+
+
+def _const(text: bytes, m: int) -> U8Array:
+    return np.broadcast_to(np.frombuffer(text, dtype=np.uint8), (m, len(text)))
+
+
+# A stream makes the payloads of the kept samples ``k`` as an (len(k), width) uint8 array.
+Stream = Callable[[npt.NDArray[np.intp]], U8Array]
+
+
+def _energy_stream(e: FloatArray, active: npt.NDArray[np.bool_]) -> Stream:
+    flags = np.frombuffer(b"falsetrue ", dtype=np.uint8).reshape(2, 5)
+
+    def make(k: npt.NDArray[np.intp]) -> U8Array:
+        m = k.shape[0]
+        return np.hstack(
+            (
+                _const(b'{"energy_J":', m),
+                json_numbers(e[k]),
+                _const(b',"active":', m),
+                flags[active[k].astype(np.intp)],
+                _const(b"}", m),
+            )
+        )
+
+    return make
+
+
+def _scalar_stream(e: FloatArray, key: str) -> Stream:
+    def make(k: npt.NDArray[np.intp]) -> U8Array:
+        m = k.shape[0]
+        return np.hstack((_const(f'{{"{key}":'.encode(), m), json_numbers(e[k]), _const(b"}", m)))
+
+    return make
+
+
+def _vector_stream(f: FloatArray) -> Stream:
+    def make(k: npt.NDArray[np.intp]) -> U8Array:
+        m, d = k.shape[0], f.shape[1]
+        parts: list[U8Array] = [_const(b'{"force_N":[', m)]
+        numbers = json_numbers(f[k]).reshape(m, d, NUMBER_WIDTH)
+        for j in range(d):
+            if j:
+                parts.append(_const(b",", m))
+            parts.append(numbers[:, j])
+        parts.append(_const(b"]}", m))
+        return np.hstack(parts)
+
+    return make
+
+
+def _string(text: str) -> bytes:
+    b = text.encode()
+    return struct.pack("<I", len(b)) + b
+
+
+def _record(op: int, body: bytes) -> bytes:
+    return struct.pack("<BQ", op, len(body)) + body
+
+
+def _message(channel: int, seq: int, t: int, data: bytes) -> bytes:
+    return _record(_MESSAGE, struct.pack("<HIQQ", channel, seq & 0xFFFFFFFF, t, t) + data)
+
+
+class _Chunks:
+    """Writes Chunk records (zstd, with the CRC of the uncompressed records) and keeps their index entries."""
+
+    def __init__(self, fh: Any, level: int) -> None:
+        import zstandard
+
+        self.fh = fh
+        self.zstd = zstandard.ZstdCompressor(level=level)
+        self.index: list[bytes] = []
+
+    def write(self, records: bytes, start: int, end: int) -> None:
+        packed = self.zstd.compress(records)
+        offset = self.fh.tell()
+        body = struct.pack("<QQQI", start, end, len(records), zlib.crc32(records)) + _string("zstd")
+        # The record length covers the body, the byte-array length and the compressed records.
+        head = struct.pack("<BQ", _CHUNK, len(body) + 8 + len(packed)) + body + struct.pack("<Q", len(packed))
+        self.fh.write(head)
+        self.fh.write(packed)
+        length = len(head) + len(packed)
+        self.index.append(
+            _record(
+                _CHUNK_INDEX,
+                struct.pack("<QQQQ", start, end, offset, length)
+                + struct.pack("<I", 0)  # no message indexes
+                + struct.pack("<Q", 0)
+                + _string("zstd")
+                + struct.pack("<QQ", len(packed), len(records)),
+            )
+        )
+
+
 def emit_mcap(
     result: AuditResult,
     path: str | Path,
@@ -121,8 +306,14 @@ def emit_mcap(
     every: int = 1,
     pc_forces: Mapping[str, npt.ArrayLike] | None = None,
     chunk_size: int = 4 * 1024 * 1024,
+    level: int = 3,
 ) -> Path:
     """Write the energies, findings and summary of an audit as JSON channels of an MCAP file.
+
+    The Message records are built in bulk with numpy (every energy payload
+    has a fixed width, see :func:`json_numbers`) and written in zstd chunks
+    with chunk indexes and statistics, as the mcap library's writer does
+    without message indexes.
 
     Parameters
     ----------
@@ -138,15 +329,15 @@ def emit_mcap(
         Optional ``{variant name: (n,) or (n, d) PC force}`` on the audited
         clock (from a replay), written as ``/pocli/replay/<variant>/pc_force``.
     chunk_size
-        MCAP chunk size in bytes.
+        MCAP chunk size in bytes (uncompressed, approximately).
+    level
+        zstd compression level.
 
     Returns
     -------
     Path
         ``path``.
     """
-    from mcap.writer import CompressionType, IndexType, Writer
-
     if every < 1:
         raise UsageError(f"--emit-mcap: every must be >= 1, not {every}")
     p = Path(path)
@@ -163,110 +354,177 @@ def emit_mcap(
         if arr.shape[0] != n:
             raise UsageError(f"--emit-mcap: the PC force of variant {name!r} has {arr.shape[0]} samples, the run {n}")
         forces[name] = arr.reshape(n, -1)
+
+    schemas: dict[str, int] = {}
+    setup: list[bytes] = []  # Schema and Channel records, at the start of the first chunk and in the summary
+    schema_records: list[bytes] = []
+    channel_records: list[bytes] = []
+
+    def schema(body: dict[str, Any]) -> int:
+        name = str(body["title"])
+        if name not in schemas:
+            schemas[name] = len(schemas) + 1
+            data = json.dumps(body).encode()
+            rec = _record(
+                _SCHEMA,
+                struct.pack("<H", schemas[name])
+                + _string(name)
+                + _string("jsonschema")
+                + struct.pack("<I", len(data))
+                + data,
+            )
+            schema_records.append(rec)
+            setup.append(rec)
+        return schemas[name]
+
+    def channel(topic: str, body: dict[str, Any], unit: str) -> int:
+        sid = schema(body)
+        cid = len(channel_records) + 1
+        meta = b"".join(_string(k) + _string(v) for k, v in (("pocli_source", result.source), ("unit", unit)))
+        rec = _record(
+            _CHANNEL,
+            struct.pack("<HH", cid, sid) + _string(topic) + _string("json") + struct.pack("<I", len(meta)) + meta,
+        )
+        channel_records.append(rec)
+        setup.append(rec)
+        return cid
+
+    # (channel id, payload maker) of the channels written at every kept sample, in the order of today's writer.
+    streams: list[tuple[int, Stream]] = []
+    for fig in obs.blocks + obs.links:
+        role = "link" if fig.kind == "link" else "block"
+        e = obs.block_energy.get(fig.name) if role == "block" else obs.link_energy.get(fig.name)
+        if e is None:
+            continue
+        cid = channel(f"/pocli/{role}/{fig.name}/energy", _ENERGY_SCHEMA, "J")
+        streams.append((cid, _energy_stream(e, _active_mask(fig, t_s))))
+    for key, e in obs.port_energy.items():
+        block, _, port = key.partition(".")
+        cid = channel(f"/pocli/port/{block}/{port}/energy", _PORT_SCHEMA, "J")
+        streams.append((cid, _scalar_stream(e, "energy_J")))
+    cid = channel("/pocli/tellegen_residual", _RESIDUAL_SCHEMA, "J")
+    streams.append((cid, _scalar_stream(obs.residual, "residual_J")))
+    for name, f in forces.items():
+        cid = channel(f"/pocli/replay/{name}/pc_force", _PC_SCHEMA, "N")
+        streams.append((cid, _vector_stream(f)))
+
+    summary_id = channel("/pocli/summary", _SUMMARY_SCHEMA, "")
+    findings_id = channel("/pocli/findings", _FINDING_SCHEMA, "")
+    doc = result.to_dict()
+    summary = {
+        "source": doc["source"],
+        "verdict": doc["verdict"],
+        "blocks": doc["blocks"],
+        "links": doc["links"],
+        "tellegen_residual_rel": doc["tellegen_residual_rel"],
+    }
+    first = int(t_ns[0]) if n else 0
+    t0 = int(result.bound.t0_ns)
+    events: list[tuple[int, int, bytes]] = [(first, summary_id, json.dumps(summary, allow_nan=False).encode())]
+    for f_doc, finding in zip(doc["findings"], result.findings, strict=True):
+        if finding.start_s is not None and n:
+            at = t0 + round(finding.start_s * 1e9)
+            k = min(int(np.searchsorted(t_ns, at, side="left")), n - 1)
+            when = int(t_ns[k])
+        else:
+            when = first
+        events.append((when, findings_id, json.dumps(f_doc, allow_nan=False).encode()))
+    events.sort(key=lambda ev: ev[0])
+
+    # Message order: at each kept sample, the events at or before it, then one message per stream; the
+    # sequence numbers count every message. Event j goes before kept row before[j].
+    kept_t = t_ns[idx].astype(np.int64)
+    n_rows, n_streams = int(idx.size), len(streams)
+    before = np.searchsorted(kept_t, np.array([ev[0] for ev in events], dtype=np.int64), side="left")
+    counts = {cid: n_rows for cid, _ in streams}
+    for _, ev_c, _ in events:
+        counts[ev_c] = counts.get(ev_c, 0) + 1
+    row_bytes = sum(_MSG_HEADER.itemsize for _ in streams)
+    if streams and n_rows:
+        row_bytes += sum(make(idx[:1]).shape[1] for _, make in streams)
+    rows_per_chunk = max(1, chunk_size // max(row_bytes, 1))
+
+    def rows_records(a: int, b: int) -> bytes:
+        k = idx[a:b]
+        m = b - a
+        g = np.arange(a, b, dtype=np.int64)
+        shift = g * n_streams + np.searchsorted(before, g, side="right")
+        log = kept_t[a:b].astype(np.uint64)
+        parts: list[U8Array] = []
+        for c, (cid, make) in enumerate(streams):
+            payload = make(k)
+            hdr = np.empty(m, dtype=_MSG_HEADER)
+            hdr["op"] = _MESSAGE
+            hdr["len"] = _MSG_HEADER.itemsize - 9 + payload.shape[1]
+            hdr["ch"] = cid
+            hdr["seq"] = (shift + c) & 0xFFFFFFFF
+            hdr["log"] = log
+            hdr["pub"] = log
+            parts.append(hdr.view(np.uint8).reshape(m, _MSG_HEADER.itemsize))
+            parts.append(payload)
+        return np.hstack(parts).tobytes() if parts else b""
+
     # A temporary file renamed over ``path`` once the summary is written (pocli.outputs).
     with atomic_path(p, what="--emit-mcap") as tmp, tmp.open("wb") as fh:
-        # Chunk indexes but no per-message indexes: a quarter of the file size, still seekable by chunk.
-        writer = Writer(
-            fh,
-            chunk_size=chunk_size,
-            compression=CompressionType.ZSTD,
-            index_types=IndexType.ATTACHMENT | IndexType.CHUNK | IndexType.METADATA,
-        )
-        writer.start(profile=PROFILE, library="pocli")
-        schema_ids: dict[str, int] = {}
-
-        def schema(body: dict[str, Any]) -> int:
-            name = str(body["title"])
-            if name not in schema_ids:
-                schema_ids[name] = writer.register_schema(name, "jsonschema", json.dumps(body).encode())
-            return schema_ids[name]
-
-        def channel(topic: str, body: dict[str, Any], unit: str) -> int:
-            meta = {"pocli_source": result.source, "unit": unit}
-            return writer.register_channel(topic, "json", schema(body), meta)
-
-        # (channel id, payloads of the kept samples idx[a:b]) for the channels written at every kept sample;
-        # payloads are made a block at a time so a long run does not hold them all in memory.
-        streams: list[tuple[int, Callable[[npt.NDArray[np.intp]], list[bytes]]]] = []
-
-        def energy_stream(
-            e: FloatArray, active: npt.NDArray[np.bool_]
-        ) -> Callable[[npt.NDArray[np.intp]], list[bytes]]:
-            def make(k: npt.NDArray[np.intp]) -> list[bytes]:
-                flags = ["true" if a else "false" for a in active[k].tolist()]
-                return [
-                    f'{{"energy_J":{x!r},"active":{a}}}'.encode() for x, a in zip(e[k].tolist(), flags, strict=True)
-                ]
-
-            return make
-
-        def scalar_stream(e: FloatArray, key: str) -> Callable[[npt.NDArray[np.intp]], list[bytes]]:
-            def make(k: npt.NDArray[np.intp]) -> list[bytes]:
-                return [f'{{"{key}":{x!r}}}'.encode() for x in e[k].tolist()]
-
-            return make
-
-        def vector_stream(f: FloatArray) -> Callable[[npt.NDArray[np.intp]], list[bytes]]:
-            def make(k: npt.NDArray[np.intp]) -> list[bytes]:
-                return [('{"force_N":[' + ",".join(map(repr, row)) + "]}").encode() for row in f[k].tolist()]
-
-            return make
-
-        for fig in obs.blocks + obs.links:
-            role = "link" if fig.kind == "link" else "block"
-            e = obs.block_energy.get(fig.name) if role == "block" else obs.link_energy.get(fig.name)
-            if e is None:
-                continue
-            cid = channel(f"/pocli/{role}/{fig.name}/energy", _ENERGY_SCHEMA, "J")
-            streams.append((cid, energy_stream(e, _active_mask(fig, t_s))))
-        for key, e in obs.port_energy.items():
-            block, _, port = key.partition(".")
-            cid = channel(f"/pocli/port/{block}/{port}/energy", _PORT_SCHEMA, "J")
-            streams.append((cid, scalar_stream(e, "energy_J")))
-        cid = channel("/pocli/tellegen_residual", _RESIDUAL_SCHEMA, "J")
-        streams.append((cid, scalar_stream(obs.residual, "residual_J")))
-        for name, f in forces.items():
-            cid = channel(f"/pocli/replay/{name}/pc_force", _PC_SCHEMA, "N")
-            streams.append((cid, vector_stream(f)))
-
-        summary_id = channel("/pocli/summary", _SUMMARY_SCHEMA, "")
-        findings_id = channel("/pocli/findings", _FINDING_SCHEMA, "")
-        doc = result.to_dict()
-        summary = {
-            "source": doc["source"],
-            "verdict": doc["verdict"],
-            "blocks": doc["blocks"],
-            "links": doc["links"],
-            "tellegen_residual_rel": doc["tellegen_residual_rel"],
-        }
-        first = int(t_ns[0]) if n else 0
-        t0 = int(result.bound.t0_ns)
-        events: list[tuple[int, int, bytes]] = [(first, summary_id, json.dumps(summary, allow_nan=False).encode())]
-        for f_doc, finding in zip(doc["findings"], result.findings, strict=True):
-            if finding.start_s is not None and n:
-                at = t0 + round(finding.start_s * 1e9)
-                k = min(int(np.searchsorted(t_ns, at, side="left")), n - 1)
-                when = int(t_ns[k])
-            else:
-                when = first
-            events.append((when, findings_id, json.dumps(f_doc, allow_nan=False).encode()))
-        events.sort(key=lambda ev: ev[0])
+        fh.write(_MAGIC)
+        fh.write(_record(_HEADER, _string(PROFILE) + _string("pocli")))
+        chunks = _Chunks(fh, level)
         j = 0
-        seq = 0
-        for start in range(0, idx.size, _BLOCK):
-            rows = idx[start : start + _BLOCK]
-            payloads = [(cid, make(rows)) for cid, make in streams]
-            for i, when in enumerate(t_ns[rows].tolist()):
-                while j < len(events) and events[j][0] <= when:
-                    ev_t, ev_c, ev_d = events[j]
-                    writer.add_message(ev_c, ev_t, ev_d, ev_t, seq & 0xFFFFFFFF)
-                    seq += 1
-                    j += 1
-                for cid, payload in payloads:
-                    writer.add_message(cid, when, payload[i], when, seq & 0xFFFFFFFF)
-                    seq += 1
-        for ev_t, ev_c, ev_d in events[j:]:
-            writer.add_message(ev_c, ev_t, ev_d, ev_t, seq & 0xFFFFFFFF)
-            seq += 1
-        writer.finish()  # type: ignore[no-untyped-call]
+        starts = list(range(0, n_rows, rows_per_chunk)) or [0]
+        for ci, a in enumerate(starts):
+            b = min(a + rows_per_chunk, n_rows)
+            last = ci == len(starts) - 1
+            pieces: list[bytes] = [b"".join(setup)] if ci == 0 else []
+            times: list[int] = []  # log_time of the chunk's first and last messages (they are in time order)
+            cut = a
+            while j < len(events) and (before[j] < b or last):
+                r = int(before[j])
+                if r > cut:
+                    pieces.append(rows_records(cut, r))
+                    times += [int(kept_t[cut]), int(kept_t[r - 1])]
+                    cut = r
+                ev_t, ev_c, ev_d = events[j]
+                pieces.append(_message(ev_c, r * n_streams + j, ev_t, ev_d))
+                times.append(ev_t)
+                j += 1
+            if b > cut:
+                pieces.append(rows_records(cut, b))
+                times += [int(kept_t[cut]), int(kept_t[b - 1])]
+            chunks.write(b"".join(pieces), times[0], times[-1])
+        fh.write(_record(_DATA_END, struct.pack("<I", 0)))
+
+        summary_start = fh.tell()
+        groups: list[tuple[int, bytes]] = [
+            (_SCHEMA, b"".join(schema_records)),
+            (_CHANNEL, b"".join(channel_records)),
+        ]
+        all_t = [int(kept_t[0]), int(kept_t[-1])] if n_rows else []
+        all_t += [ev[0] for ev in events]
+        stats = struct.pack(
+            "<QHIIIIQQ",
+            sum(counts.values()),
+            len(schemas),
+            len(channel_records),
+            0,
+            0,
+            len(chunks.index),
+            min(all_t),
+            max(all_t),
+        )
+        per_channel = b"".join(struct.pack("<HQ", c, counts[c]) for c in sorted(counts))
+        stats += struct.pack("<I", len(per_channel)) + per_channel
+        groups.append((_STATISTICS, _record(_STATISTICS, stats)))
+        groups.append((_CHUNK_INDEX, b"".join(chunks.index)))
+        section = b""
+        offsets = b""
+        for op, data in groups:
+            offsets += _record(_SUMMARY_OFFSET, struct.pack("<BQQ", op, summary_start + len(section), len(data)))
+            section += data
+        summary_offset_start = summary_start + len(section)
+        section += offsets
+        footer_head = struct.pack("<BQQQ", _FOOTER, 20, summary_start, summary_offset_start)
+        crc = zlib.crc32(footer_head, zlib.crc32(section))
+        fh.write(section)
+        fh.write(footer_head + struct.pack("<I", crc))
+        fh.write(_MAGIC)
     return p

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from collections import defaultdict
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -143,3 +144,119 @@ def test_every_and_pc_force_hook(result: Any, tmp_path: Path) -> None:
         emit_mcap(result, tmp_path / "x.mcap", pc_forces={"bad": np.zeros(3)})
     with pytest.raises(UsageError, match=r"--emit-mcap '.*missing.*' cannot be written"):
         emit_mcap(result, tmp_path / "missing" / "x.mcap")
+
+
+def _reference_emit(result: Any, path: Path, every: int = 1, pc_forces: dict[str, Any] | None = None) -> Path:
+    """The writer before issue 10: one ``add_message`` of the mcap library per message, payloads by ``repr``."""
+    from mcap.writer import CompressionType, IndexType, Writer
+
+    from pocli.report import emit_mcap as em
+
+    obs = result.observation
+    t_ns = result.bound.t_ns
+    n = int(t_ns.shape[0])
+    idx = np.arange(0, n, every)
+    if idx[-1] != n - 1:
+        idx = np.append(idx, n - 1)
+    with path.open("wb") as fh:
+        w = Writer(fh, chunk_size=64 * 1024, compression=CompressionType.ZSTD, index_types=IndexType.CHUNK)
+        w.start(profile="", library="pocli")
+        sids: dict[str, int] = {}
+
+        def channel(topic: str, body: dict[str, Any], unit: str) -> int:
+            if body["title"] not in sids:
+                sids[body["title"]] = w.register_schema(body["title"], "jsonschema", json.dumps(body).encode())
+            return w.register_channel(topic, "json", sids[body["title"]], {"pocli_source": result.source, "unit": unit})
+
+        streams = []
+        for fig in obs.blocks + obs.links:
+            role = "link" if fig.kind == "link" else "block"
+            e = (obs.block_energy if role == "block" else obs.link_energy)[fig.name]
+            act = em._active_mask(fig, obs.clock.t_s)
+            streams.append(
+                (
+                    channel(f"/pocli/{role}/{fig.name}/energy", em._ENERGY_SCHEMA, "J"),
+                    [
+                        f'{{"energy_J":{x!r},"active":{"true" if a else "false"}}}'
+                        for x, a in zip(e.tolist(), act.tolist(), strict=True)
+                    ],
+                )
+            )
+        for key, e in obs.port_energy.items():
+            block, _, port = key.partition(".")
+            cid = channel(f"/pocli/port/{block}/{port}/energy", em._PORT_SCHEMA, "J")
+            streams.append((cid, [f'{{"energy_J":{x!r}}}' for x in e.tolist()]))
+        cid = channel("/pocli/tellegen_residual", em._RESIDUAL_SCHEMA, "J")
+        streams.append((cid, [f'{{"residual_J":{x!r}}}' for x in obs.residual.tolist()]))
+        for name, f in (pc_forces or {}).items():
+            cid = channel(f"/pocli/replay/{name}/pc_force", em._PC_SCHEMA, "N")
+            rows = np.asarray(f, dtype=float).reshape(n, -1).tolist()
+            streams.append((cid, ['{"force_N":[' + ",".join(map(repr, r)) + "]}" for r in rows]))
+        summary_id = channel("/pocli/summary", em._SUMMARY_SCHEMA, "")
+        findings_id = channel("/pocli/findings", em._FINDING_SCHEMA, "")
+        doc = result.to_dict()
+        keys = ("source", "verdict", "blocks", "links", "tellegen_residual_rel")
+        events = [(int(t_ns[0]), summary_id, json.dumps({k: doc[k] for k in keys}).encode())]
+        for f_doc, finding in zip(doc["findings"], result.findings, strict=True):
+            when = int(t_ns[0])
+            if finding.start_s is not None:
+                at = int(result.bound.t0_ns) + round(finding.start_s * 1e9)
+                when = int(t_ns[min(int(np.searchsorted(t_ns, at)), n - 1)])
+            events.append((when, findings_id, json.dumps(f_doc).encode()))
+        events.sort(key=lambda ev: ev[0])
+        j = seq = 0
+        for i in idx.tolist():
+            when = int(t_ns[i])
+            while j < len(events) and events[j][0] <= when:
+                w.add_message(events[j][1], events[j][0], events[j][2], events[j][0], seq)
+                seq, j = seq + 1, j + 1
+            for cid, payloads in streams:
+                w.add_message(cid, when, payloads[i].encode(), when, seq)
+                seq += 1
+        for ev_t, ev_c, ev_d in events[j:]:
+            w.add_message(ev_c, ev_t, ev_d, ev_t, seq)
+            seq += 1
+        w.finish()  # type: ignore[no-untyped-call]
+    return path
+
+
+def _everything(path: Path) -> tuple[list[Any], list[Any], Any]:
+    """Every message (topic, times, sequence, decoded JSON), the schema/channel metadata and the statistics."""
+    with path.open("rb") as fh:
+        reader = make_reader(fh, validate_crcs=True)
+        msgs = [
+            (c.topic, m.log_time, m.publish_time, m.sequence, json.loads(m.data))
+            for _, c, m in reader.iter_messages(log_time_order=False)
+        ]
+        summary = reader.get_summary()
+        assert summary is not None
+        meta = [
+            (c.id, c.topic, c.message_encoding, c.metadata, s.name, s.encoding, json.loads(s.data))
+            for c in summary.channels.values()
+            for s in [summary.schemas[c.schema_id]]
+        ]
+        return msgs, meta, summary.statistics
+
+
+@pytest.mark.parametrize(("every", "chunk_size"), [(1, 4 * 1024 * 1024), (1, 2000), (7, 5000)])
+def test_same_messages_as_the_mcap_library_writer(result: Any, tmp_path: Path, every: int, chunk_size: int) -> None:
+    from pocli.io import read
+
+    forces = {"series": np.linspace(-1.0, 1.0, result.samples * 3).reshape(-1, 3) ** 3}
+    ours = emit_mcap(result, tmp_path / "ours.mcap", every=every, pc_forces=forces, chunk_size=chunk_size)
+    ref = _reference_emit(result, tmp_path / "ref.mcap", every=every, pc_forces=forces)
+    got, got_meta, got_stats = _everything(ours)
+    want, want_meta, want_stats = _everything(ref)
+    assert len(got) == len(want) >= 7 * (result.samples // every)  # 7 channels a sample
+    assert got == want  # message for message: order, channel, log/publish time, sequence, exact values
+    assert got_meta == want_meta
+    # Counts, first/last times and per-channel counts; chunk_count depends on the chunk size.
+    assert replace(got_stats, chunk_count=0) == replace(want_stats, chunk_count=0)
+    if chunk_size < 10_000:
+        assert got_stats.chunk_count > 10
+    # The same file through pocli's own MCAP reader: the same signals, timestamps and values.
+    a, b = read(ours), read(ref)
+    assert set(a.signals) == set(b.signals)
+    for name, sig in b.signals.items():
+        assert np.array_equal(a.signals[name].t_ns, sig.t_ns), name
+        assert np.array_equal(a.signals[name].values, sig.values, equal_nan=True), name
