@@ -158,7 +158,7 @@ def _mantissa(ax: FloatArray, e10: npt.NDArray[np.int64]) -> npt.NDArray[np.int6
     return r.astype(np.int64) + np.rint((hi - r) + lo).astype(np.int64)
 
 
-def json_numbers(x: npt.ArrayLike) -> U8Array:
+def json_numbers(x: npt.ArrayLike, out: U8Array | None = None) -> U8Array:
     """Each float64 as a JSON number of exactly :data:`NUMBER_WIDTH` bytes, ``(n, 24)`` uint8.
 
     17 significant digits rounded to within half a unit of the last digit read
@@ -168,10 +168,13 @@ def json_numbers(x: npt.ArrayLike) -> U8Array:
     ``-``; JSON allows the space and leading zeros in an exponent). A value
     outside 1e-280..1e280 in magnitude is written as Python's ``repr`` padded
     with spaces, zero as ``0.0000000000000000e+000``, and NaN or an infinity as
-    ``null`` (JSON has no such numbers).
+    ``null`` (JSON has no such numbers). ``out``, if given, is an ``(n, 24)``
+    uint8 array (or view) written in place.
     """
     v = np.ascontiguousarray(x, dtype=np.float64).reshape(-1)
     n = v.shape[0]
+    if out is None:
+        out = np.empty((n, NUMBER_WIDTH), dtype=np.uint8)
     ax = np.abs(v)
     ok = (ax >= 1e-280) & (ax <= 1e280)
     safe = np.where(ok, ax, 1.0)
@@ -187,18 +190,22 @@ def json_numbers(x: npt.ArrayLike) -> U8Array:
         r[bad] = _mantissa(safe[bad], e10[bad])
     r[~ok] = 0
     e10[~ok] = 0
-    out = np.empty((n, NUMBER_WIDTH), dtype=np.uint8)
-    digits = ((r[:, None] // _DIGIT_POW[None, :]) % 10).astype(np.uint8) + ord("0")
+    # Digits by pairs: r = lead * 10^16 + mid * 10^8 + tail, mid and tail of 8 digits each.
+    lead, rest = np.divmod(r, 10**16)
+    mid, tail = np.divmod(rest, 10**8)
     out[:, 0] = np.where(np.signbit(v), ord("-"), ord(" "))
-    out[:, 1] = digits[:, 0]
+    out[:, 1] = lead.astype(np.uint8) + ord("0")
     out[:, 2] = ord(".")
-    out[:, 3:19] = digits[:, 1:]
+    for col, part in ((3, mid.astype(np.int32)), (11, tail.astype(np.int32))):
+        for j in range(3, -1, -1):
+            part, pair = np.divmod(part, 100)
+            out[:, col + 2 * j : col + 2 * j + 2] = _PAIRS[pair]
     out[:, 19] = ord("e")
     out[:, 20] = np.where(e10 < 0, ord("-"), ord("+"))
-    ae = np.abs(e10)
-    out[:, 21] = ae // 100 + ord("0")
-    out[:, 22] = ae // 10 % 10 + ord("0")
-    out[:, 23] = ae % 10 + ord("0")
+    ae = np.abs(e10).astype(np.int32)
+    hundreds, pair = np.divmod(ae, 100)
+    out[:, 21] = hundreds.astype(np.uint8) + ord("0")
+    out[:, 22:24] = _PAIRS[pair]
     for i in np.flatnonzero(~ok & (v != 0)).tolist():
         f = float(v[i])
         text = repr(f) if np.isfinite(f) else "null"
@@ -206,53 +213,61 @@ def json_numbers(x: npt.ArrayLike) -> U8Array:
     return out
 
 
-def _const(text: bytes, m: int) -> U8Array:
-    return np.broadcast_to(np.frombuffer(text, dtype=np.uint8), (m, len(text)))
+_PAIRS = np.frombuffer("".join(f"{i:02d}" for i in range(100)).encode(), dtype=np.uint8).reshape(100, 2)
 
 
-# A stream makes the payloads of the kept samples ``k`` as an (len(k), width) uint8 array.
-Stream = Callable[[npt.NDArray[np.intp]], U8Array]
+class _Stream:
+    """One channel written at every kept sample: its payload is ``width`` bytes, made by ``fill(k, out)``."""
+
+    def __init__(
+        self, cid: int, parts: list[bytes | Callable[[npt.NDArray[np.intp], U8Array], None]], widths: list[int]
+    ) -> None:
+        self.cid = cid
+        self.parts = parts
+        self.widths = widths
+        self.width = sum(widths)
+
+    def fill(self, k: npt.NDArray[np.intp], out: U8Array) -> None:
+        at = 0
+        for part, w in zip(self.parts, self.widths, strict=True):
+            if isinstance(part, bytes):
+                out[:, at : at + w] = np.frombuffer(part, dtype=np.uint8)
+            else:
+                part(k, out[:, at : at + w])
+            at += w
 
 
-def _energy_stream(e: FloatArray, active: npt.NDArray[np.bool_]) -> Stream:
-    flags = np.frombuffer(b"falsetrue ", dtype=np.uint8).reshape(2, 5)
+def _numbers(e: FloatArray) -> Callable[[npt.NDArray[np.intp], U8Array], None]:
+    def fill(k: npt.NDArray[np.intp], out: U8Array) -> None:
+        json_numbers(e[k], out)
 
-    def make(k: npt.NDArray[np.intp]) -> U8Array:
-        m = k.shape[0]
-        return np.hstack(
-            (
-                _const(b'{"energy_J":', m),
-                json_numbers(e[k]),
-                _const(b',"active":', m),
-                flags[active[k].astype(np.intp)],
-                _const(b"}", m),
-            )
-        )
-
-    return make
+    return fill
 
 
-def _scalar_stream(e: FloatArray, key: str) -> Stream:
-    def make(k: npt.NDArray[np.intp]) -> U8Array:
-        m = k.shape[0]
-        return np.hstack((_const(f'{{"{key}":'.encode(), m), json_numbers(e[k]), _const(b"}", m)))
-
-    return make
+_FLAGS = np.frombuffer(b"falsetrue ", dtype=np.uint8).reshape(2, 5)
 
 
-def _vector_stream(f: FloatArray) -> Stream:
-    def make(k: npt.NDArray[np.intp]) -> U8Array:
-        m, d = k.shape[0], f.shape[1]
-        parts: list[U8Array] = [_const(b'{"force_N":[', m)]
-        numbers = json_numbers(f[k]).reshape(m, d, NUMBER_WIDTH)
-        for j in range(d):
-            if j:
-                parts.append(_const(b",", m))
-            parts.append(numbers[:, j])
-        parts.append(_const(b"]}", m))
-        return np.hstack(parts)
+def _energy_stream(cid: int, e: FloatArray, active: npt.NDArray[np.bool_]) -> _Stream:
+    def flags(k: npt.NDArray[np.intp], out: U8Array) -> None:
+        out[:] = _FLAGS[active[k].astype(np.intp)]
 
-    return make
+    head, mid, end = b'{"energy_J":', b',"active":', b"}"
+    return _Stream(cid, [head, _numbers(e), mid, flags, end], [len(head), NUMBER_WIDTH, len(mid), 5, len(end)])
+
+
+def _scalar_stream(cid: int, e: FloatArray, key: str) -> _Stream:
+    head = f'{{"{key}":'.encode()
+    return _Stream(cid, [head, _numbers(e), b"}"], [len(head), NUMBER_WIDTH, 1])
+
+
+def _vector_stream(cid: int, f: FloatArray) -> _Stream:
+    parts: list[bytes | Callable[[npt.NDArray[np.intp], U8Array], None]] = [b'{"force_N":[']
+    for j in range(f.shape[1]):
+        if j:
+            parts.append(b",")
+        parts.append(_numbers(f[:, j]))
+    parts.append(b"]}")
+    return _Stream(cid, parts, [NUMBER_WIDTH if callable(x) else len(x) for x in parts])
 
 
 def _string(text: str) -> bytes:
@@ -306,7 +321,7 @@ def emit_mcap(
     every: int = 1,
     pc_forces: Mapping[str, npt.ArrayLike] | None = None,
     chunk_size: int = 4 * 1024 * 1024,
-    level: int = 3,
+    level: int = 1,
 ) -> Path:
     """Write the energies, findings and summary of an audit as JSON channels of an MCAP file.
 
@@ -390,23 +405,23 @@ def emit_mcap(
         return cid
 
     # (channel id, payload maker) of the channels written at every kept sample, in the order of today's writer.
-    streams: list[tuple[int, Stream]] = []
+    streams: list[_Stream] = []
     for fig in obs.blocks + obs.links:
         role = "link" if fig.kind == "link" else "block"
         e = obs.block_energy.get(fig.name) if role == "block" else obs.link_energy.get(fig.name)
         if e is None:
             continue
         cid = channel(f"/pocli/{role}/{fig.name}/energy", _ENERGY_SCHEMA, "J")
-        streams.append((cid, _energy_stream(e, _active_mask(fig, t_s))))
+        streams.append(_energy_stream(cid, e, _active_mask(fig, t_s)))
     for key, e in obs.port_energy.items():
         block, _, port = key.partition(".")
         cid = channel(f"/pocli/port/{block}/{port}/energy", _PORT_SCHEMA, "J")
-        streams.append((cid, _scalar_stream(e, "energy_J")))
+        streams.append(_scalar_stream(cid, e, "energy_J"))
     cid = channel("/pocli/tellegen_residual", _RESIDUAL_SCHEMA, "J")
-    streams.append((cid, _scalar_stream(obs.residual, "residual_J")))
+    streams.append(_scalar_stream(cid, obs.residual, "residual_J"))
     for name, f in forces.items():
         cid = channel(f"/pocli/replay/{name}/pc_force", _PC_SCHEMA, "N")
-        streams.append((cid, _vector_stream(f)))
+        streams.append(_vector_stream(cid, f))
 
     summary_id = channel("/pocli/summary", _SUMMARY_SCHEMA, "")
     findings_id = channel("/pocli/findings", _FINDING_SCHEMA, "")
@@ -436,33 +451,34 @@ def emit_mcap(
     kept_t = t_ns[idx].astype(np.int64)
     n_rows, n_streams = int(idx.size), len(streams)
     before = np.searchsorted(kept_t, np.array([ev[0] for ev in events], dtype=np.int64), side="left")
-    counts = {cid: n_rows for cid, _ in streams}
+    counts = {st.cid: n_rows for st in streams}
     for _, ev_c, _ in events:
         counts[ev_c] = counts.get(ev_c, 0) + 1
-    row_bytes = sum(_MSG_HEADER.itemsize for _ in streams)
-    if streams and n_rows:
-        row_bytes += sum(make(idx[:1]).shape[1] for _, make in streams)
+    row_bytes = sum(_MSG_HEADER.itemsize + st.width for st in streams)
     rows_per_chunk = max(1, chunk_size // max(row_bytes, 1))
 
     def rows_records(a: int, b: int) -> bytes:
+        """The Message records of kept rows a..b: one fixed-width record per stream and row."""
         k = idx[a:b]
         m = b - a
         g = np.arange(a, b, dtype=np.int64)
         shift = g * n_streams + np.searchsorted(before, g, side="right")
         log = kept_t[a:b].astype(np.uint64)
-        parts: list[U8Array] = []
-        for c, (cid, make) in enumerate(streams):
-            payload = make(k)
-            hdr = np.empty(m, dtype=_MSG_HEADER)
-            hdr["op"] = _MESSAGE
-            hdr["len"] = _MSG_HEADER.itemsize - 9 + payload.shape[1]
-            hdr["ch"] = cid
+        mat = np.empty((m, row_bytes), dtype=np.uint8)
+        hdr = np.empty(m, dtype=_MSG_HEADER)
+        hdr["op"] = _MESSAGE
+        hdr["log"] = log
+        hdr["pub"] = log
+        at = 0
+        for c, st in enumerate(streams):
+            hdr["len"] = _MSG_HEADER.itemsize - 9 + st.width
+            hdr["ch"] = st.cid
             hdr["seq"] = (shift + c) & 0xFFFFFFFF
-            hdr["log"] = log
-            hdr["pub"] = log
-            parts.append(hdr.view(np.uint8).reshape(m, _MSG_HEADER.itemsize))
-            parts.append(payload)
-        return np.hstack(parts).tobytes() if parts else b""
+            mat[:, at : at + _MSG_HEADER.itemsize] = hdr.view(np.uint8).reshape(m, _MSG_HEADER.itemsize)
+            at += _MSG_HEADER.itemsize
+            st.fill(k, mat[:, at : at + st.width])
+            at += st.width
+        return mat.tobytes()
 
     # A temporary file renamed over ``path`` once the summary is written (pocli.outputs).
     with atomic_path(p, what="--emit-mcap") as tmp, tmp.open("wb") as fh:

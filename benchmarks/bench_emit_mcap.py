@@ -1,0 +1,84 @@
+"""``--emit-mcap`` cost (issue 10) as a ratio against the audit itself, measured in the same run.
+
+The run is bench_observer.py's 1-hour 1 kHz 5-block CSV (``--hours`` scales it).
+Times: ``pocli.audit_file`` of the CSV, then ``emit_mcap`` of that audit (all
+samples), best of ``--repeat``. The goal is emit <= audit (ratio <= 1).
+
+The pocli tree measured is the one on ``sys.path``, so the same script measures
+another checkout::
+
+    python benchmarks/bench_emit_mcap.py                       # this tree, 1 h
+    git worktree add /tmp/base-emit main
+    PYTHONPATH=/tmp/base-emit python benchmarks/bench_emit_mcap.py --hours 0.05
+
+(the writer before issue 10 costs about 14 us a message: run it on a shorter run;
+the ratio is per sample, so it carries over.)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(1, str(Path(__file__).parent))
+
+from bench_observer import make_csv  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--hours", type=float, default=1.0)
+    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--json", action="store_true", help="print the figures as one JSON line")
+    args = ap.parse_args()
+
+    import pocli
+    from pocli.report.emit_mcap import emit_mcap
+
+    path = make_csv(args.hours)
+    audit_s = emit_s = float("inf")
+    result = None
+    for _ in range(args.repeat):
+        t = time.perf_counter()
+        result = pocli.audit_file(path)
+        audit_s = min(audit_s, time.perf_counter() - t)
+    assert result is not None
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "energy.mcap"
+        for _ in range(args.repeat):
+            t = time.perf_counter()
+            emit_mcap(result, out)
+            emit_s = min(emit_s, time.perf_counter() - t)
+        size = out.stat().st_size
+        from mcap.reader import make_reader
+
+        with out.open("rb") as fh:
+            summary = make_reader(fh).get_summary()
+            assert summary is not None and summary.statistics is not None
+            messages = summary.statistics.message_count
+    figures = {
+        "tree": str(Path(pocli.__file__).parents[1]),
+        "samples": result.samples,
+        "messages": messages,
+        "audit_s": audit_s,
+        "emit_s": emit_s,
+        "ratio": emit_s / audit_s,
+        "us_per_message": emit_s / messages * 1e6,
+        "file_MB": size / 1e6,
+    }
+    if args.json:
+        print(json.dumps(figures))
+        return
+    print(
+        f"{figures['tree']}: {result.samples} samples, {messages} messages: audit {audit_s:.2f} s, "
+        f"emit {emit_s:.2f} s ({figures['us_per_message']:.2f} us a message, {size / 1e6:.0f} MB) "
+        f"-> ratio {figures['ratio']:.2f}x (goal <= 1)"
+    )
+
+
+if __name__ == "__main__":
+    main()
