@@ -27,6 +27,7 @@ import json
 import struct
 import zlib
 from collections.abc import Callable, Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
 from fractions import Fraction
 from functools import cache
 from pathlib import Path
@@ -173,8 +174,8 @@ def json_numbers(x: npt.ArrayLike, out: U8Array | None = None) -> U8Array:
     """
     v = np.ascontiguousarray(x, dtype=np.float64).reshape(-1)
     n = v.shape[0]
-    if out is None:
-        out = np.empty((n, NUMBER_WIDTH), dtype=np.uint8)
+    target = out
+    out = np.empty((n, NUMBER_WIDTH), dtype=np.uint8)  # contiguous: column writes stay in cache
     ax = np.abs(v)
     ok = (ax >= 1e-280) & (ax <= 1e280)
     safe = np.where(ok, ax, 1.0)
@@ -210,7 +211,10 @@ def json_numbers(x: npt.ArrayLike, out: U8Array | None = None) -> U8Array:
         f = float(v[i])
         text = repr(f) if np.isfinite(f) else "null"
         out[i] = np.frombuffer(text.ljust(NUMBER_WIDTH).encode(), dtype=np.uint8)
-    return out
+    if target is None:
+        return out
+    target[...] = out
+    return target
 
 
 _PAIRS = np.frombuffer("".join(f"{i:02d}" for i in range(100)).encode(), dtype=np.uint8).reshape(100, 2)
@@ -284,7 +288,11 @@ def _message(channel: int, seq: int, t: int, data: bytes) -> bytes:
 
 
 class _Chunks:
-    """Writes Chunk records (zstd, with the CRC of the uncompressed records) and keeps their index entries."""
+    """Writes Chunk records (zstd, with the CRC of the uncompressed records) and keeps their index entries.
+
+    A chunk is compressed on a worker thread (zstd and zlib release the GIL)
+    while the caller builds the next one; records reach the file in order.
+    """
 
     def __init__(self, fh: Any, level: int) -> None:
         import zstandard
@@ -292,26 +300,44 @@ class _Chunks:
         self.fh = fh
         self.zstd = zstandard.ZstdCompressor(level=level)
         self.index: list[bytes] = []
+        self.pool = ThreadPoolExecutor(max_workers=1)
+        self.pending: tuple[Future[tuple[bytes, int]], int, int, int] | None = None
+
+    def _pack(self, records: bytes) -> tuple[bytes, int]:
+        return self.zstd.compress(records), zlib.crc32(records)
 
     def write(self, records: bytes, start: int, end: int) -> None:
-        packed = self.zstd.compress(records)
+        self.flush()
+        self.pending = (self.pool.submit(self._pack, records), len(records), start, end)
+
+    def flush(self) -> None:
+        if self.pending is None:
+            return
+        future, size, start, end = self.pending
+        self.pending = None
+        packed, crc = future.result()
         offset = self.fh.tell()
-        body = struct.pack("<QQQI", start, end, len(records), zlib.crc32(records)) + _string("zstd")
+        body = struct.pack("<QQQI", start, end, size, crc) + _string("zstd")
         # The record length covers the body, the byte-array length and the compressed records.
         head = struct.pack("<BQ", _CHUNK, len(body) + 8 + len(packed)) + body + struct.pack("<Q", len(packed))
         self.fh.write(head)
         self.fh.write(packed)
-        length = len(head) + len(packed)
         self.index.append(
             _record(
                 _CHUNK_INDEX,
-                struct.pack("<QQQQ", start, end, offset, length)
+                struct.pack("<QQQQ", start, end, offset, len(head) + len(packed))
                 + struct.pack("<I", 0)  # no message indexes
                 + struct.pack("<Q", 0)
                 + _string("zstd")
-                + struct.pack("<QQ", len(packed), len(records)),
+                + struct.pack("<QQ", len(packed), size),
             )
         )
+
+    def close(self) -> None:
+        try:
+            self.flush()
+        finally:
+            self.pool.shutdown(wait=True, cancel_futures=True)
 
 
 def emit_mcap(
@@ -485,28 +511,31 @@ def emit_mcap(
         fh.write(_MAGIC)
         fh.write(_record(_HEADER, _string(PROFILE) + _string("pocli")))
         chunks = _Chunks(fh, level)
-        j = 0
-        starts = list(range(0, n_rows, rows_per_chunk)) or [0]
-        for ci, a in enumerate(starts):
-            b = min(a + rows_per_chunk, n_rows)
-            last = ci == len(starts) - 1
-            pieces: list[bytes] = [b"".join(setup)] if ci == 0 else []
-            times: list[int] = []  # log_time of the chunk's first and last messages (they are in time order)
-            cut = a
-            while j < len(events) and (before[j] < b or last):
-                r = int(before[j])
-                if r > cut:
-                    pieces.append(rows_records(cut, r))
-                    times += [int(kept_t[cut]), int(kept_t[r - 1])]
-                    cut = r
-                ev_t, ev_c, ev_d = events[j]
-                pieces.append(_message(ev_c, r * n_streams + j, ev_t, ev_d))
-                times.append(ev_t)
-                j += 1
-            if b > cut:
-                pieces.append(rows_records(cut, b))
-                times += [int(kept_t[cut]), int(kept_t[b - 1])]
-            chunks.write(b"".join(pieces), times[0], times[-1])
+        try:
+            j = 0
+            starts = list(range(0, n_rows, rows_per_chunk)) or [0]
+            for ci, a in enumerate(starts):
+                b = min(a + rows_per_chunk, n_rows)
+                last = ci == len(starts) - 1
+                pieces: list[bytes] = [b"".join(setup)] if ci == 0 else []
+                times: list[int] = []  # log_time of the chunk's first and last messages (they are in time order)
+                cut = a
+                while j < len(events) and (before[j] < b or last):
+                    r = int(before[j])
+                    if r > cut:
+                        pieces.append(rows_records(cut, r))
+                        times += [int(kept_t[cut]), int(kept_t[r - 1])]
+                        cut = r
+                    ev_t, ev_c, ev_d = events[j]
+                    pieces.append(_message(ev_c, r * n_streams + j, ev_t, ev_d))
+                    times.append(ev_t)
+                    j += 1
+                if b > cut:
+                    pieces.append(rows_records(cut, b))
+                    times += [int(kept_t[cut]), int(kept_t[b - 1])]
+                chunks.write(b"".join(pieces), times[0], times[-1])
+        finally:
+            chunks.close()
         fh.write(_record(_DATA_END, struct.pack("<I", 0)))
 
         summary_start = fh.tell()
