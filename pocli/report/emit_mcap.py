@@ -175,7 +175,6 @@ def json_numbers(x: npt.ArrayLike, out: U8Array | None = None) -> U8Array:
     v = np.ascontiguousarray(x, dtype=np.float64).reshape(-1)
     n = v.shape[0]
     target = out
-    out = np.empty((n, NUMBER_WIDTH), dtype=np.uint8)  # contiguous: column writes stay in cache
     ax = np.abs(v)
     ok = (ax >= 1e-280) & (ax <= 1e280)
     safe = np.where(ok, ax, 1.0)
@@ -191,33 +190,37 @@ def json_numbers(x: npt.ArrayLike, out: U8Array | None = None) -> U8Array:
         r[bad] = _mantissa(safe[bad], e10[bad])
     r[~ok] = 0
     e10[~ok] = 0
-    # Digits by pairs: r = lead * 10^16 + mid * 10^8 + tail, mid and tail of 8 digits each.
+    # Built in a 26-byte row with a pad byte first, so that the 16 digits after the point are 8 aligned
+    # uint16 pairs (bytes 4..19), looked up in a table of "00".."99".
+    buf = np.empty((n, NUMBER_WIDTH + 2), dtype=np.uint8)
     lead, rest = np.divmod(r, 10**16)
     mid, tail = np.divmod(rest, 10**8)
-    out[:, 0] = np.where(np.signbit(v), ord("-"), ord(" "))
-    out[:, 1] = lead.astype(np.uint8) + ord("0")
-    out[:, 2] = ord(".")
-    for col, part in ((3, mid.astype(np.int32)), (11, tail.astype(np.int32))):
-        for j in range(3, -1, -1):
-            part, pair = np.divmod(part, 100)
-            out[:, col + 2 * j : col + 2 * j + 2] = _PAIRS[pair]
-    out[:, 19] = ord("e")
-    out[:, 20] = np.where(e10 < 0, ord("-"), ord("+"))
+    pairs = np.empty((n, 8), dtype=np.int32)
+    pairs[:, :4] = (mid.astype(np.int32)[:, None] // _P100) % 100
+    pairs[:, 4:] = (tail.astype(np.int32)[:, None] // _P100) % 100
+    buf.view("<u2")[:, 2:10] = _PAIRS[pairs]
+    buf[:, 1] = np.where(np.signbit(v), ord("-"), ord(" "))
+    buf[:, 2] = lead.astype(np.uint8) + ord("0")
+    buf[:, 3] = ord(".")
+    buf[:, 20] = ord("e")
+    buf[:, 21] = np.where(e10 < 0, ord("-"), ord("+"))
     ae = np.abs(e10).astype(np.int32)
-    hundreds, pair = np.divmod(ae, 100)
-    out[:, 21] = hundreds.astype(np.uint8) + ord("0")
-    out[:, 22:24] = _PAIRS[pair]
+    buf[:, 22] = ae // 100 + ord("0")
+    buf[:, 23] = ae // 10 % 10 + ord("0")
+    buf[:, 24] = ae % 10 + ord("0")
+    out = buf[:, 1 : NUMBER_WIDTH + 1]
     for i in np.flatnonzero(~ok & (v != 0)).tolist():
         f = float(v[i])
         text = repr(f) if np.isfinite(f) else "null"
         out[i] = np.frombuffer(text.ljust(NUMBER_WIDTH).encode(), dtype=np.uint8)
     if target is None:
-        return out
+        return np.ascontiguousarray(out)
     target[...] = out
     return target
 
 
-_PAIRS = np.frombuffer("".join(f"{i:02d}" for i in range(100)).encode(), dtype=np.uint8).reshape(100, 2)
+_PAIRS = np.frombuffer("".join(f"{i:02d}" for i in range(100)).encode(), dtype="<u2")  # "00".."99" as uint16
+_P100 = np.array([10**6, 10**4, 10**2, 1], dtype=np.int32)
 
 
 class _Stream:

@@ -10,13 +10,15 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from mcap.reader import make_reader
 
 from pocli.auditing import audit
 from pocli.errors import UsageError
 from pocli.network import Network
 from pocli.recording import Recording, Signal
-from pocli.report.emit_mcap import emit_mcap
+from pocli.report.emit_mcap import NUMBER_WIDTH, emit_mcap, json_numbers
 
 T0_NS = 1_700_000_000_123_456_789  # an absolute clock, as a robot log has
 
@@ -260,3 +262,27 @@ def test_same_messages_as_the_mcap_library_writer(result: Any, tmp_path: Path, e
     for name, sig in b.signals.items():
         assert np.array_equal(a.signals[name].t_ns, sig.t_ns), name
         assert np.array_equal(a.signals[name].values, sig.values, equal_nan=True), name
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=1, max_size=50))
+def test_json_numbers_round_trip_exactly(values: list[float]) -> None:
+    out = json_numbers(np.array(values))
+    assert out.shape == (len(values), NUMBER_WIDTH)
+    for row, x in zip(out, values, strict=True):
+        got = json.loads(row.tobytes())
+        if np.isfinite(x):
+            assert got == x and np.signbit(got) == np.signbit(x), (row.tobytes(), x)
+        else:
+            assert got is None  # JSON has no NaN or infinity
+
+
+def test_json_numbers_edges() -> None:
+    # Powers of ten and their neighbours (log10 one off, rounding carrying to 10^17), the range ends.
+    xs = [10.0**k for k in range(-300, 301, 7)] + [1e17, 1e16, 9.999999999999999e16, 0.1, 0.3, 1 / 3, 5e-324]
+    xs += [np.nextafter(x, 0.0) for x in xs] + [np.nextafter(x, np.inf) for x in xs] + [0.0, -0.0, -1.5]
+    out = json_numbers(np.array(xs))
+    got = [json.loads(row.tobytes()) for row in out]
+    assert got == xs
+    assert out[xs.index(-1.5)].tobytes() == b"-1.5000000000000000e+000"
+    assert out[xs.index(0.1)].tobytes() == b" 1.0000000000000001e-001"  # 17 digits, the same float64
