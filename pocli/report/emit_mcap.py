@@ -19,6 +19,14 @@ Channels (docs/report.md):
   figures of every block and link;
 - ``/pocli/replay/<variant>/pc_force``: ``{"force_N": [...]}`` per sample, when
   PC forces of a replay are given (the hook for ``pocli replay --emit-mcap``).
+
+The per-sample messages have fixed-width payloads (every number in the 24
+bytes of :func:`json_numbers`), so their Message records are built in bulk with
+numpy, a chunk at a time, and the records of the file (Header, Schema, Channel,
+Chunk, DataEnd, the summary's Schema/Channel/Statistics/ChunkIndex groups,
+SummaryOffset, Footer; https://mcap.dev/spec) are written here, with no
+per-message Python objects. The messages are those the mcap library's writer
+wrote before (tests/report/test_emit_mcap.py compares them one by one).
 """
 
 from __future__ import annotations
@@ -43,7 +51,7 @@ if TYPE_CHECKING:
     from pocli.auditing import AuditResult
     from pocli.observer import Figures
 
-__all__ = ["PROFILE", "emit_mcap"]
+__all__ = ["NUMBER_WIDTH", "PROFILE", "emit_mcap", "json_numbers"]
 
 PROFILE = ""  # no ROS profile: plain JSON channels
 FloatArray = npt.NDArray[np.float64]
@@ -132,24 +140,23 @@ _SPLIT = 134217729.0  # 2^27 + 1
 
 
 @cache
-def _pow10() -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    hi = np.empty(2 * _KMAX + 1)
-    lo = np.empty(2 * _KMAX + 1)
+def _pow10() -> FloatArray:
+    """Rows k + _KMAX: (hi, lo, hi's high half, hi's low half) of 10^k."""
+    table = np.empty((2 * _KMAX + 1, 4))
     for i, k in enumerate(range(-_KMAX, _KMAX + 1)):
         exact = Fraction(10) ** k
-        hi[i] = float(exact)
-        lo[i] = float(exact - Fraction(hi[i]))
-    c = _SPLIT * hi
-    h = c - (c - hi)
-    return hi, lo, h, hi - h
-
-
-_DIGIT_POW = 10 ** np.arange(16, -1, -1, dtype=np.int64)
+        table[i, 0] = float(exact)
+        table[i, 1] = float(exact - Fraction(table[i, 0]))
+    c = _SPLIT * table[:, 0]
+    table[:, 2] = c - (c - table[:, 0])
+    table[:, 3] = table[:, 0] - table[:, 2]
+    return table
 
 
 def _mantissa(ax: FloatArray, e10: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
     """round(ax * 10^(16 - e10)) to within half a unit plus ~1e-16 (a double-double product)."""
-    p_hi, p_lo, p_h, p_l = (t[16 - e10 + _KMAX] for t in _pow10())
+    p = _pow10()[16 - e10 + _KMAX]
+    p_hi, p_lo, p_h, p_l = p[:, 0], p[:, 1], p[:, 2], p[:, 3]
     hi = ax * p_hi
     c = _SPLIT * ax
     a_h = c - (c - ax)
@@ -195,10 +202,12 @@ def json_numbers(x: npt.ArrayLike, out: U8Array | None = None) -> U8Array:
     buf = np.empty((n, NUMBER_WIDTH + 2), dtype=np.uint8)
     lead, rest = np.divmod(r, 10**16)
     mid, tail = np.divmod(rest, 10**8)
-    pairs = np.empty((n, 8), dtype=np.int32)
-    pairs[:, :4] = (mid.astype(np.int32)[:, None] // _P100) % 100
-    pairs[:, 4:] = (tail.astype(np.int32)[:, None] // _P100) % 100
-    buf.view("<u2")[:, 2:10] = _PAIRS[pairs]
+    pairs = buf.view("<u2")
+    for col, part in ((2, mid.astype(np.int32)), (6, tail.astype(np.int32))):
+        pairs[:, col] = _PAIRS[part // 1_000_000]
+        pairs[:, col + 1] = _PAIRS[part // 10_000 % 100]
+        pairs[:, col + 2] = _PAIRS[part // 100 % 100]
+        pairs[:, col + 3] = _PAIRS[part % 100]
     buf[:, 1] = np.where(np.signbit(v), ord("-"), ord(" "))
     buf[:, 2] = lead.astype(np.uint8) + ord("0")
     buf[:, 3] = ord(".")
@@ -220,7 +229,6 @@ def json_numbers(x: npt.ArrayLike, out: U8Array | None = None) -> U8Array:
 
 
 _PAIRS = np.frombuffer("".join(f"{i:02d}" for i in range(100)).encode(), dtype="<u2")  # "00".."99" as uint16
-_P100 = np.array([10**6, 10**4, 10**2, 1], dtype=np.int32)
 
 
 class _Stream:
