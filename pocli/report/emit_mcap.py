@@ -242,12 +242,17 @@ class _Stream:
         self.widths = widths
         self.width = sum(widths)
 
+    def template(self) -> bytes:
+        """The payload with its constant parts in place (the numbers and flags blank)."""
+        return b"".join(
+            part if isinstance(part, bytes) else b" " * w for part, w in zip(self.parts, self.widths, strict=True)
+        )
+
     def fill(self, k: npt.NDArray[np.intp], out: U8Array) -> None:
+        """Write the variable parts of the payloads of the kept samples ``k`` into ``out`` (a template copy)."""
         at = 0
         for part, w in zip(self.parts, self.widths, strict=True):
-            if isinstance(part, bytes):
-                out[:, at : at + w] = np.frombuffer(part, dtype=np.uint8)
-            else:
+            if not isinstance(part, bytes):
                 part(k, out[:, at : at + w])
             at += w
 
@@ -491,7 +496,29 @@ def emit_mcap(
     counts = {st.cid: n_rows for st in streams}
     for _, ev_c, _ in events:
         counts[ev_c] = counts.get(ev_c, 0) + 1
-    row_bytes = sum(_MSG_HEADER.itemsize + st.width for st in streams)
+
+    # One row: the Message records of every stream at one kept sample. The template holds the constant
+    # bytes (opcode, record length, channel id, the JSON around the numbers); the row dtype names the rest.
+    template = b""
+    fields: dict[str, tuple[np.dtype[Any], int]] = {}
+    payload_at: list[int] = []
+    for c, st in enumerate(streams):
+        at = len(template)
+        fields[f"seq{c}"] = (np.dtype("<u4"), at + 11)
+        fields[f"log{c}"] = (np.dtype("<u8"), at + 15)
+        fields[f"pub{c}"] = (np.dtype("<u8"), at + 23)
+        template += struct.pack("<BQHIQQ", _MESSAGE, 22 + st.width, st.cid, 0, 0, 0) + st.template()
+        payload_at.append(at + _MSG_HEADER.itemsize)
+    row_bytes = len(template)
+    row_dtype = np.dtype(
+        {
+            "names": list(fields),
+            "formats": [f[0] for f in fields.values()],
+            "offsets": [f[1] for f in fields.values()],
+            "itemsize": max(row_bytes, 1),
+        }
+    )
+    row_template = np.frombuffer(template, dtype=np.uint8)
     rows_per_chunk = max(1, chunk_size // max(row_bytes, 1))
 
     def rows_records(a: int, b: int) -> bytes:
@@ -502,19 +529,13 @@ def emit_mcap(
         shift = g * n_streams + np.searchsorted(before, g, side="right")
         log = kept_t[a:b].astype(np.uint64)
         mat = np.empty((m, row_bytes), dtype=np.uint8)
-        hdr = np.empty(m, dtype=_MSG_HEADER)
-        hdr["op"] = _MESSAGE
-        hdr["log"] = log
-        hdr["pub"] = log
-        at = 0
+        mat[:] = row_template
+        rows = mat.view(row_dtype).reshape(m)
         for c, st in enumerate(streams):
-            hdr["len"] = _MSG_HEADER.itemsize - 9 + st.width
-            hdr["ch"] = st.cid
-            hdr["seq"] = (shift + c) & 0xFFFFFFFF
-            mat[:, at : at + _MSG_HEADER.itemsize] = hdr.view(np.uint8).reshape(m, _MSG_HEADER.itemsize)
-            at += _MSG_HEADER.itemsize
-            st.fill(k, mat[:, at : at + st.width])
-            at += st.width
+            rows[f"seq{c}"] = (shift + c) & 0xFFFFFFFF
+            rows[f"log{c}"] = log
+            rows[f"pub{c}"] = log
+            st.fill(k, mat[:, payload_at[c] : payload_at[c] + st.width])
         return mat.tobytes()
 
     # A temporary file renamed over ``path`` once the summary is written (pocli.outputs).
