@@ -2,7 +2,7 @@
 
 The run is bench_observer.py's 1-hour 1 kHz 5-block CSV (``--hours`` scales it).
 Times: ``pocli.audit_file`` of the CSV, then ``emit_mcap`` of that audit (all
-samples), best of ``--repeat``. The goal is emit <= audit (ratio <= 1).
+samples), alternated ``--repeat`` times; the medians and their ratio. The goal is emit <= audit (ratio <= 1).
 
 The pocli tree measured is the one on ``sys.path``, so the same script measures
 another checkout::
@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import sys
 import tempfile
 import time
@@ -26,13 +27,13 @@ from pathlib import Path
 
 sys.path.insert(1, str(Path(__file__).parent))
 
-from bench_observer import make_csv  # noqa: E402
+from bench_observer import make_csv
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hours", type=float, default=1.0)
-    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--json", action="store_true", help="print the figures as one JSON line")
     args = ap.parse_args()
 
@@ -40,19 +41,21 @@ def main() -> None:
     from pocli.report.emit_mcap import emit_mcap
 
     path = make_csv(args.hours)
-    audit_s = emit_s = float("inf")
-    result = None
-    for _ in range(args.repeat):
-        t = time.perf_counter()
-        result = pocli.audit_file(path)
-        audit_s = min(audit_s, time.perf_counter() - t)
-    assert result is not None
+    audits: list[float] = []
+    emits: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "energy.mcap"
-        for _ in range(args.repeat):
+        result = None
+        for _ in range(args.repeat):  # alternated, so that a busy machine slows both alike
+            result = None  # one audit in memory at a time
+            t = time.perf_counter()
+            result = pocli.audit_file(path)
+            audits.append(time.perf_counter() - t)
             t = time.perf_counter()
             emit_mcap(result, out)
-            emit_s = min(emit_s, time.perf_counter() - t)
+            emits.append(time.perf_counter() - t)
+        audit_s, emit_s = statistics.median(audits), statistics.median(emits)
+        assert result is not None
         size = out.stat().st_size
         from mcap.reader import make_reader
 
