@@ -270,22 +270,20 @@ def test_a_failing_write_keeps_the_previous_output(
 def test_an_mcap_writer_crash_half_way_keeps_the_previous_file(
     ws: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from mcap.writer import Writer
+    from pocli.report import emit_mcap
 
     out = ws / "out.mcap"
     out.write_bytes(b"previous mcap")
-    real = Writer.add_message
-    calls = {"n": 0}
+    real = emit_mcap._Chunks.flush
     temps: list[str] = []
 
-    def add_then_crash(self: Writer, *args: object, **kwargs: object) -> None:
-        calls["n"] += 1
-        if calls["n"] > 500:  # half of the run's samples are written
+    def crash_at_the_first_chunk(self: emit_mcap._Chunks) -> None:
+        if self.pending is not None:  # the header is written, the first chunk is on its way
             temps.extend(p.name for p in ws.glob(".out.mcap.*.part"))
             raise RuntimeError("crash half way")
-        real(self, *args, **kwargs)  # type: ignore[arg-type]
+        real(self)
 
-    monkeypatch.setattr(Writer, "add_message", add_then_crash)
+    monkeypatch.setattr(emit_mcap._Chunks, "flush", crash_at_the_first_chunk)
     assert main(["audit", str(ws / "run.csv"), "--emit-mcap", str(out), "-q"]) == 70
     assert "crash half way" in _err(capsys)
     assert len(temps) == 1  # the new bytes went to a temporary file beside the target
