@@ -319,10 +319,10 @@ class _Chunks:
         self.pool = ThreadPoolExecutor(max_workers=1)
         self.pending: tuple[Future[tuple[bytes, int]], int, int, int] | None = None
 
-    def _pack(self, records: bytes) -> tuple[bytes, int]:
+    def _pack(self, records: bytes | memoryview) -> tuple[bytes, int]:
         return self.zstd.compress(records), zlib.crc32(records)
 
-    def write(self, records: bytes, start: int, end: int) -> None:
+    def write(self, records: bytes | memoryview, start: int, end: int) -> None:
         self.flush()
         self.pending = (self.pool.submit(self._pack, records), len(records), start, end)
 
@@ -521,7 +521,7 @@ def emit_mcap(
     row_template = np.frombuffer(template, dtype=np.uint8)
     rows_per_chunk = max(1, chunk_size // max(row_bytes, 1))
 
-    def rows_records(a: int, b: int) -> bytes:
+    def rows_records(a: int, b: int) -> memoryview:
         """The Message records of kept rows a..b: one fixed-width record per stream and row."""
         k = idx[a:b]
         m = b - a
@@ -536,7 +536,7 @@ def emit_mcap(
             rows[f"log{c}"] = log
             rows[f"pub{c}"] = log
             st.fill(k, mat[:, payload_at[c] : payload_at[c] + st.width])
-        return mat.tobytes()
+        return mat.reshape(-1).data  # no copy: a new array each chunk, read by the worker only
 
     # A temporary file renamed over ``path`` once the summary is written (pocli.outputs).
     with atomic_path(p, what="--emit-mcap") as tmp, tmp.open("wb") as fh:
@@ -549,7 +549,7 @@ def emit_mcap(
             for ci, a in enumerate(starts):
                 b = min(a + rows_per_chunk, n_rows)
                 last = ci == len(starts) - 1
-                pieces: list[bytes] = [b"".join(setup)] if ci == 0 else []
+                pieces: list[bytes | memoryview] = [b"".join(setup)] if ci == 0 else []
                 times: list[int] = []  # log_time of the chunk's first and last messages (they are in time order)
                 cut = a
                 while j < len(events) and (before[j] < b or last):
@@ -565,7 +565,7 @@ def emit_mcap(
                 if b > cut:
                     pieces.append(rows_records(cut, b))
                     times += [int(kept_t[cut]), int(kept_t[b - 1])]
-                chunks.write(b"".join(pieces), times[0], times[-1])
+                chunks.write(pieces[0] if len(pieces) == 1 else b"".join(pieces), times[0], times[-1])
         finally:
             chunks.close()
         fh.write(_record(_DATA_END, struct.pack("<I", 0)))
