@@ -387,7 +387,10 @@ def _slots(node: object) -> list[tuple[object, object]]:
 def _network_tables(draw: st.DrawFn) -> dict[str, object]:
     data = draw(_valid_network())
     for _ in range(draw(st.integers(0, 2))):
-        container, key = draw(st.sampled_from(_slots(data)))
+        slots = _slots(data)
+        if not slots:  # a first mutation deleted the last key
+            break
+        container, key = draw(st.sampled_from(slots))
         action = draw(st.sampled_from(["replace", "replace", "delete", "add"]))
         if action == "replace":
             container[key] = draw(_ANY)  # type: ignore[index]
