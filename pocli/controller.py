@@ -588,11 +588,117 @@ class PCTrace:
 
 
 # --------------------------------------------------------------------- kernel
-# Why one long function: it is compiled by numba when numba is installed and
-# run as plain Python otherwise (the reference), and numba cannot call a plain
-# Python helper. It has a lean loop for one PO without window or reset (the
-# common case: the window and reset code, even when skipped, slows the loop
-# down), a full loop for one PO, and a loop for one PO per axis.
+# The kernel and its helpers are plain Python over arrays and floats. With
+# numba installed the helpers are registered with
+# ``numba.extending.register_jitable(inline="always")`` and the kernel compiled
+# (the helpers inlined into it, so the loops run as fast as one hand-written
+# function); without numba, or with engine="python", the same source runs as
+# plain Python, the reference. PCVariant.step calls the same helpers on Python
+# floats, so it agrees with the kernel bit for bit. The kernel has a lean loop
+# for one PO without window or reset (the common case: the window and reset
+# code, even when skipped, slows the loop down), a full loop for one PO, and a
+# loop for one PO per axis.
+
+_TINY = 1.0e-290  # |v|^2 dt (or |f2|^2 dt) at or below it counts as the deadband
+
+
+def _reduce(f2: FloatArray, v: FloatArray, k: int, d: int) -> tuple[float, float, float, float, float]:
+    """Sample k of a ``(n, d)`` port: ``f2·v``, ``|v|^2``, ``|f2|^2``, ``max|v_j|``, ``max|f2_j|``."""
+    if d == 1:
+        # Same values as the loop below (0 + x == x), without the loop.
+        fj = f2[k, 0]
+        vj = v[k, 0]
+        return fj * vj, vj * vj, fj * fj, abs(vj), abs(fj)
+    p = 0.0
+    vsq = 0.0
+    fsq = 0.0
+    vabs = 0.0
+    fabs = 0.0
+    for j in range(d):
+        fj = f2[k, j]
+        vj = v[k, j]
+        p += fj * vj
+        vsq += vj * vj
+        fsq += fj * fj
+        vabs = max(vabs, abs(vj))
+        fabs = max(fabs, abs(fj))
+    return p, vsq, fsq, vabs, fabs
+
+
+def _split(caus: int, vsq: float, fsq: float, h: float, beta: float, inv_beta: float, z2: float) -> tuple[bool, float]:
+    """Which element acts (True: series) and the threshold increment of eq. (24)."""
+    use_series = (caus == 0) | ((caus == 2) & (z2 * vsq >= fsq))
+    if caus == 0:
+        qi = beta * vsq * h
+    elif caus == 1:
+        qi = inv_beta * fsq * h
+    else:
+        qi = min(beta * vsq, inv_beta * fsq) * h
+    return use_series, qi
+
+
+def _damper(
+    e: float,
+    eth: float,
+    use_series: bool,
+    vsq: float,
+    fsq: float,
+    vabs: float,
+    fabs: float,
+    h: float,
+    lim_axis: bool,
+    has_lim: bool,
+    lims: tuple[float, float, float, float, float, float],
+) -> tuple[float, float, int]:
+    """One damper step: the energy ``d`` it absorbs, its gain and the flag (mode + 4 if saturated).
+
+    ``e`` and ``eth`` are the PO and threshold before it acts; ``lims`` is
+    ``(v_min^2, f_min^2, alpha_max, g_max, f_max, v_max)``.
+    """
+    v_min2, f_min2, a_max, g_max, f_max, v_max = lims
+    # First what depends only on this sample's v and f2 ...
+    mag2 = vsq if use_series else fsq
+    dead2 = v_min2 if use_series else f_min2
+    den = mag2 * h
+    cap = a_max if use_series else g_max
+    if has_lim:
+        mag = (vabs if use_series else fabs) if lim_axis else math.sqrt(mag2)
+        lim = f_max if use_series else v_max
+        cap = min(cap, lim / (mag if mag > 0.0 else 1.0))
+    # Outside the deadband, and a damper that cannot overflow.
+    live = (mag2 > dead2) & (den > _TINY)
+    capden = cap * den if live else 0.0
+    cap_live = cap if live else 0.0
+    den_live = den if live else 1.0
+    # ... then the recursion, free of data-dependent branches (min and max
+    # compile to minsd/maxsd): mispredicted branches cost more than the
+    # arithmetic, and the chain c -> deficit -> dd -> c is kept short.
+    deficit = eth - e
+    dd = max(min(deficit, capden), 0.0)
+    gain = max(min(deficit / den_live, cap_live), 0.0)
+    acts = (deficit > 0.0) & live
+    clamped = acts & (deficit > capden)
+    md = int(acts) * (MODE_PARALLEL - int(use_series))  # 0, 1 series or 2 parallel
+    return dd, gain, md + 4 * int(clamped)
+
+
+def _free_motion(fsq: float, h: float, quiet: float, f_free: float, t_free: float) -> tuple[float, bool]:
+    """Free-motion detector on the whole force vector (Sec. VI): the quiet time and whether to reset."""
+    if math.sqrt(fsq) < f_free:
+        quiet += h
+    else:
+        quiet = 0.0
+    return quiet, quiet >= t_free
+
+
+def _window_start(hist_t: FloatArray, ref: int, row: int, time: float, window: float) -> int:
+    """The row the window of ``window`` seconds ending at ``time`` starts after."""
+    while ref + 1 < row and hist_t[ref + 1] <= time - window:
+        ref += 1
+    return ref
+
+
+_HELPERS = (_reduce, _split, _damper, _free_motion, _window_start)
 
 
 def _pc_kernel(
@@ -659,17 +765,13 @@ def _pc_kernel(
     cg = np.uint64(cgi)
     beta = fpar[0]
     f_max = fpar[1]
-    a_max = fpar[2]
-    v_min2 = fpar[3] * fpar[3]
     v_max = fpar[4]
-    g_max = fpar[5]
-    f_min2 = fpar[6] * fpar[6]
+    lims = (fpar[3] * fpar[3], fpar[6] * fpar[6], fpar[2], fpar[5], f_max, v_max)
     z2 = fpar[7] * fpar[7]
     f_free = fpar[8]
     t_free = fpar[9]
     window = fpar[10]
     inv_beta = 1.0 / beta if beta > 0.0 else 0.0
-    tiny = 1.0e-290
     inf = math.inf
     has_lim = f_max < inf or v_max < inf
     quiet = scal[0]
@@ -682,70 +784,16 @@ def _pc_kernel(
         for k in range(n):
             h = dt[k]
             time += h
-            if d == 1:
-                # Same values as the loop below (0 + x == x), without the loop.
-                fj = f2[k, 0]
-                vj = v[k, 0]
-                p = fj * vj
-                vsq = vj * vj
-                fsq = fj * fj
-                vabs = abs(vj)
-                fabs = abs(fj)
-            else:
-                p = 0.0
-                vsq = 0.0
-                fsq = 0.0
-                vabs = 0.0
-                fabs = 0.0
-                for j in range(d):
-                    fj = f2[k, j]
-                    vj = v[k, j]
-                    p += fj * vj
-                    vsq += vj * vj
-                    fsq += fj * fj
-                    vabs = max(vabs, abs(vj))
-                    fabs = max(fabs, abs(fj))
-            p = p * h
-            use_series = (caus == 0) | ((caus == 2) & (z2 * vsq >= fsq))
-            if caus == 0:
-                qi = beta * vsq * h
-            elif caus == 1:
-                qi = inv_beta * fsq * h
-            else:
-                qi = min(beta * vsq, inv_beta * fsq) * h
-            cp = c + p
+            p, vsq, fsq, vabs, fabs = _reduce(f2, v, k, d)
+            use_series, qi = _split(caus, vsq, fsq, h, beta, inv_beta, z2)
+            cp = c + p * h
             qn = q + qi
-            e = cp
-            eth = -qn
-            # First what depends only on this sample's v and f2 ...
-            mag2 = vsq if use_series else fsq
-            dead2 = v_min2 if use_series else f_min2
-            den = mag2 * h
-            cap = a_max if use_series else g_max
-            if has_lim:
-                mag = (vabs if use_series else fabs) if lim_axis else math.sqrt(mag2)
-                lim = f_max if use_series else v_max
-                cap = min(cap, lim / (mag if mag > 0.0 else 1.0))
-            # Outside the deadband, and a damper that cannot overflow: |v|^2 dt (or
-            # |f2|^2 dt) at or below 1e-290 counts as the deadband.
-            live = (mag2 > dead2) & (den > tiny)
-            capden = cap * den if live else 0.0
-            cap_live = cap if live else 0.0
-            den_live = den if live else 1.0
-            # ... then the recursion, free of data-dependent branches (min and max
-            # compile to minsd/maxsd): mispredicted branches cost more than the
-            # arithmetic, and the chain c -> deficit -> dd -> c is kept short.
-            deficit = eth - e
-            dd = max(min(deficit, capden), 0.0)
-            gain = max(min(deficit / den_live, cap_live), 0.0)
-            acts = (deficit > 0.0) & live
-            clamped = acts & (deficit > capden)
-            md = int(acts) * (MODE_PARALLEL - int(use_series))  # 0, 1 series or 2 parallel
-            buf[k, ct] = eth  # ct == ce when there is no threshold column
-            buf[k, ce] = e
+            dd, gain, flag = _damper(cp, -qn, use_series, vsq, fsq, vabs, fabs, h, lim_axis, has_lim, lims)
+            buf[k, ct] = -qn  # ct == ce when there is no threshold column
+            buf[k, ce] = cp
             buf[k, cd] = dd
             buf[k, cg] = gain
-            flags[k, 0] = md + 4 * int(clamped)
+            flags[k, 0] = flag
             c = cp + dd
             q = qn
         control[0] = c
@@ -760,40 +808,15 @@ def _pc_kernel(
         for k in range(n):
             h = dt[k]
             time += h
-            p = 0.0
-            vsq = 0.0
-            fsq = 0.0
-            vabs = 0.0
-            fabs = 0.0
-            for j in range(d):
-                fj = f2[k, j]
-                vj = v[k, j]
-                p += fj * vj
-                vsq += vj * vj
-                fsq += fj * fj
-                vabs = max(vabs, abs(vj))
-                fabs = max(fabs, abs(fj))
-            p = p * h
+            p, vsq, fsq, vabs, fabs = _reduce(f2, v, k, d)
             reset_now = False
             if do_reset_mode:
-                # Free-motion detector on the whole force vector (Sec. VI).
-                if math.sqrt(fsq) < f_free:
-                    quiet += h
-                else:
-                    quiet = 0.0
-                reset_now = quiet >= t_free
+                quiet, reset_now = _free_motion(fsq, h, quiet, f_free, t_free)
             row = h0 + k
             if windowed and not reset_now:
-                while ref + 1 < row and hist_t[ref + 1] <= time - window:
-                    ref += 1
-            use_series = (caus == 0) | ((caus == 2) & (z2 * vsq >= fsq))
-            if caus == 0:
-                qi = beta * vsq * h
-            elif caus == 1:
-                qi = inv_beta * fsq * h
-            else:
-                qi = min(beta * vsq, inv_beta * fsq) * h
-            cp = c + p
+                ref = _window_start(hist_t, ref, row, time, window)
+            use_series, qi = _split(caus, vsq, fsq, h, beta, inv_beta, z2)
+            cp = c + p * h
             qn = q + qi
             if windowed and ref >= 0:
                 e = cp - hist_c[ref, 0]
@@ -804,35 +827,12 @@ def _pc_kernel(
             if reset_now:
                 e = 0.0
                 eth = 0.0
-            # First what depends only on this sample's v and f2 ...
-            mag2 = vsq if use_series else fsq
-            dead2 = v_min2 if use_series else f_min2
-            den = mag2 * h
-            cap = a_max if use_series else g_max
-            if has_lim:
-                mag = (vabs if use_series else fabs) if lim_axis else math.sqrt(mag2)
-                lim = f_max if use_series else v_max
-                cap = min(cap, lim / (mag if mag > 0.0 else 1.0))
-            # Outside the deadband, and a damper that cannot overflow: |v|^2 dt (or
-            # |f2|^2 dt) at or below 1e-290 counts as the deadband.
-            live = (mag2 > dead2) & (den > tiny)
-            capden = cap * den if live else 0.0
-            cap_live = cap if live else 0.0
-            den_live = den if live else 1.0
-            # ... then the recursion, free of data-dependent branches (min and max
-            # compile to minsd/maxsd): mispredicted branches cost more than the
-            # arithmetic, and the chain c -> deficit -> dd -> c is kept short.
-            deficit = eth - e
-            dd = max(min(deficit, capden), 0.0)
-            gain = max(min(deficit / den_live, cap_live), 0.0)
-            acts = (deficit > 0.0) & live
-            clamped = acts & (deficit > capden)
-            md = int(acts) * (MODE_PARALLEL - int(use_series))  # 0, 1 series or 2 parallel
+            dd, gain, flag = _damper(e, eth, use_series, vsq, fsq, vabs, fabs, h, lim_axis, has_lim, lims)
             buf[k, ct] = eth  # ct == ce when there is no threshold column
             buf[k, ce] = e
             buf[k, cd] = dd
             buf[k, cg] = gain
-            flags[k, 0] = md + 4 * int(clamped)
+            flags[k, 0] = flag
             if reset_now:
                 c = 0.0
                 q = 0.0
@@ -860,30 +860,18 @@ def _pc_kernel(
             fn = 0.0
             for j in range(d):
                 fn += f2[k, j] * f2[k, j]
-            if math.sqrt(fn) < f_free:
-                quiet += h
-            else:
-                quiet = 0.0
-            reset_now = quiet >= t_free
+            quiet, reset_now = _free_motion(fn, h, quiet, f_free, t_free)
         row = h0 + k
         if windowed and not reset_now:
-            while ref + 1 < row and hist_t[ref + 1] <= time - window:
-                ref += 1
+            ref = _window_start(hist_t, ref, row, time, window)
         # Pass 1: each axis on its own.
         for i in range(m):
             fi = f2[k, i]
             vi = v[k, i]
-            p = fi * vi * h
             vsq = vi * vi
             fsq = fi * fi
-            use_series = (caus == 0) | ((caus == 2) & (z2 * vsq >= fsq))
-            if caus == 0:
-                qi = beta * vsq * h
-            elif caus == 1:
-                qi = inv_beta * fsq * h
-            else:
-                qi = min(beta * vsq, inv_beta * fsq) * h
-            cp = control[i] + p
+            use_series, qi = _split(caus, vsq, fsq, h, beta, inv_beta, z2)
+            cp = control[i] + fi * vi * h
             qn = credit[i] + qi
             if windowed and ref >= 0:
                 e = cp - hist_c[ref, i]
@@ -894,35 +882,12 @@ def _pc_kernel(
             if reset_now:
                 e = 0.0
                 eth = 0.0
-            # First what depends only on this sample's v and f2 ...
-            mag2 = vsq if use_series else fsq
-            dead2 = v_min2 if use_series else f_min2
-            den = mag2 * h
-            cap = a_max if use_series else g_max
-            if has_lim:
-                mag = abs(vi) if use_series else abs(fi)
-                lim = f_max if use_series else v_max
-                cap = min(cap, lim / (mag if mag > 0.0 else 1.0))
-            # Outside the deadband, and a damper that cannot overflow: |v|^2 dt (or
-            # |f2|^2 dt) at or below 1e-290 counts as the deadband.
-            live = (mag2 > dead2) & (den > tiny)
-            capden = cap * den if live else 0.0
-            cap_live = cap if live else 0.0
-            den_live = den if live else 1.0
-            # ... then the recursion, free of data-dependent branches (min and max
-            # compile to minsd/maxsd): mispredicted branches cost more than the
-            # arithmetic, and the chain c -> deficit -> dd -> c is kept short.
-            deficit = eth - e
-            dd = max(min(deficit, capden), 0.0)
-            gain = max(min(deficit / den_live, cap_live), 0.0)
-            acts = (deficit > 0.0) & live
-            clamped = acts & (deficit > capden)
-            md = int(acts) * (MODE_PARALLEL - int(use_series))  # 0, 1 series or 2 parallel
+            dd, gain, flag = _damper(e, eth, use_series, vsq, fsq, abs(vi), abs(fi), h, True, has_lim, lims)
             buf[k, cti + i] = eth
             buf[k, cei + i] = e
             buf[k, cdi + i] = dd
             buf[k, cgi + i] = gain
-            flags[k, i] = md + 4 * int(clamped)
+            flags[k, i] = flag
             credit[i] = qn
         # Pass 2: a norm limit couples the axes: scale the whole vector (and
         # the energies the scaled axes dissipate) so that its norm fits.
@@ -980,8 +945,14 @@ def _compiled_kernel() -> Callable[..., int] | None:
         import numba  # noqa: F401
     except ImportError:
         return None
+    from numba.extending import register_jitable
+
     from pocli._jit import njit_cached
 
+    # The kernel calls the helpers by their global names: registered, numba
+    # compiles each call as the helper's body inlined (numba IR inlining).
+    for helper in _HELPERS:
+        register_jitable(inline="always")(helper)
     # error_model="numpy": every division is guarded, so skip numba's checks.
     fn: Callable[..., int] = njit_cached(_pc_kernel, error_model="numpy")
     _COMPILED.append(fn)
