@@ -25,7 +25,7 @@ import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from functools import cached_property
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -379,6 +379,8 @@ class PCVariant:
             The new state (the old one is not modified) and this sample's
             outputs. With float inputs the outputs are floats.
         """
+        if state.dim == 1 and self.window_s is None and isinstance(f2, _SCALARS) and isinstance(v, _SCALARS):
+            return self._step_scalar(state, float(f2), float(v), float(dt))
         scalar = np.ndim(f2) == 0 and np.ndim(v) == 0
         f2a = np.asarray(f2, dtype=np.float64).reshape(1, -1)
         va = np.asarray(v, dtype=np.float64).reshape(1, -1)
@@ -389,6 +391,112 @@ class PCVariant:
             )
         trace = run(self, f2a, va, np.array([float(dt)]), state=state, engine="python")
         return trace.final_state, trace.sample(0, scalar=scalar)
+
+    @cached_property
+    def _scalar_params(self) -> tuple[Any, ...]:
+        """The kernel's parameters (:func:`_params`) as Python numbers, for :meth:`_step_scalar`."""
+        ipar, fpar = _params(self)
+        f = [float(x) for x in fpar]
+        beta = f[0]
+        lims = (f[3] * f[3], f[6] * f[6], f[2], f[5], f[1], f[4])
+        inv_beta = 1.0 / beta if beta > 0.0 else 0.0
+        has_lim = f[1] < math.inf or f[4] < math.inf
+        # One axis: the per-axis loop takes |v| as the limit's magnitude, like f_max_mode=per_axis.
+        lim_axis = bool(ipar[1] or ipar[2])
+        return (int(ipar[0]), beta, inv_beta, f[7] * f[7], lim_axis, has_lim, lims, bool(ipar[3]), f[8], f[9])
+
+    def _step_scalar(self, state: PCState, f2: float, v: float, h: float) -> tuple[PCState, PCOutput]:
+        """:meth:`step` for one axis, float inputs and no window: the kernel's operations on Python floats.
+
+        It calls the kernel's helpers in the kernel's order, so it gives the
+        batch kernel's numbers bit for bit (a test checks it), in a few
+        microseconds instead of a run over one sample.
+        """
+        if not (math.isfinite(f2) and math.isfinite(v)):
+            raise UsageError("f2 and v must be finite; clean the recording (NaN or inf found)")
+        if not (h > 0.0 and math.isfinite(h)):
+            raise UsageError("dt must be > 0 and finite at every sample; check the clock")
+        caus, beta, inv_beta, z2, lim_axis, has_lim, lims, reset, f_free, t_free = self._scalar_params
+        c = float(state.control_J[0])
+        q = float(state.credit_J[0])
+        quiet = state.quiet_s
+        vsq = v * v
+        fsq = f2 * f2
+        reset_now = False
+        if reset:
+            quiet, reset_now = _free_motion(fsq, h, quiet, f_free, t_free)
+        use_series, qi = _split(caus, vsq, fsq, h, beta, inv_beta, z2)
+        cp = c + f2 * v * h
+        qn = q + qi
+        e, eth = (0.0, 0.0) if reset_now else (cp, -qn)
+        dd, gain, flag = _damper(e, eth, use_series, vsq, fsq, abs(v), abs(f2), h, lim_axis, has_lim, lims)
+        c, q = (0.0, 0.0) if reset_now else (cp + dd, qn)
+        new_state = _built(
+            PCState,
+            {
+                "dim": 1,
+                "control_J": np.array([c]),
+                "credit_J": np.array([q]),
+                "quiet_s": quiet,
+                "time_s": state.time_s + h,
+                "hist_t": state.hist_t,
+                "hist_c": state.hist_c,
+                "hist_q": state.hist_q,
+                "ref": -1,
+            },
+        )
+        # The outputs as PCTrace forms them from the kernel's buffer.
+        mode = flag & 3
+        saturated = flag >= 4
+        alpha = gain if mode == MODE_SERIES else 0.0
+        conductance = gain if mode == MODE_PARALLEL else 0.0
+        threshold = eth if beta > 0.0 else 0.0
+        fpc = 0.0
+        vpc = 0.0
+        if caus != 1:
+            fpc = alpha * v
+            if lims[4] < math.inf:
+                fpc = min(max(fpc, -lims[4]), lims[4])
+        if caus != 0:
+            vpc = conductance * f2
+            if lims[5] < math.inf:
+                vpc = min(max(vpc, -lims[5]), lims[5])
+        short = (threshold - e) - dd
+        carried = short if (saturated or mode == MODE_IDLE) and short > 0.0 else 0.0
+        out = _built(
+            PCOutput,
+            {
+                "fpc": fpc,
+                "vpc": vpc,
+                "f_out": f2 if caus == 1 else f2 + fpc,
+                "v_out": v if caus == 0 else v + vpc,
+                "alpha": alpha,
+                "conductance": conductance,
+                "energy_J": e,
+                "threshold_J": threshold,
+                "carried_J": carried,
+                "dissipated_J": dd,
+                "saturated": saturated,
+                "mode": mode,
+            },
+        )
+        return new_state, out
+
+
+_SCALARS = (float, int, np.floating, np.integer)
+_T = TypeVar("_T")
+
+
+def _built(cls: type[_T], values: dict[str, Any]) -> _T:
+    """An instance of a frozen dataclass from all its fields, without the generated ``__init__``.
+
+    The same object as ``cls(**values)``, in a third of the time (the
+    generated ``__init__`` of a frozen dataclass sets each field through
+    ``object.__setattr__``); for :meth:`PCVariant.step`, called once a tick.
+    """
+    obj = object.__new__(cls)
+    object.__setattr__(obj, "__dict__", values)
+    return obj
 
 
 _DEFAULTS = PCVariant(name="-")

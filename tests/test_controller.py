@@ -190,6 +190,55 @@ def test_batch_kernel_equals_step_api_sample_for_sample(
         assert_array_equal(trace.final_state.credit_J, state.credit_J)
 
 
+def _bits(x: Any) -> Any:
+    """x as its exact bit pattern (so that -0.0 differs from 0.0), for floats; else x."""
+    return np.float64(x).view(np.int64).item() if isinstance(x, float) else x
+
+
+@settings(max_examples=300, deadline=None)
+@given(any_variants(), signals(dim=1, max_n=40))
+def test_scalar_step_equals_the_batch_kernel_bit_for_bit(
+    variant: PCVariant, sig: tuple[np.ndarray, np.ndarray, np.ndarray]
+) -> None:
+    f2, v, dt = (x.reshape(-1) for x in sig)
+    batch = {engine: run(variant, f2, v, dt, engine=engine) for engine in ENGINES}
+    state = variant.initial_state()
+    for k in range(len(dt)):
+        # Python floats: the scalar path (a windowed variant takes the batch path).
+        state, out = variant.step(state, f2[k].item(), v[k].item(), dt[k].item())
+        for name in FIELDS:
+            name = "dissipated_J" if name == "dissipated_po_J" else name
+            got = getattr(out, name)
+            assert type(got) is {"saturated": bool, "mode": int}.get(name, float), name
+            for trace in batch.values():
+                want = getattr(trace, name)[k].item()
+                if variant.window_s is None:
+                    assert _bits(got) == _bits(want), f"{name} at {k}: {got!r} != {want!r}"
+                else:  # the batch path: equal values (0.0 == -0.0)
+                    assert got == want, f"{name} at {k}: {got!r} != {want!r}"
+        assert type(state.time_s) is float and type(state.quiet_s) is float
+    for trace in batch.values():
+        final = trace.final_state
+        assert [_bits(x) for x in (*final.control_J, *final.credit_J, final.time_s, final.quiet_s)] == [
+            _bits(x) for x in (*state.control_J, *state.credit_J, state.time_s, state.quiet_s)
+        ]
+
+
+def test_scalar_step_rejects_what_run_rejects() -> None:
+    pc = PCVariant.from_spec("hybrid:beta=35,f_max=20,v_max=0.05")
+    s0 = pc.initial_state()
+    with pytest.raises(UsageError, match="f2 and v must be finite"):
+        pc.step(s0, math.nan, 0.1, DT)
+    with pytest.raises(UsageError, match="f2 and v must be finite"):
+        pc.step(s0, 1.0, math.inf, DT)
+    with pytest.raises(UsageError, match=r"dt must be > 0 and finite"):
+        pc.step(s0, 1.0, 0.1, 0.0)
+    with pytest.raises(UsageError, match=r"dt must be > 0 and finite"):
+        pc.step(s0, 1.0, 0.1, math.inf)
+    with pytest.raises(UsageError, match=r"must have 2 component\(s\)"):
+        pc.step(pc.initial_state(2), 1.0, 0.1, DT)
+
+
 @settings(max_examples=100, deadline=None)
 @given(any_variants(), signals(dim=None, max_n=40), st.integers(0, 40))
 def test_a_run_in_two_pieces_equals_one_run(
