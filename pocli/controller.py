@@ -806,7 +806,43 @@ def _window_start(hist_t: FloatArray, ref: int, row: int, time: float, window: f
     return ref
 
 
-_HELPERS = (_reduce, _split, _damper, _free_motion, _window_start)
+def _lean_loop(
+    f2: FloatArray,
+    v: FloatArray,
+    dt: FloatArray,
+    buf: FloatArray,
+    flags: Int8Array,
+    cols: tuple[Any, Any, Any, Any],
+    pars: tuple[bool, float, float, float, tuple[float, float, float, float, float, float]],
+    caus: int,
+    has_lim: bool,
+    c: float,
+    q: float,
+    time: float,
+) -> tuple[float, float, float]:
+    """The kernel's loop for one PO without window or reset (the common case); returns (C, Eth sum, time)."""
+    ce, ct, cd, cg = cols
+    lim_axis, beta, inv_beta, z2, lims = pars
+    d = f2.shape[1]
+    for k in range(f2.shape[0]):
+        h = dt[k]
+        time += h
+        p, vsq, fsq, vabs, fabs = _reduce(f2, v, k, d)
+        use_series, qi = _split(caus, vsq, fsq, h, beta, inv_beta, z2)
+        cp = c + p * h
+        qn = q + qi
+        dd, gain, flag = _damper(cp, -qn, use_series, vsq, fsq, vabs, fabs, h, lim_axis, has_lim, lims)
+        buf[k, ct] = -qn  # ct == ce when there is no threshold column
+        buf[k, ce] = cp
+        buf[k, cd] = dd
+        buf[k, cg] = gain
+        flags[k, 0] = flag
+        c = cp + dd
+        q = qn
+    return c, q, time
+
+
+_HELPERS = (_reduce, _split, _damper, _free_motion, _window_start, _lean_loop)
 
 
 def _pc_kernel(
@@ -882,28 +918,34 @@ def _pc_kernel(
     inv_beta = 1.0 / beta if beta > 0.0 else 0.0
     inf = math.inf
     has_lim = f_max < inf or v_max < inf
+    # One axis: the norm of f2 or v is its absolute value (sqrt(x*x) == |x|
+    # unless x*x overflows), so the limit needs no square root.
+    lim_axis = lim_axis or d == 1
     quiet = scal[0]
     time = scal[1]
     ref = ref0
 
     if not per_axis and not windowed and not do_reset_mode:
+        # Each causality, with and without a limit, gets a loop of its own
+        # (numba inlines _lean_loop with the constants): the selects between
+        # the series and the parallel element, and the limit, are compiled
+        # only where they apply.
+        cols = (ce, ct, cd, cg)
+        pars = (lim_axis, beta, inv_beta, z2, lims)
         c = control[0]
         q = credit[0]
-        for k in range(n):
-            h = dt[k]
-            time += h
-            p, vsq, fsq, vabs, fabs = _reduce(f2, v, k, d)
-            use_series, qi = _split(caus, vsq, fsq, h, beta, inv_beta, z2)
-            cp = c + p * h
-            qn = q + qi
-            dd, gain, flag = _damper(cp, -qn, use_series, vsq, fsq, vabs, fabs, h, lim_axis, has_lim, lims)
-            buf[k, ct] = -qn  # ct == ce when there is no threshold column
-            buf[k, ce] = cp
-            buf[k, cd] = dd
-            buf[k, cg] = gain
-            flags[k, 0] = flag
-            c = cp + dd
-            q = qn
+        if caus == 0 and has_lim:
+            c, q, time = _lean_loop(f2, v, dt, buf, flags, cols, pars, 0, True, c, q, time)
+        elif caus == 0:
+            c, q, time = _lean_loop(f2, v, dt, buf, flags, cols, pars, 0, False, c, q, time)
+        elif caus == 1 and has_lim:
+            c, q, time = _lean_loop(f2, v, dt, buf, flags, cols, pars, 1, True, c, q, time)
+        elif caus == 1:
+            c, q, time = _lean_loop(f2, v, dt, buf, flags, cols, pars, 1, False, c, q, time)
+        elif has_lim:
+            c, q, time = _lean_loop(f2, v, dt, buf, flags, cols, pars, 2, True, c, q, time)
+        else:
+            c, q, time = _lean_loop(f2, v, dt, buf, flags, cols, pars, 2, False, c, q, time)
         control[0] = c
         credit[0] = q
         scal[1] = time
