@@ -1157,6 +1157,17 @@ def _as_port_array(name: str, x: npt.ArrayLike) -> FloatArray:
     return a
 
 
+def _check_inputs(f2: FloatArray, v: FloatArray, dt: FloatArray) -> None:
+    """Raise UsageError unless f2, v and dt are finite and dt > 0 (``run(check=True)``)."""
+    # A finite sum proves every term finite (a NaN or inf would propagate);
+    # only an overflowing or non-finite sum needs the element-wise test.
+    for x in (f2, v):
+        if not (math.isfinite(float(x.sum())) or np.isfinite(x).all()):
+            raise UsageError("f2 and v must be finite; clean the recording (NaN or inf found)")
+    if dt.size and not (dt.min() > 0 and (math.isfinite(float(dt.sum())) or np.isfinite(dt).all())):
+        raise UsageError("dt must be > 0 and finite at every sample; check the clock")
+
+
 def run(
     variant: PCVariant,
     f2: npt.ArrayLike,
@@ -1205,14 +1216,13 @@ def run(
     n = fa.shape[0]
     if dta.shape != (n,):
         raise UsageError(f"dt must have shape ({n},) like f2 and v, got {dta.shape}")
-    if check:
-        # A finite sum proves every term finite (a NaN or inf would propagate);
-        # only an overflowing or non-finite sum needs the element-wise test.
-        for x in (fa, va):
-            if not (math.isfinite(float(x.sum())) or np.isfinite(x).all()):
-                raise UsageError("f2 and v must be finite; clean the recording (NaN or inf found)")
-        if n and not (dta.min() > 0 and (math.isfinite(float(dta.sum())) or np.isfinite(dta).all())):
-            raise UsageError("dt must be > 0 and finite at every sample; check the clock")
+    # Without a reset, the check of f2, v and dt's finiteness comes after the
+    # kernel, for free: a NaN or inf stays in the final energy (and in the
+    # final time), so finite ones prove the inputs finite; only otherwise
+    # (or an overflow) are the inputs tested. dt > 0 is tested first.
+    post_check = check and variant.reset == "none"
+    if check and n and not (post_check and dta.min() > 0):
+        _check_inputs(fa, va, dta)
     one_d = fa.ndim == 1
     f2d = np.ascontiguousarray(fa.reshape(n, 1) if one_d else fa)
     v2d = np.ascontiguousarray(va.reshape(n, 1) if one_d else va)
@@ -1262,6 +1272,8 @@ def run(
     credit = state.credit_J.copy()
     scal = np.array([state.quiet_s, state.time_s])
     ref = kernel(f2d, v2d, dta, ipar, fpar, control, credit, scal, hist_t, hist_c, hist_q, h0, state.ref, buf, flags)
+    if post_check and n and not (math.isfinite(float(control.sum())) and math.isfinite(float(scal[1]))):
+        _check_inputs(fa, va, dta)
     if windowed:
         start = max(ref, 0)
         new_state = PCState(

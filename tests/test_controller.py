@@ -754,3 +754,37 @@ def test_empty_input() -> None:
     trace = run(PCVariant(), np.zeros(0), np.zeros(0), np.zeros(0))
     assert len(trace) == 0 and trace.energy_J.shape == (0,)
     assert math.isclose(trace.final_state.time_s, 0.0)
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize(
+    "spec",
+    [
+        "series",
+        "series:beta=35,f_max=20",
+        "parallel:beta=35,v_max=0.05",
+        "hybrid:beta=35,f_max=20,v_max=0.05",
+        "series:beta=1,window_s=0.002",
+        "series:axes=per_axis,beta=1",
+        "series:reset=free_motion,f_free=0.5,t_free=0.001",
+    ],
+)
+@pytest.mark.parametrize(("where", "bad"), [("f2", math.nan), ("v", math.inf), ("v", -math.inf), ("dt", math.inf)])
+def test_a_non_finite_sample_anywhere_raises_and_a_finite_overflow_does_not(
+    spec: str, engine: Engine, where: str, bad: float
+) -> None:
+    # The check comes after the kernel where it can (a NaN or inf stays in the
+    # final energy): it must still catch one sample, wherever it is, and 2-D too.
+    pc = PCVariant.from_spec(spec)
+    rng = np.random.default_rng(3)
+    for shape in [(50,), (50, 2)]:
+        sig = {"f2": rng.standard_normal(shape), "v": rng.standard_normal(shape), "dt": np.full(50, DT)}
+        for k in (0, 25, 49):
+            bad_sig = {key: x.copy() for key, x in sig.items()}
+            bad_sig[where][k] = bad
+            msg = "dt must be > 0" if where == "dt" else "f2 and v must be finite"
+            with pytest.raises(UsageError, match=msg):
+                run(pc, bad_sig["f2"], bad_sig["v"], bad_sig["dt"], engine=engine)
+    # Finite inputs whose energy overflows to inf are not an error.
+    trace = run(pc, np.full(4, 1e200), np.full(4, 1e200), np.full(4, 1e10), engine=engine)
+    assert np.isinf(trace.energy_J).any()
