@@ -10,7 +10,9 @@ are the paper's). Method notes, including where the printed paper is wrong:
 A variant is a :class:`PCVariant`; it is run either one sample at a time
 (:meth:`PCVariant.initial_state`, :meth:`PCVariant.step`, for a closed-loop
 simulator) or over whole arrays (:func:`run`, for the offline replay). Both go
-through the same kernel, so they agree sample for sample. The batch kernel is
+through the same kernel helpers, so they agree sample for sample (bit for bit:
+with one axis and float inputs, ``step`` runs the helpers on Python floats, a
+few microseconds a call). The batch kernel is
 compiled with numba when it is installed (``engine="auto"``); otherwise, or with
 ``engine="python"``, the same source runs as plain Python.
 
