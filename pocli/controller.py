@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from functools import cached_property
@@ -1218,13 +1219,6 @@ def run(
     n = fa.shape[0]
     if dta.shape != (n,):
         raise UsageError(f"dt must have shape ({n},) like f2 and v, got {dta.shape}")
-    # Without a reset, the check of f2, v and dt's finiteness comes after the
-    # kernel, for free: a NaN or inf stays in the final energy (and in the
-    # final time), so finite ones prove the inputs finite; only otherwise
-    # (or an overflow) are the inputs tested. dt > 0 is tested first.
-    post_check = check and variant.reset == "none"
-    if check and n and not (post_check and dta.min() > 0):
-        _check_inputs(fa, va, dta)
     one_d = fa.ndim == 1
     f2d = np.ascontiguousarray(fa.reshape(n, 1) if one_d else fa)
     v2d = np.ascontiguousarray(va.reshape(n, 1) if one_d else va)
@@ -1243,6 +1237,14 @@ def run(
         kernel = compiled if compiled is not None else _pc_kernel
     else:
         raise UsageError(f"engine must be auto, numba or python, not {engine!r}")
+    # Compiled and without a reset, the check of f2 and v comes after the
+    # kernel, for free: a NaN or inf stays in the final energy (and in the
+    # final time), so finite ones prove the inputs finite; only otherwise (or
+    # after an overflow) are the inputs tested. dt > 0 is tested first. (The
+    # Python kernel would warn on a NaN, so it is checked first.)
+    post_check = check and variant.reset == "none" and kernel is not _pc_kernel
+    if check and n and not (post_check and dta.min() > 0):
+        _check_inputs(fa, va, dta)
 
     ipar, fpar = _params(variant)
     windowed = variant.window_s is not None
@@ -1273,7 +1275,18 @@ def run(
     control = state.control_J.copy()
     credit = state.credit_J.copy()
     scal = np.array([state.quiet_s, state.time_s])
-    ref = kernel(f2d, v2d, dta, ipar, fpar, control, credit, scal, hist_t, hist_c, hist_q, h0, state.ref, buf, flags)
+    args = (f2d, v2d, dta, ipar, fpar, control, credit, scal, hist_t, hist_c, hist_q, h0, state.ref, buf, flags)
+    if kernel is not _pc_kernel and not getattr(kernel, "signatures", True):
+        # The first call compiles (or loads the cache). numba's IR inlining of
+        # the helpers trips a pedantic internal check that warns and changes
+        # nothing (NumbaIRAssumptionWarning); keep it out of the user's output.
+        from numba.core.errors import NumbaIRAssumptionWarning
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NumbaIRAssumptionWarning)
+            ref = kernel(*args)
+    else:
+        ref = kernel(*args)
     if post_check and n and not (math.isfinite(float(control.sum())) and math.isfinite(float(scal[1]))):
         _check_inputs(fa, va, dta)
     if windowed:

@@ -786,5 +786,6 @@ def test_a_non_finite_sample_anywhere_raises_and_a_finite_overflow_does_not(
             with pytest.raises(UsageError, match=msg):
                 run(pc, bad_sig["f2"], bad_sig["v"], bad_sig["dt"], engine=engine)
     # Finite inputs whose energy overflows to inf are not an error.
-    trace = run(pc, np.full(4, 1e200), np.full(4, 1e200), np.full(4, 1e10), engine=engine)
+    with np.errstate(all="ignore"):  # the Python kernel's numpy scalars warn on the overflow
+        trace = run(pc, np.full(4, 1e200), np.full(4, 1e200), np.full(4, 1e10), engine=engine)
     assert np.isinf(trace.energy_J).any()
