@@ -1276,10 +1276,11 @@ def run(
     credit = state.credit_J.copy()
     scal = np.array([state.quiet_s, state.time_s])
     args = (f2d, v2d, dta, ipar, fpar, control, credit, scal, hist_t, hist_c, hist_q, h0, state.ref, buf, flags)
-    if kernel is not _pc_kernel and not getattr(kernel, "signatures", True):
-        # The first call compiles (or loads the cache). numba's IR inlining of
-        # the helpers trips a pedantic internal check that warns and changes
-        # nothing (NumbaIRAssumptionWarning); keep it out of the user's output.
+    if kernel is not _pc_kernel:
+        # A call with new argument types compiles (or loads the cache). numba's
+        # IR inlining of the helpers trips a pedantic internal check that warns
+        # and changes nothing (NumbaIRAssumptionWarning); keep it out of the
+        # user's output.
         from numba.core.errors import NumbaIRAssumptionWarning
 
         with warnings.catch_warnings():
