@@ -10,7 +10,9 @@ are the paper's). Method notes, including where the printed paper is wrong:
 A variant is a :class:`PCVariant`; it is run either one sample at a time
 (:meth:`PCVariant.initial_state`, :meth:`PCVariant.step`, for a closed-loop
 simulator) or over whole arrays (:func:`run`, for the offline replay). Both go
-through the same kernel, so they agree sample for sample. The batch kernel is
+through the same kernel helpers, so they agree sample for sample (bit for bit:
+with one axis and float inputs, ``step`` runs the helpers on Python floats, a
+few microseconds a call). The batch kernel is
 compiled with numba when it is installed (``engine="auto"``); otherwise, or with
 ``engine="python"``, the same source runs as plain Python.
 
@@ -22,10 +24,11 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from functools import cached_property
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -380,6 +383,8 @@ class PCVariant:
             The new state (the old one is not modified) and this sample's
             outputs. With float inputs the outputs are floats.
         """
+        if state.dim == 1 and self.window_s is None and isinstance(f2, _SCALARS) and isinstance(v, _SCALARS):
+            return self._step_scalar(state, float(f2), float(v), float(dt))
         scalar = np.ndim(f2) == 0 and np.ndim(v) == 0
         f2a = np.asarray(f2, dtype=np.float64).reshape(1, -1)
         va = np.asarray(v, dtype=np.float64).reshape(1, -1)
@@ -390,6 +395,112 @@ class PCVariant:
             )
         trace = run(self, f2a, va, np.array([float(dt)]), state=state, engine="python")
         return trace.final_state, trace.sample(0, scalar=scalar)
+
+    @cached_property
+    def _scalar_params(self) -> tuple[Any, ...]:
+        """The kernel's parameters (:func:`_params`) as Python numbers, for :meth:`_step_scalar`."""
+        ipar, fpar = _params(self)
+        f = [float(x) for x in fpar]
+        beta = f[0]
+        lims = (f[3] * f[3], f[6] * f[6], f[2], f[5], f[1], f[4])
+        inv_beta = 1.0 / beta if beta > 0.0 else 0.0
+        has_lim = f[1] < math.inf or f[4] < math.inf
+        # One axis: the per-axis loop takes |v| as the limit's magnitude, like f_max_mode=per_axis.
+        lim_axis = bool(ipar[1] or ipar[2])
+        return (int(ipar[0]), beta, inv_beta, f[7] * f[7], lim_axis, has_lim, lims, bool(ipar[3]), f[8], f[9])
+
+    def _step_scalar(self, state: PCState, f2: float, v: float, h: float) -> tuple[PCState, PCOutput]:
+        """:meth:`step` for one axis, float inputs and no window: the kernel's operations on Python floats.
+
+        It calls the kernel's helpers in the kernel's order, so it gives the
+        batch kernel's numbers bit for bit (a test checks it), in a few
+        microseconds instead of a run over one sample.
+        """
+        if not (math.isfinite(f2) and math.isfinite(v)):
+            raise UsageError("f2 and v must be finite; clean the recording (NaN or inf found)")
+        if not (h > 0.0 and math.isfinite(h)):
+            raise UsageError("dt must be > 0 and finite at every sample; check the clock")
+        caus, beta, inv_beta, z2, lim_axis, has_lim, lims, reset, f_free, t_free = self._scalar_params
+        c = float(state.control_J[0])
+        q = float(state.credit_J[0])
+        quiet = state.quiet_s
+        vsq = v * v
+        fsq = f2 * f2
+        reset_now = False
+        if reset:
+            quiet, reset_now = _free_motion(fsq, h, quiet, f_free, t_free)
+        use_series, qi = _split(caus, vsq, fsq, h, beta, inv_beta, z2)
+        cp = c + f2 * v * h
+        qn = q + qi
+        e, eth = (0.0, 0.0) if reset_now else (cp, -qn)
+        dd, gain, flag = _damper(e, eth, use_series, vsq, fsq, abs(v), abs(f2), h, lim_axis, has_lim, lims)
+        c, q = (0.0, 0.0) if reset_now else (cp + dd, qn)
+        new_state = _built(
+            PCState,
+            {
+                "dim": 1,
+                "control_J": np.array([c]),
+                "credit_J": np.array([q]),
+                "quiet_s": quiet,
+                "time_s": state.time_s + h,
+                "hist_t": state.hist_t,
+                "hist_c": state.hist_c,
+                "hist_q": state.hist_q,
+                "ref": -1,
+            },
+        )
+        # The outputs as PCTrace forms them from the kernel's buffer.
+        mode = flag & 3
+        saturated = flag >= 4
+        alpha = gain if mode == MODE_SERIES else 0.0
+        conductance = gain if mode == MODE_PARALLEL else 0.0
+        threshold = eth if beta > 0.0 else 0.0
+        fpc = 0.0
+        vpc = 0.0
+        if caus != 1:
+            fpc = alpha * v
+            if lims[4] < math.inf:
+                fpc = min(max(fpc, -lims[4]), lims[4])
+        if caus != 0:
+            vpc = conductance * f2
+            if lims[5] < math.inf:
+                vpc = min(max(vpc, -lims[5]), lims[5])
+        short = (threshold - e) - dd
+        carried = short if (saturated or mode == MODE_IDLE) and short > 0.0 else 0.0
+        out = _built(
+            PCOutput,
+            {
+                "fpc": fpc,
+                "vpc": vpc,
+                "f_out": f2 if caus == 1 else f2 + fpc,
+                "v_out": v if caus == 0 else v + vpc,
+                "alpha": alpha,
+                "conductance": conductance,
+                "energy_J": e,
+                "threshold_J": threshold,
+                "carried_J": carried,
+                "dissipated_J": dd,
+                "saturated": saturated,
+                "mode": mode,
+            },
+        )
+        return new_state, out
+
+
+_SCALARS = (float, int, np.floating, np.integer)
+_T = TypeVar("_T")
+
+
+def _built(cls: type[_T], values: dict[str, Any]) -> _T:
+    """An instance of a frozen dataclass from all its fields, without the generated ``__init__``.
+
+    The same object as ``cls(**values)``, in a third of the time (the
+    generated ``__init__`` of a frozen dataclass sets each field through
+    ``object.__setattr__``); for :meth:`PCVariant.step`, called once a tick.
+    """
+    obj = object.__new__(cls)
+    object.__setattr__(obj, "__dict__", values)
+    return obj
 
 
 _DEFAULTS = PCVariant(name="-")
@@ -589,11 +700,153 @@ class PCTrace:
 
 
 # --------------------------------------------------------------------- kernel
-# Why one long function: it is compiled by numba when numba is installed and
-# run as plain Python otherwise (the reference), and numba cannot call a plain
-# Python helper. It has a lean loop for one PO without window or reset (the
-# common case: the window and reset code, even when skipped, slows the loop
-# down), a full loop for one PO, and a loop for one PO per axis.
+# The kernel and its helpers are plain Python over arrays and floats. With
+# numba installed the helpers are registered with
+# ``numba.extending.register_jitable(inline="always")`` and the kernel compiled
+# (the helpers inlined into it, so the loops run as fast as one hand-written
+# function); without numba, or with engine="python", the same source runs as
+# plain Python, the reference. PCVariant.step calls the same helpers on Python
+# floats, so it agrees with the kernel bit for bit. The kernel has a lean loop
+# for one PO without window or reset (the common case: the window and reset
+# code, even when skipped, slows the loop down), a full loop for one PO, and a
+# loop for one PO per axis.
+
+_TINY = 1.0e-290  # |v|^2 dt (or |f2|^2 dt) at or below it counts as the deadband
+
+
+def _reduce(f2: FloatArray, v: FloatArray, k: int, d: int) -> tuple[float, float, float, float, float]:
+    """Sample k of a ``(n, d)`` port: ``f2·v``, ``|v|^2``, ``|f2|^2``, ``max|v_j|``, ``max|f2_j|``."""
+    if d == 1:
+        # Same values as the loop below (0 + x == x), without the loop.
+        fj = f2[k, 0]
+        vj = v[k, 0]
+        return fj * vj, vj * vj, fj * fj, abs(vj), abs(fj)
+    p = 0.0
+    vsq = 0.0
+    fsq = 0.0
+    vabs = 0.0
+    fabs = 0.0
+    for j in range(d):
+        fj = f2[k, j]
+        vj = v[k, j]
+        p += fj * vj
+        vsq += vj * vj
+        fsq += fj * fj
+        vabs = max(vabs, abs(vj))
+        fabs = max(fabs, abs(fj))
+    return p, vsq, fsq, vabs, fabs
+
+
+def _split(caus: int, vsq: float, fsq: float, h: float, beta: float, inv_beta: float, z2: float) -> tuple[bool, float]:
+    """Which element acts (True: series) and the threshold increment of eq. (24)."""
+    use_series = (caus == 0) | ((caus == 2) & (z2 * vsq >= fsq))
+    if caus == 0:
+        qi = beta * vsq * h
+    elif caus == 1:
+        qi = inv_beta * fsq * h
+    else:
+        qi = min(beta * vsq, inv_beta * fsq) * h
+    return use_series, qi
+
+
+def _damper(
+    e: float,
+    eth: float,
+    use_series: bool,
+    vsq: float,
+    fsq: float,
+    vabs: float,
+    fabs: float,
+    h: float,
+    lim_axis: bool,
+    has_lim: bool,
+    lims: tuple[float, float, float, float, float, float],
+) -> tuple[float, float, int]:
+    """One damper step: the energy ``d`` it absorbs, its gain and the flag (mode + 4 if saturated).
+
+    ``e`` and ``eth`` are the PO and threshold before it acts; ``lims`` is
+    ``(v_min^2, f_min^2, alpha_max, g_max, f_max, v_max)``.
+    """
+    v_min2, f_min2, a_max, g_max, f_max, v_max = lims
+    # First what depends only on this sample's v and f2 ...
+    mag2 = vsq if use_series else fsq
+    dead2 = v_min2 if use_series else f_min2
+    den = mag2 * h
+    cap = a_max if use_series else g_max
+    if has_lim:
+        mag = (vabs if use_series else fabs) if lim_axis else math.sqrt(mag2)
+        lim = f_max if use_series else v_max
+        cap = min(cap, lim / (mag if mag > 0.0 else 1.0))
+    # Outside the deadband, and a damper that cannot overflow.
+    live = (mag2 > dead2) & (den > _TINY)
+    capden = cap * den if live else 0.0
+    cap_live = cap if live else 0.0
+    den_live = den if live else 1.0
+    # ... then the recursion, free of data-dependent branches (min and max
+    # compile to minsd/maxsd): mispredicted branches cost more than the
+    # arithmetic, and the chain c -> deficit -> dd -> c is kept short.
+    deficit = eth - e
+    dd = max(min(deficit, capden), 0.0)
+    gain = max(min(deficit / den_live, cap_live), 0.0)
+    acts = (deficit > 0.0) & live
+    clamped = acts & (deficit > capden)
+    md = int(acts) * (MODE_PARALLEL - int(use_series))  # 0, 1 series or 2 parallel
+    return dd, gain, md + 4 * int(clamped)
+
+
+def _free_motion(fsq: float, h: float, quiet: float, f_free: float, t_free: float) -> tuple[float, bool]:
+    """Free-motion detector on the whole force vector (Sec. VI): the quiet time and whether to reset."""
+    if math.sqrt(fsq) < f_free:
+        quiet += h
+    else:
+        quiet = 0.0
+    return quiet, quiet >= t_free
+
+
+def _window_start(hist_t: FloatArray, ref: int, row: int, time: float, window: float) -> int:
+    """The row the window of ``window`` seconds ending at ``time`` starts after."""
+    while ref + 1 < row and hist_t[ref + 1] <= time - window:
+        ref += 1
+    return ref
+
+
+def _lean_loop(
+    f2: FloatArray,
+    v: FloatArray,
+    dt: FloatArray,
+    buf: FloatArray,
+    flags: Int8Array,
+    cols: tuple[Any, Any, Any, Any],
+    pars: tuple[bool, float, float, float, tuple[float, float, float, float, float, float]],
+    caus: int,
+    has_lim: bool,
+    c: float,
+    q: float,
+    time: float,
+) -> tuple[float, float, float]:
+    """The kernel's loop for one PO without window or reset (the common case); returns (C, Eth sum, time)."""
+    ce, ct, cd, cg = cols
+    lim_axis, beta, inv_beta, z2, lims = pars
+    d = f2.shape[1]
+    for k in range(f2.shape[0]):
+        h = dt[k]
+        time += h
+        p, vsq, fsq, vabs, fabs = _reduce(f2, v, k, d)
+        use_series, qi = _split(caus, vsq, fsq, h, beta, inv_beta, z2)
+        cp = c + p * h
+        qn = q + qi
+        dd, gain, flag = _damper(cp, -qn, use_series, vsq, fsq, vabs, fabs, h, lim_axis, has_lim, lims)
+        buf[k, ct] = -qn  # ct == ce when there is no threshold column
+        buf[k, ce] = cp
+        buf[k, cd] = dd
+        buf[k, cg] = gain
+        flags[k, 0] = flag
+        c = cp + dd
+        q = qn
+    return c, q, time
+
+
+_HELPERS = (_reduce, _split, _damper, _free_motion, _window_start, _lean_loop)
 
 
 def _pc_kernel(
@@ -660,95 +913,43 @@ def _pc_kernel(
     cg = np.uint64(cgi)
     beta = fpar[0]
     f_max = fpar[1]
-    a_max = fpar[2]
-    v_min2 = fpar[3] * fpar[3]
     v_max = fpar[4]
-    g_max = fpar[5]
-    f_min2 = fpar[6] * fpar[6]
+    lims = (fpar[3] * fpar[3], fpar[6] * fpar[6], fpar[2], fpar[5], f_max, v_max)
     z2 = fpar[7] * fpar[7]
     f_free = fpar[8]
     t_free = fpar[9]
     window = fpar[10]
     inv_beta = 1.0 / beta if beta > 0.0 else 0.0
-    tiny = 1.0e-290
     inf = math.inf
     has_lim = f_max < inf or v_max < inf
+    # One axis: the norm of f2 or v is its absolute value (sqrt(x*x) == |x|
+    # unless x*x overflows), so the limit needs no square root.
+    lim_axis = lim_axis or d == 1
     quiet = scal[0]
     time = scal[1]
     ref = ref0
 
     if not per_axis and not windowed and not do_reset_mode:
+        # Each causality, with and without a limit, gets a loop of its own
+        # (numba inlines _lean_loop with the constants): the selects between
+        # the series and the parallel element, and the limit, are compiled
+        # only where they apply.
+        cols = (ce, ct, cd, cg)
+        pars = (lim_axis, beta, inv_beta, z2, lims)
         c = control[0]
         q = credit[0]
-        for k in range(n):
-            h = dt[k]
-            time += h
-            if d == 1:
-                # Same values as the loop below (0 + x == x), without the loop.
-                fj = f2[k, 0]
-                vj = v[k, 0]
-                p = fj * vj
-                vsq = vj * vj
-                fsq = fj * fj
-                vabs = abs(vj)
-                fabs = abs(fj)
-            else:
-                p = 0.0
-                vsq = 0.0
-                fsq = 0.0
-                vabs = 0.0
-                fabs = 0.0
-                for j in range(d):
-                    fj = f2[k, j]
-                    vj = v[k, j]
-                    p += fj * vj
-                    vsq += vj * vj
-                    fsq += fj * fj
-                    vabs = max(vabs, abs(vj))
-                    fabs = max(fabs, abs(fj))
-            p = p * h
-            use_series = (caus == 0) | ((caus == 2) & (z2 * vsq >= fsq))
-            if caus == 0:
-                qi = beta * vsq * h
-            elif caus == 1:
-                qi = inv_beta * fsq * h
-            else:
-                qi = min(beta * vsq, inv_beta * fsq) * h
-            cp = c + p
-            qn = q + qi
-            e = cp
-            eth = -qn
-            # First what depends only on this sample's v and f2 ...
-            mag2 = vsq if use_series else fsq
-            dead2 = v_min2 if use_series else f_min2
-            den = mag2 * h
-            cap = a_max if use_series else g_max
-            if has_lim:
-                mag = (vabs if use_series else fabs) if lim_axis else math.sqrt(mag2)
-                lim = f_max if use_series else v_max
-                cap = min(cap, lim / (mag if mag > 0.0 else 1.0))
-            # Outside the deadband, and a damper that cannot overflow: |v|^2 dt (or
-            # |f2|^2 dt) at or below 1e-290 counts as the deadband.
-            live = (mag2 > dead2) & (den > tiny)
-            capden = cap * den if live else 0.0
-            cap_live = cap if live else 0.0
-            den_live = den if live else 1.0
-            # ... then the recursion, free of data-dependent branches (min and max
-            # compile to minsd/maxsd): mispredicted branches cost more than the
-            # arithmetic, and the chain c -> deficit -> dd -> c is kept short.
-            deficit = eth - e
-            dd = max(min(deficit, capden), 0.0)
-            gain = max(min(deficit / den_live, cap_live), 0.0)
-            acts = (deficit > 0.0) & live
-            clamped = acts & (deficit > capden)
-            md = int(acts) * (MODE_PARALLEL - int(use_series))  # 0, 1 series or 2 parallel
-            buf[k, ct] = eth  # ct == ce when there is no threshold column
-            buf[k, ce] = e
-            buf[k, cd] = dd
-            buf[k, cg] = gain
-            flags[k, 0] = md + 4 * int(clamped)
-            c = cp + dd
-            q = qn
+        if caus == 0 and has_lim:
+            c, q, time = _lean_loop(f2, v, dt, buf, flags, cols, pars, 0, True, c, q, time)
+        elif caus == 0:
+            c, q, time = _lean_loop(f2, v, dt, buf, flags, cols, pars, 0, False, c, q, time)
+        elif caus == 1 and has_lim:
+            c, q, time = _lean_loop(f2, v, dt, buf, flags, cols, pars, 1, True, c, q, time)
+        elif caus == 1:
+            c, q, time = _lean_loop(f2, v, dt, buf, flags, cols, pars, 1, False, c, q, time)
+        elif has_lim:
+            c, q, time = _lean_loop(f2, v, dt, buf, flags, cols, pars, 2, True, c, q, time)
+        else:
+            c, q, time = _lean_loop(f2, v, dt, buf, flags, cols, pars, 2, False, c, q, time)
         control[0] = c
         credit[0] = q
         scal[1] = time
@@ -761,40 +962,15 @@ def _pc_kernel(
         for k in range(n):
             h = dt[k]
             time += h
-            p = 0.0
-            vsq = 0.0
-            fsq = 0.0
-            vabs = 0.0
-            fabs = 0.0
-            for j in range(d):
-                fj = f2[k, j]
-                vj = v[k, j]
-                p += fj * vj
-                vsq += vj * vj
-                fsq += fj * fj
-                vabs = max(vabs, abs(vj))
-                fabs = max(fabs, abs(fj))
-            p = p * h
+            p, vsq, fsq, vabs, fabs = _reduce(f2, v, k, d)
             reset_now = False
             if do_reset_mode:
-                # Free-motion detector on the whole force vector (Sec. VI).
-                if math.sqrt(fsq) < f_free:
-                    quiet += h
-                else:
-                    quiet = 0.0
-                reset_now = quiet >= t_free
+                quiet, reset_now = _free_motion(fsq, h, quiet, f_free, t_free)
             row = h0 + k
             if windowed and not reset_now:
-                while ref + 1 < row and hist_t[ref + 1] <= time - window:
-                    ref += 1
-            use_series = (caus == 0) | ((caus == 2) & (z2 * vsq >= fsq))
-            if caus == 0:
-                qi = beta * vsq * h
-            elif caus == 1:
-                qi = inv_beta * fsq * h
-            else:
-                qi = min(beta * vsq, inv_beta * fsq) * h
-            cp = c + p
+                ref = _window_start(hist_t, ref, row, time, window)
+            use_series, qi = _split(caus, vsq, fsq, h, beta, inv_beta, z2)
+            cp = c + p * h
             qn = q + qi
             if windowed and ref >= 0:
                 e = cp - hist_c[ref, 0]
@@ -805,35 +981,12 @@ def _pc_kernel(
             if reset_now:
                 e = 0.0
                 eth = 0.0
-            # First what depends only on this sample's v and f2 ...
-            mag2 = vsq if use_series else fsq
-            dead2 = v_min2 if use_series else f_min2
-            den = mag2 * h
-            cap = a_max if use_series else g_max
-            if has_lim:
-                mag = (vabs if use_series else fabs) if lim_axis else math.sqrt(mag2)
-                lim = f_max if use_series else v_max
-                cap = min(cap, lim / (mag if mag > 0.0 else 1.0))
-            # Outside the deadband, and a damper that cannot overflow: |v|^2 dt (or
-            # |f2|^2 dt) at or below 1e-290 counts as the deadband.
-            live = (mag2 > dead2) & (den > tiny)
-            capden = cap * den if live else 0.0
-            cap_live = cap if live else 0.0
-            den_live = den if live else 1.0
-            # ... then the recursion, free of data-dependent branches (min and max
-            # compile to minsd/maxsd): mispredicted branches cost more than the
-            # arithmetic, and the chain c -> deficit -> dd -> c is kept short.
-            deficit = eth - e
-            dd = max(min(deficit, capden), 0.0)
-            gain = max(min(deficit / den_live, cap_live), 0.0)
-            acts = (deficit > 0.0) & live
-            clamped = acts & (deficit > capden)
-            md = int(acts) * (MODE_PARALLEL - int(use_series))  # 0, 1 series or 2 parallel
+            dd, gain, flag = _damper(e, eth, use_series, vsq, fsq, vabs, fabs, h, lim_axis, has_lim, lims)
             buf[k, ct] = eth  # ct == ce when there is no threshold column
             buf[k, ce] = e
             buf[k, cd] = dd
             buf[k, cg] = gain
-            flags[k, 0] = md + 4 * int(clamped)
+            flags[k, 0] = flag
             if reset_now:
                 c = 0.0
                 q = 0.0
@@ -861,30 +1014,18 @@ def _pc_kernel(
             fn = 0.0
             for j in range(d):
                 fn += f2[k, j] * f2[k, j]
-            if math.sqrt(fn) < f_free:
-                quiet += h
-            else:
-                quiet = 0.0
-            reset_now = quiet >= t_free
+            quiet, reset_now = _free_motion(fn, h, quiet, f_free, t_free)
         row = h0 + k
         if windowed and not reset_now:
-            while ref + 1 < row and hist_t[ref + 1] <= time - window:
-                ref += 1
+            ref = _window_start(hist_t, ref, row, time, window)
         # Pass 1: each axis on its own.
         for i in range(m):
             fi = f2[k, i]
             vi = v[k, i]
-            p = fi * vi * h
             vsq = vi * vi
             fsq = fi * fi
-            use_series = (caus == 0) | ((caus == 2) & (z2 * vsq >= fsq))
-            if caus == 0:
-                qi = beta * vsq * h
-            elif caus == 1:
-                qi = inv_beta * fsq * h
-            else:
-                qi = min(beta * vsq, inv_beta * fsq) * h
-            cp = control[i] + p
+            use_series, qi = _split(caus, vsq, fsq, h, beta, inv_beta, z2)
+            cp = control[i] + fi * vi * h
             qn = credit[i] + qi
             if windowed and ref >= 0:
                 e = cp - hist_c[ref, i]
@@ -895,35 +1036,12 @@ def _pc_kernel(
             if reset_now:
                 e = 0.0
                 eth = 0.0
-            # First what depends only on this sample's v and f2 ...
-            mag2 = vsq if use_series else fsq
-            dead2 = v_min2 if use_series else f_min2
-            den = mag2 * h
-            cap = a_max if use_series else g_max
-            if has_lim:
-                mag = abs(vi) if use_series else abs(fi)
-                lim = f_max if use_series else v_max
-                cap = min(cap, lim / (mag if mag > 0.0 else 1.0))
-            # Outside the deadband, and a damper that cannot overflow: |v|^2 dt (or
-            # |f2|^2 dt) at or below 1e-290 counts as the deadband.
-            live = (mag2 > dead2) & (den > tiny)
-            capden = cap * den if live else 0.0
-            cap_live = cap if live else 0.0
-            den_live = den if live else 1.0
-            # ... then the recursion, free of data-dependent branches (min and max
-            # compile to minsd/maxsd): mispredicted branches cost more than the
-            # arithmetic, and the chain c -> deficit -> dd -> c is kept short.
-            deficit = eth - e
-            dd = max(min(deficit, capden), 0.0)
-            gain = max(min(deficit / den_live, cap_live), 0.0)
-            acts = (deficit > 0.0) & live
-            clamped = acts & (deficit > capden)
-            md = int(acts) * (MODE_PARALLEL - int(use_series))  # 0, 1 series or 2 parallel
+            dd, gain, flag = _damper(e, eth, use_series, vsq, fsq, abs(vi), abs(fi), h, True, has_lim, lims)
             buf[k, cti + i] = eth
             buf[k, cei + i] = e
             buf[k, cdi + i] = dd
             buf[k, cgi + i] = gain
-            flags[k, i] = md + 4 * int(clamped)
+            flags[k, i] = flag
             credit[i] = qn
         # Pass 2: a norm limit couples the axes: scale the whole vector (and
         # the energies the scaled axes dissipate) so that its norm fits.
@@ -981,8 +1099,14 @@ def _compiled_kernel() -> Callable[..., int] | None:
         import numba  # noqa: F401
     except ImportError:
         return None
+    from numba.extending import register_jitable
+
     from pocli._jit import njit_cached
 
+    # The kernel calls the helpers by their global names: registered, numba
+    # compiles each call as the helper's body inlined (numba IR inlining).
+    for helper in _HELPERS:
+        register_jitable(inline="always")(helper)
     # error_model="numpy": every division is guarded, so skip numba's checks.
     fn: Callable[..., int] = njit_cached(_pc_kernel, error_model="numpy")
     _COMPILED.append(fn)
@@ -1037,6 +1161,17 @@ def _as_port_array(name: str, x: npt.ArrayLike) -> FloatArray:
     return a
 
 
+def _check_inputs(f2: FloatArray, v: FloatArray, dt: FloatArray) -> None:
+    """Raise UsageError unless f2, v and dt are finite and dt > 0 (``run(check=True)``)."""
+    # A finite sum proves every term finite (a NaN or inf would propagate);
+    # only an overflowing or non-finite sum needs the element-wise test.
+    for x in (f2, v):
+        if not (math.isfinite(float(x.sum())) or np.isfinite(x).all()):
+            raise UsageError("f2 and v must be finite; clean the recording (NaN or inf found)")
+    if dt.size and not (dt.min() > 0 and (math.isfinite(float(dt.sum())) or np.isfinite(dt).all())):
+        raise UsageError("dt must be > 0 and finite at every sample; check the clock")
+
+
 def run(
     variant: PCVariant,
     f2: npt.ArrayLike,
@@ -1086,14 +1221,6 @@ def run(
     n = fa.shape[0]
     if dta.shape != (n,):
         raise UsageError(f"dt must have shape ({n},) like f2 and v, got {dta.shape}")
-    if check:
-        # A finite sum proves every term finite (a NaN or inf would propagate);
-        # only an overflowing or non-finite sum needs the element-wise test.
-        for x in (fa, va):
-            if not (math.isfinite(float(x.sum())) or np.isfinite(x).all()):
-                raise UsageError("f2 and v must be finite; clean the recording (NaN or inf found)")
-        if n and not (dta.min() > 0 and (math.isfinite(float(dta.sum())) or np.isfinite(dta).all())):
-            raise UsageError("dt must be > 0 and finite at every sample; check the clock")
     one_d = fa.ndim == 1
     f2d = np.ascontiguousarray(fa.reshape(n, 1) if one_d else fa)
     v2d = np.ascontiguousarray(va.reshape(n, 1) if one_d else va)
@@ -1113,6 +1240,14 @@ def run(
         kernel = compiled if compiled is not None else _pc_kernel
     else:
         raise UsageError(f"engine must be auto, numba or python, not {engine!r}")
+    # Compiled and without a reset, the check of f2 and v comes after the
+    # kernel, for free: a NaN or inf stays in the final energy (and in the
+    # final time), so finite ones prove the inputs finite; only otherwise (or
+    # after an overflow) are the inputs tested. dt > 0 is tested first. (The
+    # Python kernel would warn on a NaN, so it is checked first.)
+    post_check = check and variant.reset == "none" and kernel is not _pc_kernel
+    if check and n and not (post_check and dta.min() > 0):
+        _check_inputs(fa, va, dta)
 
     ipar, fpar = _params(variant)
     windowed = variant.window_s is not None
@@ -1143,7 +1278,21 @@ def run(
     control = state.control_J.copy()
     credit = state.credit_J.copy()
     scal = np.array([state.quiet_s, state.time_s])
-    ref = kernel(f2d, v2d, dta, ipar, fpar, control, credit, scal, hist_t, hist_c, hist_q, h0, state.ref, buf, flags)
+    args = (f2d, v2d, dta, ipar, fpar, control, credit, scal, hist_t, hist_c, hist_q, h0, state.ref, buf, flags)
+    if kernel is not _pc_kernel:
+        # A call with new argument types compiles (or loads the cache). numba's
+        # IR inlining of the helpers trips a pedantic internal check that warns
+        # and changes nothing (NumbaIRAssumptionWarning); keep it out of the
+        # user's output.
+        from numba.core.errors import NumbaIRAssumptionWarning
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NumbaIRAssumptionWarning)
+            ref = kernel(*args)
+    else:
+        ref = kernel(*args)
+    if post_check and n and not (math.isfinite(float(control.sum())) and math.isfinite(float(scal[1]))):
+        _check_inputs(fa, va, dta)
     if windowed:
         start = max(ref, 0)
         new_state = PCState(
