@@ -44,7 +44,15 @@ from .cases import Case, Fifo, Link
 
 REPO = Path(__file__).resolve().parents[2]
 MEMORY_CAP = 2 * 1024**3  # RLIMIT_AS of every run
-MEMORY_MARGIN = 200 * 1024**2  # over the clean run's peak RSS
+MEMORY_MARGIN = 200 * 1024**2  # over the clean run's peak RSS, for inputs under 1 MB (issue 9)
+# An input over 1 MB may take memory in proportion: this many bytes per input byte beyond 1 MB (a
+# 1 M-column CSV header of 7 MB makes pyarrow hold per-column state: about 40 bytes per header byte).
+MEMORY_PER_INPUT_BYTE = 64
+
+
+def memory_limit(ref_rss: int, input_bytes: int) -> int:
+    """The peak RSS a case may reach: the clean run's, plus the margin, plus its share for a large input."""
+    return ref_rss + MEMORY_MARGIN + MEMORY_PER_INPUT_BYTE * max(0, input_bytes - 1024**2)
 BAD = ("data-loss", "hang", "memory", "traceback", "silently-wrong", "wrong-error")
 GOOD = ("clean-error", "right")
 CLASSES = ("clean-error", "right", "silently-wrong", "wrong-error", "traceback", "hang", "memory", "data-loss")
@@ -407,7 +415,8 @@ class Runner:
             return "data-loss", f"input changed: {', '.join(changed)}"
         if broken:
             return "data-loss", f"output left incomplete: {', '.join(broken)}"
-        limit = (ref.rss_bytes if ref else 0) + MEMORY_MARGIN
+        size = sum(len(v) for v in case.files.values() if isinstance(v, bytes))
+        limit = memory_limit(ref.rss_bytes if ref else 0, size)
         if (rc is not None and rc == -signal.SIGKILL) or "MemoryError" in stderr or (ref and rss > limit):
             late = f", then no exit after {case.timeout_s:.0f} s" if rc is None else ""
             return "memory", f"peak RSS {rss / 2**20:.0f} MB, limit {limit / 2**20:.0f} MB{late}"

@@ -128,3 +128,10 @@ def test_generators_are_deterministic() -> None:
     ).stdout.strip()
     assert digest(MODULES) == there
     assert len(there) == len(hashlib.sha256().hexdigest())
+
+
+def test_the_memory_limit_is_200_MB_for_small_inputs_and_grows_only_past_1_MB() -> None:
+    from tests.faults.runner import MEMORY_MARGIN, memory_limit
+
+    assert memory_limit(100, 0) == memory_limit(100, 1024**2) == 100 + MEMORY_MARGIN
+    assert memory_limit(100, 1024**2 + 10) == 100 + MEMORY_MARGIN + 640
