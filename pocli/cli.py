@@ -165,6 +165,18 @@ def _runs_inputs(paths: Sequence[Path], *, sidecars: bool = True) -> list[Input]
     return [item for path in paths for item in run_inputs(path, sidecars=sidecars)]
 
 
+def _run_inputs_of(args: argparse.Namespace) -> dict[str, Any]:
+    """The audit's input options (network, ports, time column ...): the same keywords for audit and gate."""
+    return {
+        "network": args.network,
+        "ports": args.port,
+        "joint_ports": args.joint_ports,
+        "time_source": args.time_source,
+        "time_column": args.time_column,
+        "time_unit": args.time_unit,
+    }
+
+
 def _cmd_audit(args: argparse.Namespace) -> int:
     from pocli.auditing import audit_file
     from pocli.report.terminal import audit_summary
@@ -181,17 +193,7 @@ def _cmd_audit(args: argparse.Namespace) -> int:
     docs: list[dict[str, Any]] = []
     for path in paths:
         try:
-            result = audit_file(
-                path,
-                args.network,
-                args.port,
-                joint_ports=args.joint_ports,
-                time_source=args.time_source,
-                time_column=args.time_column,
-                time_unit=args.time_unit,
-                tol_abs_J=args.tol_abs,
-                tol_rel=args.tol_rel,
-            )
+            result = audit_file(path, **_run_inputs_of(args), tol_abs_J=args.tol_abs, tol_rel=args.tol_rel)
         except PocliError as err:
             if len(paths) == 1:
                 raise
@@ -450,17 +452,7 @@ def _cmd_gate(args: argparse.Namespace) -> int:
     for name in args.files:
         path = Path(name)
         files.extend([path] if path.suffix == ".json" else _expand([name]))
-    result = gate_files(
-        files,
-        args.budget,
-        args.baseline,
-        network=args.network,
-        ports=args.port,
-        joint_ports=args.joint_ports,
-        time_source=args.time_source,
-        time_column=args.time_column,
-        time_unit=args.time_unit,
-    )
+    result = gate_files(files, args.budget, args.baseline, **_run_inputs_of(args))
     if args.junit:
         _write_text(args.junit, result.to_junit(), "--junit")
     if args.markdown:
