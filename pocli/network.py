@@ -38,6 +38,7 @@ __all__ = [
     "Network",
     "NetworkOrigin",
     "Port",
+    "Storage",
     "parse_port_spec",
     "sidecar_for",
     "sidecars_for",
@@ -114,12 +115,41 @@ class Port:
 
 
 @dataclass(frozen=True)
+class Storage:
+    """The energy a block stores, so that its audit tests ``E(n) >= S(n) - S(0)`` (docs/robots.md).
+
+    Exactly one form: ``urdf``, a rigid-body model whose kinetic plus potential
+    energy is S (the joints are the axes of the block's port ``port``, or of its
+    only port with a ``position``; ``joints`` names the URDF joint of each axis
+    when the axis names are not the URDF's); ``signal``, a recorded signal
+    holding S in J; or only ``initial_energy_J``, the constant ``E(0)`` of the
+    paper's Definition 1 (the audit tests ``E(n) + E(0) >= 0``).
+    """
+
+    urdf: Path | None = None
+    signal: str | None = None
+    initial_energy_J: float = 0.0
+    port: str | None = None
+    joints: tuple[str, ...] = ()
+
+    @property
+    def form(self) -> str:
+        """``"urdf"``, ``"signal"`` or ``"initial_energy"`` (the JSON ``storage.form``)."""
+        if self.urdf is not None:
+            return "urdf"
+        if self.signal is not None:
+            return "signal"
+        return "initial_energy"
+
+
+@dataclass(frozen=True)
 class Block:
     """A network element with its ports (eq. 4 sums their powers).
 
     A block of kind ``passivity_controller`` that ran on the device may name the
     blocks it ``controls`` and the threshold ``beta`` it used (eq. 24); the audit
-    then checks that it kept them passive.
+    then checks that it kept them passive. ``storage`` is the energy the block
+    stores (:class:`Storage`); the verdict then follows ``E - (S - S0)``.
     """
 
     name: str
@@ -127,6 +157,7 @@ class Block:
     ports: tuple[Port, ...]
     controls: tuple[str, ...] = ()
     beta: float = 0.0
+    storage: Storage | None = None
 
 
 @dataclass(frozen=True)
@@ -214,7 +245,8 @@ class Network:
         blocks_raw = data.get("block", [])
         if not isinstance(blocks_raw, list) or not blocks_raw:
             raise NetworkFileError(f"{where}: no [[block]] tables; describe at least one block with a port")
-        blocks = [_block(where, i, b) for i, b in enumerate(blocks_raw)]
+        base = None if source.startswith("<") else Path(source).parent
+        blocks = [_block(where, i, b, base) for i, b in enumerate(blocks_raw)]
         names = [b.name for b in blocks]
         for n in names:
             if names.count(n) > 1:
@@ -310,6 +342,9 @@ class Network:
         for p in self.ports:
             for n in (*p.force, *p.velocity, *p.position):
                 need(n)
+        for b in self.blocks:
+            if b.storage is not None and b.storage.signal is not None:
+                need(b.storage.signal)
         if self.clock:
             need(self.clock)
         return out
@@ -597,7 +632,51 @@ def _derived(where: str, name: str, spec: Any) -> DerivedSignal:
     return DerivedSignal(name, str(derive), _names(ctx, "from", spec["from"]), scale, unit)
 
 
-def _block(where: str, i: int, raw: Any) -> Block:
+_STORAGE_KEYS = ("urdf", "port", "joints")
+
+
+def _storage(where: str, name: str, raw: dict[str, Any], base: Path | None) -> Storage | None:
+    """The block's ``storage`` and ``initial_energy_J`` keys as a :class:`Storage` (None when neither)."""
+    ctx = f"{where}: block {name!r}"
+    e0 = 0.0
+    if "initial_energy_J" in raw:
+        e0 = finite_number(raw["initial_energy_J"], f"{ctx}: initial_energy_J", NetworkFileError, minimum=0.0)
+    if "storage" not in raw:
+        return Storage(initial_energy_J=e0) if "initial_energy_J" in raw else None
+    spec = raw["storage"]
+    form = 'storage = { urdf = "arm.urdf" } or storage = "S_J" (a signal holding the stored energy in J)'
+    if isinstance(spec, str):
+        if not spec:
+            raise NetworkFileError(f"{ctx}: storage is an empty string; use {form}")
+        return Storage(signal=spec, initial_energy_J=e0)
+    if not isinstance(spec, dict):
+        raise NetworkFileError(f"{ctx}: storage = {spec!r}; use {form}")
+    unknown = sorted(set(spec) - set(_STORAGE_KEYS))
+    if unknown:
+        raise NetworkFileError(
+            f"{ctx}: storage has unknown key(s) {', '.join(map(repr, unknown))}{_near(unknown[0], _STORAGE_KEYS)}; "
+            f"known: {', '.join(_STORAGE_KEYS)}"
+        )
+    urdf = spec.get("urdf")
+    if not (isinstance(urdf, str) and urdf):
+        raise NetworkFileError(f'{ctx}: storage needs urdf = "arm.urdf" (a path relative to the network file)')
+    path = Path(urdf).expanduser()
+    if not path.is_absolute() and base is not None:
+        path = base / path
+    if not path.is_file():
+        raise NetworkFileError(
+            f"{ctx}: storage urdf {str(path)!r} is not a file; give the path relative to the network file"
+        )
+    port = spec.get("port")
+    if port is not None and not (isinstance(port, str) and _NAME.match(port)):
+        raise NetworkFileError(f'{ctx}: storage port must be the name of one of its ports, e.g. port = "joints"')
+    joints = _names(f"{ctx}: storage", "joints", spec["joints"]) if "joints" in spec else ()
+    if len(set(joints)) != len(joints):
+        raise NetworkFileError(f"{ctx}: storage joints names a URDF joint twice; give each axis its own joint")
+    return Storage(urdf=path, initial_energy_J=e0, port=port, joints=joints)
+
+
+def _block(where: str, i: int, raw: Any, base: Path | None = None) -> Block:
     if not isinstance(raw, dict):
         raise NetworkFileError(f"{where}: [[block]] #{i + 1} must be a table")
     name = raw.get("name")
@@ -610,7 +689,7 @@ def _block(where: str, i: int, raw: Any) -> Block:
         raise NetworkFileError(
             f"{where}: block {name!r} has kind {kind!r}{_near(str(kind), BLOCK_KINDS)}; kinds: {', '.join(BLOCK_KINDS)}"
         )
-    unknown = set(raw) - {"name", "kind", "port", "controls", "beta"}
+    unknown = set(raw) - {"name", "kind", "port", "controls", "beta", "storage", "initial_energy_J"}
     if unknown:
         raise NetworkFileError(f"{where}: block {name!r} has unknown key(s) {', '.join(sorted(unknown))}")
     controls: tuple[str, ...] = ()
@@ -665,7 +744,50 @@ def _block(where: str, i: int, raw: Any) -> Block:
     for n in pnames:
         if pnames.count(n) > 1:
             raise NetworkFileError(f"{where}: block {name!r} has two ports named {n!r}")
-    return Block(name, kind, tuple(ports), controls, beta)
+    storage = _storage(where, name, raw, base)
+    if storage is not None:
+        if kind == "passivity_controller":
+            raise NetworkFileError(
+                f"{where}: block {name!r}: a passivity_controller stores no energy; remove storage/initial_energy_J"
+            )
+        _check_storage_port(f"{where}: block {name!r}", storage, ports)
+    return Block(name, kind, tuple(ports), controls, beta, storage)
+
+
+def _check_storage_port(ctx: str, storage: Storage, ports: list[Port] | tuple[Port, ...]) -> Port | None:
+    """The port whose axes are the URDF joints (None for other forms), or a NetworkFileError."""
+    if storage.urdf is None:
+        if storage.port is not None or storage.joints:
+            raise NetworkFileError(f"{ctx}: storage port and joints belong to the urdf form")
+        return None
+    names = [p.name for p in ports]
+    if storage.port is not None:
+        if storage.port not in names:
+            raise NetworkFileError(
+                f"{ctx}: storage port {storage.port!r} is not one of its ports{_near(storage.port, names)}"
+            )
+        chosen = next(p for p in ports if p.name == storage.port)
+    elif len(ports) == 1:
+        chosen = ports[0]
+    else:
+        with_position = [p for p in ports if p.position]
+        if len(with_position) != 1:
+            raise NetworkFileError(
+                f"{ctx}: storage urdf: say which port carries the joints with "
+                f'storage = {{ urdf = "...", port = "{names[0]}" }}'
+            )
+        chosen = with_position[0]
+    if not chosen.position:
+        raise NetworkFileError(
+            f"{ctx}: storage urdf needs the joint angles: give port {chosen.name!r} position = [...] "
+            "(one signal per joint, in rad) beside its force and velocity"
+        )
+    if storage.joints and len(storage.joints) != len(chosen.velocity) and len(chosen.velocity) > 1:
+        raise NetworkFileError(
+            f"{ctx}: storage joints names {len(storage.joints)} joints but port {chosen.name!r} has "
+            f"{len(chosen.velocity)} axes; give one URDF joint name per axis"
+        )
+    return chosen
 
 
 def parse_port_spec(spec: str) -> Block:
