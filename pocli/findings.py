@@ -420,6 +420,34 @@ def _connection_signs(bound: BoundNetwork, obs: Observation, tol: Tolerances) ->
     return out
 
 
+def _storage_active(fig: Figures) -> Finding:
+    """``active_block`` / ``marginal_block`` of a block with a storage: D, not the raw PO, fell."""
+    st = fig.storage
+    assert st is not None
+    n = len(fig.active_intervals)
+    return Finding(
+        "active_block" if fig.verdict == "active" else "marginal_block",
+        fig.name,
+        "high" if fig.verdict == "active" else "warning",
+        f"block {fig.name!r} ({fig.kind}) generated energy beyond its storage: D = E - (S - S0)"
+        f"{' + E0' if st.initial_energy_J else ''} fell to {st.dissipated_min_J:.4g} J at "
+        f"{st.dissipated_min_time_s:.4g} s, and it generated {fig.generated_max_J:.4g} J between "
+        f"{fig.generated_max_start_s:.4g} s and {fig.generated_max_end_s:.4g} s "
+        f"({n} active interval{'s' if n != 1 else ''}; tolerance {fig.tol_J:.3g} J; raw PO min "
+        f"{fig.energy_min_J:.4g} J)",
+        {
+            "energy_min_J": fig.energy_min_J,
+            "dissipated_min_J": st.dissipated_min_J,
+            "dissipated_min_time_s": st.dissipated_min_time_s,
+            "generated_max_J": fig.generated_max_J,
+            "active_intervals": n,
+            "tol_J": fig.tol_J,
+        },
+        fig.generated_max_start_s,
+        fig.generated_max_end_s,
+    )
+
+
 def _issue_finding(issue: DataIssue) -> Finding:
     severity = "info" if issue.code in ("time_unit_inferred", "held_samples", "clock_trimmed") else "warning"
     start = issue.times_s[0] if issue.times_s else None
@@ -465,6 +493,112 @@ def _time_gaps(bound: BoundNetwork, obs: Observation) -> Finding | None:
     )
 
 
+# stored_energy: a return is a visit within RETURN_EPS of an earlier state (each coordinate, as a fraction of its
+# range) after the state went RETURN_AWAY away; at least RETURN_MIN returns; states from at most RETURN_SAMPLES.
+RETURN_EPS = 0.02
+RETURN_AWAY = 0.25
+RETURN_MIN = 2
+RETURN_SAMPLES = 1500
+
+
+def _state(bound: BoundNetwork, obs: Observation, fig: Figures) -> FloatArray | None:
+    """The block's configuration and speed per sample: positions (or integrated velocities) and velocities."""
+    cols: list[FloatArray] = []
+    dt = obs.clock.dt_s
+    for key in fig.ports:
+        bp = bound.port(key)
+        x = bp.position if bp.position is not None else np.cumsum(bp.velocity * dt[:, None], axis=0)
+        cols.extend((x, bp.velocity))
+    z = np.column_stack(cols)
+    if not np.isfinite(z).all():
+        return None
+    span = np.ptp(z, axis=0)
+    keep = span > 0
+    if not np.any(keep):
+        return None
+    return np.asarray((z[:, keep] - z[:, keep].min(axis=0)) / span[keep], dtype=np.float64)
+
+
+def _stored_energy(bound: BoundNetwork, obs: Observation, fig: Figures, tol: Tolerances) -> Finding | None:
+    """A raw PO that falls but whose energy comes back whenever the state does: a storage, not a generator.
+
+    Conservative (docs/robots.md): every return of the block's state (configuration
+    and velocity, so kinetic energy too) to an earlier one must net
+    ``E(t2) - E(t1) >= -tol_J``, there must be at least ``RETURN_MIN`` returns,
+    and the block's largest fall must lie inside one of those loops. A
+    generator (a friction compensator, a delayed or negative-damping wall)
+    loses energy around every loop and never qualifies; the finding never
+    changes a verdict.
+    """
+    if fig.storage is not None or fig.verdict not in ("active", "marginal") or fig.name not in obs.block_energy:
+        return None
+    z_all = _state(bound, obs, fig)
+    if z_all is None:
+        return None
+    n = z_all.shape[0]
+    stride = max(1, -(-n // RETURN_SAMPLES))
+    idx = np.arange(0, n, stride)
+    z = z_all[idx]
+    e = obs.block_energy[fig.name][idx]
+    t = obs.clock.t_s[idx]
+    g0 = int(np.searchsorted(t, fig.generated_max_start_s, side="right")) - 1
+    g1 = int(np.searchsorted(t, fig.generated_max_end_s, side="left"))
+    returns = 0
+    worst = np.inf
+    worst_at = (0.0, 0.0)
+    covered = False
+    for i in range(z.shape[0] - 2):
+        r = np.max(np.abs(z[i + 1 :] - z[i]), axis=1)
+        away = np.maximum.accumulate(r) >= RETURN_AWAY
+        back = np.flatnonzero(away & (r <= RETURN_EPS))
+        if back.size == 0:
+            continue
+        j = back + i + 1
+        # one return per excursion: the first sample back after each time the state went away
+        first = j[np.concatenate(([True], np.diff(back) > 1))]
+        net = e[first] - e[i]
+        returns += int(first.size)
+        k = int(np.argmin(net))
+        if net[k] < worst:
+            worst = float(net[k])
+            worst_at = (float(t[i]), float(t[first[k]]))
+        if worst < -tol.tol_J(fig.flow_J):
+            return None
+        if i <= max(g0, 0) and int(first[-1]) >= g1:
+            covered = True
+    if returns < RETURN_MIN or not covered:
+        return None
+    return Finding(
+        "stored_energy",
+        fig.name,
+        "warning",
+        f"block {fig.name!r}'s PO fell to {fig.energy_min_J:.4g} J, but at all {returns} returns of its state "
+        f"(positions and velocities) to an earlier one its energy came back too (worst net "
+        f"{worst:.4g} J, tolerance {fig.tol_J:.3g} J), and its largest fall ({fig.generated_max_J:.4g} J) lies "
+        "inside such a loop: that is energy stored and returned (gravity, a spring), which Definition 1 allows; "
+        'declare the block\'s storage (storage = { urdf = "arm.urdf" } or storage = "S_J", docs/robots.md) to '
+        "audit E - (S - S0)",
+        {
+            "returns": returns,
+            "net_min_J": worst,
+            "net_min_from_s": worst_at[0],
+            "net_min_to_s": worst_at[1],
+            "generated_max_J": fig.generated_max_J,
+            "tol_J": fig.tol_J,
+        },
+        fig.generated_max_start_s,
+        fig.generated_max_end_s,
+    )
+
+
+def _storage_findings(obs: Observation) -> list[Finding]:
+    """The notes made while computing the blocks' storages (joints held at zero, joints matched by order)."""
+    severity = {"storage_joints_held": "warning", "storage_joints_by_order": "info"}
+    return [
+        Finding(code, block, severity.get(code, "info"), msg, dict(ev)) for block, code, msg, ev in obs.storage_notes
+    ]
+
+
 def diagnose(bound: BoundNetwork, obs: Observation, issues: list[DataIssue], tol: Tolerances) -> list[Finding]:
     """Every finding of an audit, most severe first."""
     found: list[Finding] = []
@@ -474,7 +608,11 @@ def diagnose(bound: BoundNetwork, obs: Observation, issues: list[DataIssue], tol
             or _constant_force(bound, obs, fig, tol)
             or _spring_like(bound, obs, fig, tol)
         )
-        if fig.verdict in ("active", "marginal"):
+        if signature is None:
+            signature = _stored_energy(bound, obs, fig, tol)
+        if fig.verdict in ("active", "marginal") and fig.storage is not None:
+            found.append(_storage_active(fig))
+        elif fig.verdict in ("active", "marginal"):
             n = len(fig.active_intervals)
             found.append(
                 Finding(
@@ -512,6 +650,7 @@ def diagnose(bound: BoundNetwork, obs: Observation, issues: list[DataIssue], tol
                     fig.generated_max_end_s,
                 )
             )
+    found.extend(_storage_findings(obs))
     found.extend(_connection_signs(bound, obs, tol))
     found.extend(_deployed_pc(bound, obs, tol))
     if obs.residual_rel > tol.tol_residual_rel:

@@ -404,6 +404,18 @@ class Network:
             for s in (f, v, x):
                 if s is not None:
                     used[s.name] = s
+        stored: dict[str, str] = {}  # block -> its storage signal
+        for b in self.blocks:
+            if b.storage is not None and b.storage.signal is not None:
+                sig = get(b.storage.signal)
+                if sig.dim != 1 or (sig.unit and sig.unit != "J"):
+                    what = f"{sig.dim} axes" if sig.dim != 1 else f"a value in {sig.unit}"
+                    raise NetworkFileError(
+                        f"{where}: block {b.name!r} has storage = {b.storage.signal!r}, a signal with {what}; "
+                        "the storage signal is one stored energy in J"
+                    )
+                used[sig.name] = sig
+                stored[b.name] = sig.name
         if self.clock:
             used[self.clock] = get(self.clock)
         for s in used.values():
@@ -459,12 +471,14 @@ class Network:
                 force_unit=f.unit,
                 velocity_unit=v.unit,
                 axes=(v.axes or f.axes or tuple(str(i) for i in range(v.dim))) if v.dim > 1 else (),
+                position_axes=x.axes if x is not None else (),
             )
             for p, f, v, x in resolved
         ]
         for bp in bports:
             _check_units(where, bp)
-        return BoundNetwork(self, np.ascontiguousarray(t), t0, clock_sig.name, bports, issues)
+        storage_signals = {b: np.ascontiguousarray(aligned[name]) for b, name in stored.items()}
+        return BoundNetwork(self, np.ascontiguousarray(t), t0, clock_sig.name, bports, issues, storage_signals)
 
 
 @dataclass
@@ -478,6 +492,7 @@ class BoundPort:
     force_unit: str = ""
     velocity_unit: str = ""
     axes: tuple[str, ...] = ()
+    position_axes: tuple[str, ...] = ()
 
     @property
     def dim(self) -> int:
@@ -494,6 +509,8 @@ class BoundNetwork:
     clock: str
     ports: list[BoundPort]
     issues: list[DataIssue]
+    storage_signals: dict[str, FloatArray] = field(default_factory=dict)
+    """Block name -> its ``storage = "S_J"`` signal on the clock (J)."""
 
     @property
     def t_s(self) -> FloatArray:

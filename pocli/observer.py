@@ -26,6 +26,7 @@ __all__ = [
     "Figures",
     "Interval",
     "Observation",
+    "StorageFigures",
     "Tolerances",
     "active_intervals",
     "energy",
@@ -35,7 +36,9 @@ __all__ = [
     "observe",
     "port_power",
     "scan",
+    "storage_verdict",
     "verdict",
+    "with_storage",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -323,6 +326,7 @@ class Figures:
     active_intervals: list[Interval]
     ports: list[str] = field(default_factory=list)
     axes: list[Figures] = field(default_factory=list)
+    storage: StorageFigures | None = None
 
     def to_dict(self) -> dict[str, object]:
         d: dict[str, object] = {
@@ -343,7 +347,102 @@ class Figures:
             d["ports"] = list(self.ports)
         if self.axes:
             d["axes"] = [a.to_dict() for a in self.axes]
+        if self.storage is not None:
+            d.update(self.storage.to_dict())
         return d
+
+
+@dataclass(frozen=True)
+class StorageFigures:
+    """The storage-aware figures of a block that declares a storage (docs/schema.md, docs/robots.md).
+
+    ``D(n) = E(n) - (S(n) - S(0)) + initial_energy_J``: the energy the block
+    dissipated. With a storage the block's ``verdict``, ``generated_max_*`` and
+    ``active_intervals`` follow D; ``energy_*`` stay the raw PO's and
+    ``raw_verdict`` is the raw PO's verdict.
+    """
+
+    form: str
+    initial_energy_J: float
+    storage_start_J: float
+    storage_end_J: float
+    dissipated_final_J: float
+    dissipated_min_J: float
+    dissipated_min_time_s: float
+    raw_verdict: str
+    allowance_J: float
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "storage": self.form,
+            "initial_energy_J": self.initial_energy_J,
+            "storage_start_J": self.storage_start_J,
+            "storage_end_J": self.storage_end_J,
+            "dissipated_final_J": self.dissipated_final_J,
+            "dissipated_min_J": self.dissipated_min_J,
+            "dissipated_min_time_s": self.dissipated_min_time_s,
+            "raw_verdict": self.raw_verdict,
+            "storage_allowance_J": self.allowance_J,
+        }
+
+
+def storage_verdict(dissipated_min_J: float, flow_J: float, allowance_J: float, tol: Tolerances) -> str:
+    """The verdict of a storage-aware observer: :func:`verdict` of D with a sampling allowance.
+
+    A sum of sampled powers meets a storage computed from the state only to
+    within about one sample's energy (the rectangle rule of eq. 3 against an
+    exact S), so D down to ``-(float floor + allowance_J)`` is ``passive``;
+    ``allowance_J`` is twice the largest one-sample energy ``|p(k)| dt_k``.
+    """
+    floor = tol.float_rel * flow_J + allowance_J
+    if dissipated_min_J >= -floor:
+        return "passive"
+    if dissipated_min_J >= -max(tol.tol_J(flow_J), floor):
+        return "marginal"
+    return "active"
+
+
+def with_storage(
+    raw: Figures,
+    e: FloatArray,
+    delta: FloatArray,
+    series_start_J: float,
+    series_end_J: float,
+    form: str,
+    initial_energy_J: float,
+    t_s: FloatArray,
+    tol: Tolerances,
+) -> tuple[Figures, FloatArray]:
+    """The figures of a block with a storage, and its D(n) (docs/robots.md).
+
+    ``generated_max_*`` and ``active_intervals`` are those of ``E - (S - S0)``
+    (the constant ``initial_energy_J`` moves no interval); ``verdict`` follows
+    the minimum of D by :func:`storage_verdict`.
+    """
+    g = e - delta
+    fig = figures(raw.name, raw.kind, g, raw.flow_J, t_s, tol)
+    d = g + initial_energy_J if initial_energy_J else g
+    i_min = int(np.argmin(d))
+    steps = np.abs(np.diff(e, prepend=0.0))
+    allowance = 2.0 * float(steps.max()) if steps.size else 0.0
+    dmin = float(d[i_min])
+    fig.verdict = storage_verdict(dmin, raw.flow_J, allowance, tol)
+    fig.energy_final_J = raw.energy_final_J
+    fig.energy_min_J = raw.energy_min_J
+    fig.energy_min_time_s = raw.energy_min_time_s
+    fig.ports = list(raw.ports)
+    fig.storage = StorageFigures(
+        form=form,
+        initial_energy_J=initial_energy_J,
+        storage_start_J=series_start_J,
+        storage_end_J=series_end_J,
+        dissipated_final_J=float(d[-1]),
+        dissipated_min_J=dmin,
+        dissipated_min_time_s=float(t_s[i_min]),
+        raw_verdict=raw.verdict,
+        allowance_J=allowance,
+    )
+    return fig, d
 
 
 def _scan(e: FloatArray, out: FloatArray) -> None:
@@ -463,6 +562,12 @@ class Observation:
     residual_final_J: float
     residual_rel: float
     total_flow_J: float
+    block_storage: dict[str, FloatArray] = field(default_factory=dict)
+    """Block name -> ``S(n) - S(0)`` for a block with a storage (docs/robots.md)."""
+    block_dissipated: dict[str, FloatArray] = field(default_factory=dict)
+    """Block name -> ``D(n) = E(n) - (S(n) - S(0)) + E0`` for a block with a storage."""
+    storage_notes: list[tuple[str, str, str, dict[str, object]]] = field(default_factory=list)
+    """``(block, code, message, evidence)`` from computing the storages (findings)."""
 
 
 def _same_signals(a: BoundPort, b: BoundPort) -> bool:
@@ -507,6 +612,9 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
 
     block_e: dict[str, FloatArray] = {}
     block_figs: list[Figures] = []
+    stored: dict[str, FloatArray] = {}
+    dissipated: dict[str, FloatArray] = {}
+    notes: list[tuple[str, str, str, dict[str, object]]] = []
     for block in bound.network.blocks:
         keys = [p.key for p in block.ports]
         if len(keys) == 1:  # the block's observer is its port's: reuse the figures
@@ -520,6 +628,24 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
             fig = figures(block.name, block.kind, e, None, t_s, tol)
         block_e[block.name] = e
         fig.ports = keys
+        if block.storage is not None:
+            from pocli.storage import block_storage
+
+            series = block_storage(bound, block)
+            fig, d = with_storage(
+                fig,
+                e,
+                series.delta,
+                series.start_J,
+                series.end_J,
+                block.storage.form,
+                block.storage.initial_energy_J,
+                t_s,
+                tol,
+            )
+            stored[block.name] = series.delta
+            dissipated[block.name] = d
+            notes.extend((block.name, code, msg, ev) for code, msg, ev in series.notes)
         block_figs.append(fig)
 
     link_e: dict[str, FloatArray] = {}
@@ -561,4 +687,7 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
         residual_final_J=float(total[-1]) if total.size else 0.0,
         residual_rel=residual_J / total_flow if total_flow > 0 else 0.0,
         total_flow_J=total_flow,
+        block_storage=stored,
+        block_dissipated=dissipated,
+        storage_notes=notes,
     )
