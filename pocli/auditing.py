@@ -121,7 +121,11 @@ class AuditResult:
         return json.dumps(self.to_dict(), indent=indent, allow_nan=False)
 
     def to_frame(self) -> pd.DataFrame:
-        """One row per block, link and port with its figures (pandas)."""
+        """One row per block, link and port with its figures (pandas).
+
+        ``raw_verdict`` is the raw PO's verdict (``verdict`` itself for a block without a
+        storage); ``dissipated_*`` are NaN there.
+        """
         import pandas as pd
 
         rows = []
@@ -139,12 +143,18 @@ class AuditResult:
                         "generated_max_J": f.generated_max_J,
                         "flow_J": f.flow_J,
                         "active_intervals": len(f.active_intervals),
+                        "raw_verdict": f.storage.raw_verdict if f.storage else f.verdict,
+                        "dissipated_min_J": f.storage.dissipated_min_J if f.storage else float("nan"),
+                        "dissipated_final_J": f.storage.dissipated_final_J if f.storage else float("nan"),
                     }
                 )
         return pd.DataFrame(rows).set_index("name")
 
     def energy_frame(self) -> pd.DataFrame:
-        """The observers' E(n) over time, one column per port, block and link (pandas)."""
+        """The observers' E(n) over time, one column per port, block and link (pandas).
+
+        A block with a storage adds ``storage:NAME`` (S(n) - S(0)) and ``dissipated:NAME`` (D(n)).
+        """
         import pandas as pd
 
         obs = self.observation
@@ -152,6 +162,8 @@ class AuditResult:
         cols.update({f"port:{k}": v for k, v in obs.port_energy.items()})
         cols.update({f"block:{k}": v for k, v in obs.block_energy.items()})
         cols.update({f"link:{k}": v for k, v in obs.link_energy.items()})
+        cols.update({f"storage:{k}": v for k, v in obs.block_storage.items()})  # S(n) - S(0)
+        cols.update({f"dissipated:{k}": v for k, v in obs.block_dissipated.items()})  # D(n)
         cols["tellegen_residual"] = obs.residual
         return pd.DataFrame(cols, index=pd.Index(obs.clock.t_s, name="time_s"))
 

@@ -30,6 +30,7 @@ __all__ = [
     "READABLE_SCHEMA_VERSIONS",
     "REPLAY_FIELDS",
     "SCHEMA_VERSION",
+    "STORAGE_FIELDS",
     "VARIANT_FIELDS",
     "AuditDoc",
     "Document",
@@ -81,6 +82,18 @@ FIGURE_FIELDS = (
     Field("generated_max_J", "number", 0.0),
     Field("active_intervals", "list"),
 )
+STORAGE_FIELDS = (
+    Field("storage", "string"),
+    Field("initial_energy_J", "number", 0.0),
+    Field("storage_start_J", "number"),
+    Field("storage_end_J", "number"),
+    Field("dissipated_final_J", "number"),
+    Field("dissipated_min_J", "number"),
+    Field("raw_verdict", "string"),
+)
+"""The fields of a block with a storage (docs/robots.md): all there when ``storage`` is, none otherwise."""
+STORAGE_FORMS = ("urdf", "signal", "initial_energy")
+VERDICTS = ("passive", "marginal", "active")
 INTERVAL_FIELDS = (Field("start_s", "number"), Field("end_s", "number"))
 REPLAY_FIELDS = (Field("source", "string"), Field("blocks", "list"), Field("variants", "list"))
 VARIANT_FIELDS = (Field("name", "string"), Field("pc_force_peak_N", "number", 0.0))
@@ -97,6 +110,10 @@ class SubjectFigures:
     generated_max_J: float
     active_intervals: tuple[tuple[float, float], ...]
     role: str = "block"
+    storage: str | None = None
+    """The storage form of a block that declares one (then ``generated_max_J`` and the intervals follow D)."""
+    dissipated_min_J: float | None = None
+    raw_verdict: str | None = None
 
 
 @dataclass(frozen=True)
@@ -239,7 +256,17 @@ def _subject(raw: Any, run: str, role: str, index: int, error: Error) -> Subject
         if w["end_s"] < w["start_s"]:
             raise error(f"{ictx}: end_s = {w['end_s']!r} is before start_s = {w['start_s']!r}")
         intervals.append((w["start_s"], w["end_s"]))
-    return SubjectFigures(v["name"], v["kind"], v["energy_min_J"], v["generated_max_J"], tuple(intervals), role)
+    extra: dict[str, Any] = {}
+    if "storage" in fig:
+        w = _fields(fig, STORAGE_FIELDS, ctx, error)
+        if w["storage"] not in STORAGE_FORMS:
+            raise error(f"{ctx}: storage = {w['storage']!r} is not one of {', '.join(STORAGE_FORMS)}")
+        if w["raw_verdict"] not in VERDICTS:
+            raise error(f"{ctx}: raw_verdict = {w['raw_verdict']!r} is not one of {', '.join(VERDICTS)}")
+        extra = {"storage": w["storage"], "dissipated_min_J": w["dissipated_min_J"], "raw_verdict": w["raw_verdict"]}
+    return SubjectFigures(
+        v["name"], v["kind"], v["energy_min_J"], v["generated_max_J"], tuple(intervals), role, **extra
+    )
 
 
 def _replay(doc: Mapping[str, Any], where: str, error: Error) -> ReplayDoc:

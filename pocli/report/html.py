@@ -293,6 +293,20 @@ def block_plot_spec(result: AuditResult, fig: Figures, key: str) -> PlotSpec:
     elif ports and ports[0].dim > 1:
         ea = _port_energy_axes(result, ports[0])
         energy_series += [Series(f"E {lab}", t, ea[:, i]) for i, lab in enumerate(_axis_labels(ports[0]))]
+    energy_title = "(c) energy (PO, eq. 3)"
+    if fig.storage is not None and fig.name in obs.block_dissipated:
+        # the verdict follows D = E - (S - S0) + E0: D thick, the raw PO and the storage beside it
+        energy_series = [
+            Series(
+                f"D {fig.name} = E − (S − S0)" + (" + E0" if fig.storage.initial_energy_J else ""),
+                t,
+                obs.block_dissipated[fig.name],
+                "main",
+            ),
+            Series(f"E {fig.name} (raw PO)", t, e_block),
+            Series(f"S − S0 ({fig.storage.form})", t, obs.block_storage[fig.name], "dashed"),
+        ]
+        energy_title = "(c) energy: raw PO E, stored S − S0, dissipated D (the verdict follows D)"
     pos_unit = _unit(
         {"rad" if bp.velocity_unit == "rad/s" else "m" if bp.velocity_unit == "m/s" else "" for bp in ports}
     )
@@ -301,7 +315,7 @@ def block_plot_spec(result: AuditResult, fig: Figures, key: str) -> PlotSpec:
         Panel("(a) position", pos_unit or "m or rad", pos_series),
         Panel("(b) force", force_unit or "N or N·m", force_series),
         Panel(
-            "(c) energy (PO, eq. 3)",
+            energy_title,
             "J",
             energy_series,
             hlines=[(0.0, "zero"), (-fig.tol_J, f"threshold −tol_J = {-fig.tol_J:.3g} J")],
@@ -360,13 +374,33 @@ def _plot_html(rp: RenderedPlot, caption: str) -> str:
     )
 
 
+def _raw_note(f: Figures) -> str:
+    """For a block with a storage: its raw PO's verdict beside the verdict (which follows D)."""
+    if f.storage is None:
+        return ""
+    return f' <span class="raw">(raw PO: {_e(f.storage.raw_verdict)}; verdict of D)</span>'
+
+
+def _storage_html(f: Figures) -> str:
+    st = f.storage
+    if st is None:
+        return ""
+    e0 = f" + E0 (E0 = {_num(st.initial_energy_J)} J)" if st.initial_energy_J else ""
+    return (
+        f"<p>storage <code>{_e(st.form)}</code>: the verdict, the generated energy and the intervals follow "
+        f"D = E − (S − S0){e0}, the energy the block dissipated; S went from {_num(st.storage_start_J)} J to "
+        f"{_num(st.storage_end_J)} J; D minimum {_num(st.dissipated_min_J)} J at {_num(st.dissipated_min_time_s)} s, "
+        f"final {_num(st.dissipated_final_J)} J; the raw PO alone reads {_e(st.raw_verdict)}.</p>"
+    )
+
+
 def _figures_table(figs: Sequence[Figures], anchors: Mapping[str, str]) -> str:
     rows = []
     for f in figs:
         href = anchors.get(f.name)
         name = f'<a href="#{_e(href)}">{_e(f.name)}</a>' if href else _e(f.name)
         rows.append(
-            f"<tr><td>{name}</td><td>{_e(f.kind)}</td><td>{_badge(f.verdict, _e(f.verdict))}</td>"
+            f"<tr><td>{name}</td><td>{_e(f.kind)}</td><td>{_badge(f.verdict, _e(f.verdict))}{_raw_note(f)}</td>"
             f'<td class="n">{_num(f.energy_final_J)}</td><td class="n">{_num(f.energy_min_J)}</td>'
             f'<td class="n">{_num(f.energy_min_time_s)}</td><td class="n">{_num(f.generated_max_J)}</td>'
             f'<td class="n">{_num(f.generated_max_start_s)}–{_num(f.generated_max_end_s)}</td>'
@@ -702,7 +736,7 @@ def audit_report_html(
             f"{_badge(f.verdict, _e(f.verdict))}</h2><p>kind <code>{_e(f.kind)}</code>; generated at most "
             f"{_num(f.generated_max_J)} J between {_num(f.generated_max_start_s)} s and "
             f"{_num(f.generated_max_end_s)} s; PO minimum {_num(f.energy_min_J)} J at {_num(f.energy_min_time_s)} s; "
-            f"final {_num(f.energy_final_J)} J; tolerance {_num(f.tol_J)} J.</p>"
+            f"final {_num(f.energy_final_J)} J; tolerance {_num(f.tol_J)} J.</p>{_storage_html(f)}"
             f"{_ports_html(result, f)}{_plot_html(rp, cap)}<h3>Active intervals</h3>"
             f"{_intervals_html(f, plot_ids[f.name])}</section>"
         )

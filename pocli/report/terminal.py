@@ -64,6 +64,7 @@ def audit_summary(result: AuditResult, max_findings: int = 8) -> str:
     lines.append("")
     rows = [_COLUMNS] + [_row(f) for f in result.blocks + result.links]
     lines.extend(_table(rows))
+    lines.extend(_storage_lines(result.blocks))
     obs = result.observation
     lines.append("")
     lines.append(
@@ -78,6 +79,36 @@ def audit_summary(result: AuditResult, max_findings: int = 8) -> str:
         for f in shown:
             lines.append(f"  [{f.severity}] {f.code}: {f.message}")
     return "\n".join(lines)
+
+
+def _storage_lines(blocks: list[Figures]) -> list[str]:
+    """A table of the blocks with a storage: raw PO, S - S0 and D (their verdict above follows D)."""
+    stored = [f for f in blocks if f.storage is not None]
+    if not stored:
+        return []
+    head = ("block", "storage", "raw verdict", "E_min [J]", "S_end-S0 [J]", "D_final [J]", "D_min [J]", "at [s]")
+    rows: list[tuple[str, ...]] = [head]
+    for f in stored:
+        st = f.storage
+        assert st is not None
+        rows.append(
+            (
+                f.name,
+                st.form + (f" E0={_g(st.initial_energy_J, 4)}" if st.initial_energy_J else ""),
+                st.raw_verdict.upper() if st.raw_verdict == "active" else st.raw_verdict,
+                _g(f.energy_min_J),
+                _g(st.storage_end_J - st.storage_start_J),
+                _g(st.dissipated_final_J),
+                _g(st.dissipated_min_J),
+                _g(st.dissipated_min_time_s, 4),
+            )
+        )
+    return [
+        "",
+        "Stored energy: the verdict, generated_max and intervals above follow D = E - (S - S0) + E0, the energy "
+        "the block dissipated (docs/robots.md); E_min is the raw PO's:",
+        *_table(rows),
+    ]
 
 
 def _origin_note(result: AuditResult) -> list[str]:
