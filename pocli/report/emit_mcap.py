@@ -10,6 +10,9 @@ Channels (docs/report.md):
 
 - ``/pocli/block/<name>/energy``: ``{"energy_J", "active"}`` per sample: the
   block's PO E(n) (eq. 4) and whether n is inside one of its active intervals;
+- ``/pocli/block/<name>/dissipated`` and ``/storage``: ``{"energy_J"}``, D(n) and
+  S(n) - S(0) of a block with a storage (docs/robots.md; ``active`` above then
+  marks D's intervals);
 - ``/pocli/link/<name>/energy``: the same for an implicit link block;
 - ``/pocli/port/<block>/<port>/energy``: ``{"energy_J"}``, the port's PO (eq. 3);
 - ``/pocli/tellegen_residual``: ``{"residual_J"}`` (eqs. 10-12);
@@ -455,6 +458,11 @@ def emit_mcap(
             continue
         cid = channel(f"/pocli/{role}/{fig.name}/energy", _ENERGY_SCHEMA, "J")
         streams.append(_energy_stream(cid, e, _active_mask(fig, t_s)))
+        if role == "block" and fig.name in obs.block_dissipated:  # a block with a storage (docs/robots.md)
+            cid = channel(f"/pocli/block/{fig.name}/dissipated", _PORT_SCHEMA, "J")
+            streams.append(_scalar_stream(cid, obs.block_dissipated[fig.name], "energy_J"))
+            cid = channel(f"/pocli/block/{fig.name}/storage", _PORT_SCHEMA, "J")
+            streams.append(_scalar_stream(cid, obs.block_storage[fig.name], "energy_J"))
     for key, e in obs.port_energy.items():
         block, _, port = key.partition(".")
         cid = channel(f"/pocli/port/{block}/{port}/energy", _PORT_SCHEMA, "J")

@@ -93,3 +93,20 @@ def test_html_energy_panel_shows_e_s_and_d(tmp_path: Path) -> None:
     for label in ("D arm = E − (S − S0)", "E arm (raw PO)", "S − S0 (urdf)", "the verdict follows D"):
         assert label in page, label
     assert "raw PO: active; verdict of D" in page and "storage <code>urdf</code>" in page
+
+
+def test_emit_mcap_writes_d_and_s_channels(tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+
+    path = _run(tmp_path, 'storage = { urdf = "pendulum.urdf" }', _pendulum(over=0.6))
+    out = tmp_path / "e.mcap"
+    assert main(["audit", str(path), "--emit-mcap", str(out), "-q"]) == 0
+    res = pocli.audit_file(path)
+    got: dict[str, list[float]] = {}
+    with out.open("rb") as fh:
+        for _, channel, message in make_reader(fh).iter_messages(
+            topics=["/pocli/block/arm/dissipated", "/pocli/block/arm/storage"]
+        ):
+            got.setdefault(channel.topic, []).append(json.loads(message.data)["energy_J"])
+    assert got["/pocli/block/arm/dissipated"] == res.observation.block_dissipated["arm"].tolist()
+    assert got["/pocli/block/arm/storage"] == res.observation.block_storage["arm"].tolist()
