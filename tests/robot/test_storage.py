@@ -197,6 +197,16 @@ def test_initial_energy_is_definition_1(tmp_path: Path) -> None:
         assert fig.storage.storage_start_J == fig.storage.storage_end_J == 0.0
 
 
+def test_initial_energy_adds_to_a_storage(tmp_path: Path) -> None:
+    cols = _pendulum(over=0.6)
+    plain = pocli.audit_file(_run(tmp_path, 'storage = "S_J"', cols, "plain")).block("arm")
+    both = pocli.audit_file(_run(tmp_path, 'storage = "S_J"\ninitial_energy_J = 5.0', cols, "both")).block("arm")
+    assert plain.storage is not None and both.storage is not None
+    assert both.storage.dissipated_min_J == pytest.approx(plain.storage.dissipated_min_J + 5.0, rel=1e-12)
+    assert both.generated_max_J == pytest.approx(plain.generated_max_J, rel=1e-12)
+    assert plain.verdict == "active" and both.verdict == "passive"  # 5 J of initial energy covers what it generated
+
+
 def _two_link(tmp_path: Path, names: list[str]) -> tuple[Path, np.ndarray, float]:
     """The 2-link arm as a JointState MCAP log; torques by pinocchio.rnea (wrist held at 0) plus friction."""
     model = pin.buildModelFromXML(ARM_URDF)
