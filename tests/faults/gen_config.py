@@ -2,7 +2,8 @@
 
 Every case is a configuration pocli must refuse with exit 2 and a one-line
 message (``error``): network ``[audit]`` tolerances, ``[signals]`` scales,
-derived-signal cycles and a signal shadowing a column, a PC block's ``beta``,
+derived-signal cycles and a signal shadowing a column, a PC block's ``beta``, a
+block's ``initial_energy_J`` and ``storage``,
 ``--tol-*`` options, budgets, variants (file and ``--variant``), and audit JSON
 read back by the gate (null, string, missing, non-finite figures, unknown
 ``schema_version``). One case checks that when both sidecars exist, the one
@@ -83,6 +84,18 @@ def _network_cases() -> list[Case]:
         )
         text = base.network_toml("fa", "fb", "v") + pc
         out.append(audit(f"config-pc-beta-{tag}", KLASS, seed, _csv_with_network(text), "error", "csv", fast=False))
+    for tag, value in {**BAD_NUMBERS, "negative": "-1.0"}.items():
+        text = base.network_toml("fa", "fb", "v").replace(
+            'name = "pump"\n', f'name = "pump"\ninitial_energy_J = {value}\n'
+        )
+        out.append(
+            audit(
+                f"config-initial-energy-{tag}", KLASS, seed, _csv_with_network(text), "error", "csv", fast=tag == "nan"
+            )
+        )
+    for tag, storage in {"empty": '""', "number": "3", "missing-urdf": '{ urdf = "nowhere.urdf" }'}.items():
+        text = base.network_toml("fa", "fb", "v").replace('name = "pump"\n', f'name = "pump"\nstorage = {storage}\n')
+        out.append(audit(f"config-storage-{tag}", KLASS, seed, _csv_with_network(text), "error", "csv", fast=False))
     return out
 
 
