@@ -423,8 +423,9 @@ def with_storage(
     fig = figures(raw.name, raw.kind, g, raw.flow_J, t_s, tol)
     d = g + initial_energy_J if initial_energy_J else g
     i_min = int(np.argmin(d))
+    # a sampled sum meets an exact S to about one sample's energy; a constant E0 alone needs no allowance
     steps = np.abs(np.diff(e, prepend=0.0))
-    allowance = 2.0 * float(steps.max()) if steps.size else 0.0
+    allowance = 2.0 * float(steps.max()) if steps.size and form != "initial_energy" else 0.0
     dmin = float(d[i_min])
     fig.verdict = storage_verdict(dmin, raw.flow_J, allowance, tol)
     fig.energy_final_J = raw.energy_final_J

@@ -195,6 +195,7 @@ def test_initial_energy_is_definition_1(tmp_path: Path) -> None:
         assert fig.storage.dissipated_final_J == pytest.approx(raw.energy_final_J + given, rel=1e-12)
         assert fig.generated_max_J == pytest.approx(raw.generated_max_J, rel=1e-12)
         assert fig.storage.storage_start_J == fig.storage.storage_end_J == 0.0
+        assert fig.storage.allowance_J == 0.0  # no S to meet: Definition 1 exactly
 
 
 def test_initial_energy_adds_to_a_storage(tmp_path: Path) -> None:
