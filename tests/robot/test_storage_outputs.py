@@ -110,3 +110,14 @@ def test_emit_mcap_writes_d_and_s_channels(tmp_path: Path) -> None:
             got.setdefault(channel.topic, []).append(json.loads(message.data)["energy_J"])
     assert got["/pocli/block/arm/dissipated"] == res.observation.block_dissipated["arm"].tolist()
     assert got["/pocli/block/arm/storage"] == res.observation.block_storage["arm"].tolist()
+
+
+def test_the_gate_budgets_an_arm_on_what_it_generated_beyond_its_storage(tmp_path: Path) -> None:
+    budget = tmp_path / "budget.toml"
+    budget.write_text('[[block]]\nname = "arm"\ngenerated_max_J = 0.05\n', encoding="utf-8")
+    friction = _run(tmp_path, 'storage = { urdf = "pendulum.urdf" }', _pendulum(), "friction")
+    assert main(["gate", str(friction), "--budget", str(budget), "-q"]) == 0  # gravity is not generation
+    raw = _run(tmp_path, "", _pendulum(), "raw")
+    assert main(["gate", str(raw), "--budget", str(budget), "-q"]) == 1  # without the storage: 3.6 J "generated"
+    over = _run(tmp_path, 'storage = { urdf = "pendulum.urdf" }', _pendulum(over=0.6), "over")
+    assert main(["gate", str(over), "--budget", str(budget), "-q"]) == 1  # the compensator generated ~0.9 J
