@@ -120,4 +120,4 @@ def test_the_gate_budgets_an_arm_on_what_it_generated_beyond_its_storage(tmp_pat
     raw = _run(tmp_path, "", _pendulum(), "raw")
     assert main(["gate", str(raw), "--budget", str(budget), "-q"]) == 1  # without the storage: 3.6 J "generated"
     over = _run(tmp_path, 'storage = { urdf = "pendulum.urdf" }', _pendulum(over=0.6), "over")
-    assert main(["gate", str(over), "--budget", str(budget), "-q"]) == 1  # the compensator generated ~0.9 J
+    assert main(["gate", str(over), "--budget", str(budget), "-q"]) == 1  # the compensator generated 1.6 J
