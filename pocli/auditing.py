@@ -13,7 +13,7 @@ import numpy as np
 from pocli.errors import NetworkFileError, RecordingError, UsageError
 from pocli.findings import Finding, diagnose
 from pocli.io import ReadOptions, read
-from pocli.network import BoundNetwork, Network, NetworkOrigin, sidecars_for
+from pocli.network import Block, BoundNetwork, Network, NetworkOrigin, sidecars_for
 from pocli.observer import Figures, Observation, Tolerances, observe
 from pocli.recording import Recording
 from pocli.results import SCHEMA_VERSION
@@ -177,24 +177,22 @@ def _tolerances_from(network: Network, **override: float | None) -> Tolerances:
     return Tolerances(**values)
 
 
-def joint_port_specs(path: Path, topics: list[str], time_source: str | None = None) -> list[str]:
-    """``--port`` specs for one block per joint of each JointState topic (``TOPIC[:out]``).
+def joint_blocks(topics: list[str]) -> list[Block]:
+    """One ``robot`` block per JointState topic of ``--joint-ports TOPIC[:out]`` (:func:`pocli.inspect.joint_block`).
 
     The direction defaults to ``into`` the driven side: ``effort * velocity > 0``
-    is power the actuator puts into the mechanism and what it touches, so an
-    active joint is one where the load pushed energy back.
+    is power the actuators put into the arm and what it touches, so an active
+    arm is one the load pushed energy back into through the joints (their sum).
     """
-    from pocli.inspect import joint_ports
+    from pocli.inspect import joint_block
 
-    specs = []
+    out = []
     for item in topics:
         topic, _, direction = item.partition(":")
         if direction not in ("", "into", "out"):
             raise UsageError(f"--joint-ports {item!r}: the direction must be :into or :out")
-        tag = ":out" if direction == "out" else ""
-        for cand in joint_ports(path, topic, time_source):
-            specs.append(f"{cand.name}{tag}={cand.force},{cand.velocity}")
-    return specs
+        out.append(joint_block(topic, direction or "into"))
+    return out
 
 
 def resolve_network(
@@ -202,7 +200,6 @@ def resolve_network(
     network: str | Path | None,
     ports: list[str] | None,
     joint_ports: list[str] | None = None,
-    time_source: str | None = None,
 ) -> Network:
     """The network for ``path``: ``--network``, else ``--port``/``--joint-ports`` specs, else the sidecar file.
 
@@ -217,12 +214,7 @@ def resolve_network(
         net.origin = NetworkOrigin(str(Path(network)), "--network")
         return net
     if ports or joint_ports:
-        specs = list(ports or [])
-        if joint_ports:
-            specs += joint_port_specs(path, joint_ports, time_source)
-        net = Network.from_port_specs(specs)
-        net.origin = NetworkOrigin(None, "--joint-ports" if joint_ports else "--port")
-        return net
+        return Network.from_port_specs(list(ports or []), joint_blocks(joint_ports or []))
     found = sidecars_for(path)
     if not found:
         stem = path.name[: -len(path.suffix)] if path.suffix else path.name
@@ -262,7 +254,7 @@ def audit_file(
     p = Path(path)
     if not p.exists():
         raise RecordingError(f"{str(p)!r} does not exist; check the path")
-    net = network if isinstance(network, Network) else resolve_network(p, network, ports, joint_ports, time_source)
+    net = network if isinstance(network, Network) else resolve_network(p, network, ports, joint_ports)
     rec_opts = net.recording_options
     options = ReadOptions(
         time_column=time_column or rec_opts.get("time_column"),

@@ -465,6 +465,36 @@ def _time_gaps(bound: BoundNetwork, obs: Observation) -> Finding | None:
     )
 
 
+def _joint_exchange(obs: Observation, fig: Figures) -> Finding | None:
+    """``joint_exchange`` (info): a robot block's joints fall below zero on their own, whatever the arm's sum does.
+
+    The joints of an arm exchange energy through the links (DESIGN.md §2), so a
+    joint whose own PO is negative says nothing about passivity: the block's
+    verdict is on the sum. The finding says so, with each joint's minimum.
+    """
+    if fig.kind != "robot":
+        return None
+    axes = [a for p in obs.ports if p.name in fig.ports for a in p.axes]
+    negative = [a for a in axes if a.verdict != "passive"]
+    if not negative:
+        return None
+    worst = min(negative, key=lambda a: a.energy_min_J)
+    return Finding(
+        "joint_exchange",
+        fig.name,
+        "info",
+        f"{len(negative)} of the {len(axes)} joints of {fig.name!r} fall below zero on their own (the lowest, "
+        f"{worst.name}, to {worst.energy_min_J:.4g} J at {worst.energy_min_time_s:.4g} s) while the arm's sum "
+        f"reaches {fig.energy_min_J:.4g} J ({fig.verdict}): the joints of an arm exchange energy through the "
+        "links, so a single joint is not passive on its own; the verdict is on the sum (docs/robots.md)",
+        {
+            "joints_energy_min_J": {a.name: a.energy_min_J for a in axes},
+            "energy_min_J": fig.energy_min_J,
+            "verdict": fig.verdict,
+        },
+    )
+
+
 def diagnose(bound: BoundNetwork, obs: Observation, issues: list[DataIssue], tol: Tolerances) -> list[Finding]:
     """Every finding of an audit, most severe first."""
     found: list[Finding] = []
@@ -498,6 +528,9 @@ def diagnose(bound: BoundNetwork, obs: Observation, issues: list[DataIssue], tol
             )
         if signature is not None:
             found.append(signature)
+        exchange = _joint_exchange(obs, fig)
+        if exchange is not None:
+            found.append(exchange)
     for fig in obs.links:
         if fig.verdict == "active":
             found.append(

@@ -23,15 +23,19 @@ from typing import Any
 
 import numpy as np
 
+from pocli.errors import UsageError
 from pocli.io import ReadOptions, detect_format, read
+from pocli.network import Block, Port
 from pocli.recording import GAP_FACTOR, DataIssue, Recording
 
-__all__ = ["CandidatePort", "InspectResult", "TopicSummary", "inspect", "joint_ports"]
+__all__ = ["JOINT_PORT", "CandidatePort", "InspectResult", "TopicSummary", "inspect", "joint_block"]
 
 _WRENCH = "geometry_msgs/msg/WrenchStamped"
 _TWIST = "geometry_msgs/msg/TwistStamped"
 _JOINTS = "sensor_msgs/msg/JointState"
 _CONTROLLER_STATES = ("control_msgs/msg/JointTrajectoryControllerState",)
+# The port of a --joint-ports block: its axes are the joints.
+JOINT_PORT = "joints"
 
 
 @dataclass(frozen=True)
@@ -343,29 +347,33 @@ def inspect(path: str | Path, time_source: str | None = None) -> InspectResult:
     return InspectResult(str(p), fmt, rec.duration_s, topics, ports, notes, issues)
 
 
-def joint_ports(path: str | Path, topic: str, time_source: str | None = None) -> list[CandidatePort]:
-    """One port per joint of a ``JointState`` topic (``--joint-ports /joint_states``).
+def joint_block(topic: str, direction: str = "into", *, position: bool = False) -> Block:
+    """The arm of a ``JointState`` topic as one block (``--joint-ports /joint_states``).
 
-    Port ``k`` pairs ``{topic}.effort[k]`` with ``{topic}.velocity[k]`` and is
-    named after ``name[k]``.
+    One block of kind ``robot`` named after the topic, with one port ``joints``:
+    the d-axis force ``{topic}.effort`` with the velocity ``{topic}.velocity``
+    (and, with ``position``, ``{topic}.position``), the joints its axes. The axes
+    are named from ``name[]`` of the first message when the topic is read (the
+    reader labels an array from its ``name`` sibling), so building the block
+    reads nothing: the audit decodes the topic once. The block's verdict is on
+    the sum of the joints' powers: the joints of an arm exchange energy through
+    the links, so a single joint's PO is not a passivity test (docs/robots.md);
+    the joints' own energies stay visible as the port's ``axes``.
 
     Raises
     ------
-    RecordingError
-        If the topic lacks efforts or velocities, or their joint counts differ.
+    UsageError
+        If ``direction`` is not ``into`` or ``out`` (the read names a topic or
+        field the log lacks).
     """
-    from pocli.errors import RecordingError
-
-    effort, velocity = f"{topic}.effort", f"{topic}.velocity"
-    rec = read(Path(path), ReadOptions(wanted=(effort, velocity), time_source=time_source))
-    f, v = rec[effort], rec[velocity]
-    if f.dim != v.dim:
-        raise RecordingError(
-            f"{str(path)!r}: {topic!r} has {f.dim} efforts but {v.dim} velocities per message, "
-            "so its joints cannot be paired; name the ports one by one in the network file"
-        )
-    names = f.axes if len(f.axes) == f.dim else tuple(str(k) for k in range(f.dim))
-    return [
-        CandidatePort(_slug(name), f"{effort}[{k}]", f"{velocity}[{k}]", 1, f"joint {name} of {topic}")
-        for k, name in enumerate(names)
-    ]
+    if direction not in ("into", "out"):
+        raise UsageError(f"--joint-ports {topic}:{direction}: the direction must be :into or :out")
+    port = Port(
+        _slug(topic),
+        JOINT_PORT,
+        (f"{topic}.effort",),
+        (f"{topic}.velocity",),
+        direction,
+        (f"{topic}.position",) if position else (),
+    )
+    return Block(port.block, "robot", (port,))

@@ -54,6 +54,7 @@ BLOCK_KINDS = (
     "device",
     "operator",
     "passivity_controller",
+    "robot",
     "link",
     "other",
 )
@@ -187,6 +188,7 @@ class Network:
         if self.origin is None:
             self.origin = NetworkOrigin(None if self.source.startswith("<") else self.source, "inline")
         _check_derived_graph(f"network {self.source!r}", self.derived)
+
     max_gap_s: float | None = None
 
     # ---- construction -------------------------------------------------
@@ -268,14 +270,23 @@ class Network:
         return cls(blocks, connections, derived, clock, settings, recording, source, max_gap_s=max_gap)
 
     @classmethod
-    def from_port_specs(cls, specs: list[str]) -> Network:
-        """The quick form of ``--port NAME=FORCE,VELOCITY`` (one block per spec)."""
-        blocks = [parse_port_spec(s) for s in specs]
-        names = [b.name for b in blocks]
+    def from_port_specs(cls, specs: list[str], blocks: list[Block] | None = None) -> Network:
+        """The quick form of ``--port NAME=FORCE,VELOCITY`` (one block per spec), after ``blocks``.
+
+        ``blocks`` are blocks built elsewhere (``--joint-ports``:
+        :func:`pocli.inspect.joint_block`); the origin is ``--joint-ports`` when
+        there are any.
+        """
+        all_blocks = [*(blocks or []), *(parse_port_spec(s) for s in specs)]
+        names = [b.name for b in all_blocks]
         for n in names:
             if names.count(n) > 1:
-                raise UsageError(f"--port: the block name {n!r} is given twice; names must be unique")
-        return cls(blocks, source="--port", origin=NetworkOrigin(None, "--port"))
+                raise UsageError(
+                    f"--port/--joint-ports: the block name {n!r} is given twice; names must be unique "
+                    "(a --joint-ports block is named after its topic)"
+                )
+        how = "--joint-ports" if blocks else "--port"
+        return cls(all_blocks, source=how, origin=NetworkOrigin(None, how))
 
     # ---- queries --------------------------------------------------------
 

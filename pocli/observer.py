@@ -445,7 +445,9 @@ class Observation:
     """Energies of every port, block and implicit link on the network's clock.
 
     ``port_energy[key]``, ``block_energy[name]``, ``link_energy[name]`` are E(n)
-    arrays; ``residual`` is eq. (10) minus eq. (12): the sum of block and link
+    arrays, ``axis_energy[key]`` the ``(n, d)`` per-axis E(n) of a multi-axis port
+    (a robot arm's joints: each joint's share, not a passivity test on its own);
+    ``residual`` is eq. (10) minus eq. (12): the sum of block and link
     energies minus the energy through the open ports, which Tellegen's theorem
     makes zero when the bookkeeping is right.
     """
@@ -463,6 +465,7 @@ class Observation:
     residual_final_J: float
     residual_rel: float
     total_flow_J: float
+    axis_energy: dict[str, FloatArray] = field(default_factory=dict)
 
 
 def _same_signals(a: BoundPort, b: BoundPort) -> bool:
@@ -483,6 +486,7 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
     clock = Clock.from_bound(bound)
     t_s = clock.t_s
     port_e: dict[str, FloatArray] = {}
+    axis_e: dict[str, FloatArray] = {}
     port_figs: list[Figures] = []
     flows: dict[str, float] = {}
     for bp in bound.ports:
@@ -498,6 +502,7 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
             if bp.port.sign != 1.0:
                 pa *= bp.port.sign
             ea = energy(pa, clock, overwrite=True)
+            axis_e[key] = ea
             labels = bp.axes or tuple(str(i) for i in range(bp.dim))
             fig.axes = [
                 figures(f"{key}[{labels[i]}]", "axis", np.ascontiguousarray(ea[:, i]), None, t_s, tol)
@@ -561,4 +566,5 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
         residual_final_J=float(total[-1]) if total.size else 0.0,
         residual_rel=residual_J / total_flow if total_flow > 0 else 0.0,
         total_flow_J=total_flow,
+        axis_energy=axis_e,
     )

@@ -89,7 +89,11 @@ FAILED_RUN_FIELDS = (Field("source", "string"), Field("error", "string"))
 
 @dataclass(frozen=True)
 class SubjectFigures:
-    """The figures of one block or link that a budget can limit (docs/gate.md)."""
+    """The figures of one block, link, port or axis that a budget can limit (docs/gate.md).
+
+    ``axes`` are a multi-axis port's per-axis figures (role ``axis``: a robot
+    arm's joints, each a share of the arm's energy, not a passivity test).
+    """
 
     name: str
     kind: str
@@ -97,6 +101,7 @@ class SubjectFigures:
     generated_max_J: float
     active_intervals: tuple[tuple[float, float], ...]
     role: str = "block"
+    axes: tuple[SubjectFigures, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -109,6 +114,7 @@ class AuditDoc:
     tellegen_residual_rel: float
     blocks: tuple[SubjectFigures, ...]
     links: tuple[SubjectFigures, ...]
+    ports: tuple[SubjectFigures, ...] = ()
 
     @property
     def subjects(self) -> tuple[SubjectFigures, ...]:
@@ -224,13 +230,19 @@ def load_audit(doc: Mapping[str, Any], where: str, error: Error = ResultFileErro
         if s.name in seen:
             raise error(f"{ctx}: two blocks or links are named {s.name!r}; each must be unique")
         seen.add(s.name)
-    return AuditDoc(ctx, v["source"], v["duration_s"], v["tellegen_residual_rel"], blocks, links)
+    # ports (with their axes) are read when present: a document written before they were read back may lack them
+    ports_raw = doc.get("ports", [])
+    if not isinstance(ports_raw, list):
+        raise error(f"{ctx}: ports must be a list, not {_kind(ports_raw)}")
+    ports = tuple(_subject(p, ctx, "port", i, error) for i, p in enumerate(ports_raw))
+    return AuditDoc(ctx, v["source"], v["duration_s"], v["tellegen_residual_rel"], blocks, links, ports)
 
 
 def _subject(raw: Any, run: str, role: str, index: int, error: Error) -> SubjectFigures:
-    fig = _mapping(raw, f"{run}, {role}s[{index}]", error, f"is not a {role}'s figures object")
+    plural = "axes" if role == "axis" else f"{role}s"
+    fig = _mapping(raw, f"{run}, {plural}[{index}]", error, f"is not a {role}'s figures object")
     name = fig.get("name")
-    ctx = f"{run}, {role} {name!r}" if isinstance(name, str) else f"{run}, {role}s[{index}]"
+    ctx = f"{run}, {role} {name!r}" if isinstance(name, str) else f"{run}, {plural}[{index}]"
     v = _fields(fig, FIGURE_FIELDS, ctx, error)
     intervals = []
     for i, iv in enumerate(v["active_intervals"]):
@@ -239,7 +251,11 @@ def _subject(raw: Any, run: str, role: str, index: int, error: Error) -> Subject
         if w["end_s"] < w["start_s"]:
             raise error(f"{ictx}: end_s = {w['end_s']!r} is before start_s = {w['start_s']!r}")
         intervals.append((w["start_s"], w["end_s"]))
-    return SubjectFigures(v["name"], v["kind"], v["energy_min_J"], v["generated_max_J"], tuple(intervals), role)
+    axes_raw = fig.get("axes", [])
+    if not isinstance(axes_raw, list) or (axes_raw and role != "port"):
+        raise error(f"{ctx}: axes must be a list of figures objects, and only a port has them")
+    axes = tuple(_subject(a, ctx, "axis", i, error) for i, a in enumerate(axes_raw))
+    return SubjectFigures(v["name"], v["kind"], v["energy_min_J"], v["generated_max_J"], tuple(intervals), role, axes)
 
 
 def _replay(doc: Mapping[str, Any], where: str, error: Error) -> ReplayDoc:

@@ -293,11 +293,13 @@ def test_gate_joint_ports_on_a_message_log(tmp_path: Path) -> None:
     effort = np.column_stack((2.0 * vel[:, 0], -3.0 * vel[:, 1]))  # the elbow's load pushes back
     path = tmp_path / "arm.mcap"
     write_mcap(path, [joint_state_series("/joint_states", t_ns, ["shoulder", "elbow"], np.cumsum(vel, 0), vel, effort)])
-    generated = 3.0 * float(np.sum(vel[:, 1] ** 2)) * 1e-3
+    # One arm block (named after the topic): the budget is on the sum of the joints' energies.
+    e = np.cumsum(2.0 * vel[:, 0] ** 2 - 3.0 * vel[:, 1] ** 2) * 1e-3
+    generated = float(np.max(np.maximum.accumulate(np.maximum(e, 0.0)) - e))
     budget = tmp_path / "b.toml"
-    budget.write_text(f'[[block]]\nname = "elbow"\ngenerated_max_J = {generated * 1.01!r}\n', encoding="utf-8")
+    budget.write_text(f'[[block]]\nname = "joint_states"\ngenerated_max_J = {generated * 1.01!r}\n', encoding="utf-8")
     base = ["gate", str(path), "--budget", str(budget), "--joint-ports", "/joint_states", "-q"]
     assert main([*base, "--time-source", "log"]) == 0
-    budget.write_text(f'[[block]]\nname = "elbow"\ngenerated_max_J = {generated * 0.99!r}\n', encoding="utf-8")
+    budget.write_text(f'[[block]]\nname = "joint_states"\ngenerated_max_J = {generated * 0.99!r}\n', encoding="utf-8")
     assert main([*base, "--time-source", "log"]) == 1
     assert main(["gate", str(path), "--budget", str(budget), "-q"]) == 2  # no network, no --joint-ports

@@ -87,23 +87,21 @@ def test_tiago_negative_cases() -> None:
     assert arm.ports == [] and any("without efforts" in n for n in arm.notes)
 
 
-def test_joint_ports(log: Path) -> None:
-    from pocli.inspect import joint_ports
+def test_joint_ports_audit_the_arm_as_one_block(log: Path) -> None:
+    from pocli.auditing import audit_file
 
-    ports = joint_ports(log, "/joint_states")
-    assert [(p.name, p.force, p.velocity) for p in ports] == [
-        ("a", "/joint_states.effort[0]", "/joint_states.velocity[0]"),
-        ("b", "/joint_states.effort[1]", "/joint_states.velocity[1]"),
-    ]
+    result = audit_file(log, joint_ports=["/joint_states"])
+    assert [(b.name, b.kind) for b in result.blocks] == [("joint_states", "robot")]
+    assert [a.name for a in result.ports[0].axes] == ["joint_states.joints[a]", "joint_states.joints[b]"]
 
 
 @pytest.mark.skipif(not DATA.is_dir(), reason="../shared/data is not present")
 def test_joint_ports_without_efforts() -> None:
+    from pocli.auditing import audit_file
     from pocli.errors import RecordingError
-    from pocli.inspect import joint_ports
 
     with pytest.raises(RecordingError, match="no field 'effort'"):
-        joint_ports(DATA / "CogArch-SAR-TIAGo" / "arm_jointstate.bag", "/arm_right_controller/state")
+        audit_file(DATA / "CogArch-SAR-TIAGo" / "arm_jointstate.bag", joint_ports=["/arm_right_controller/state"])
 
 
 def test_emitted_network_loads_when_a_wrench_has_several_twists(tmp_path: Path) -> None:

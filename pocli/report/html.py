@@ -8,9 +8,8 @@ topic names, block names, metadata, finding messages) goes through
 :func:`html.escape`.
 
 The report formats an :class:`~pocli.auditing.AuditResult`; it computes nothing
-the audit did not, apart from what only a plot needs (the per-axis energies of
-a multi-axis port, and a position integrated from velocity when none was
-logged).
+the audit did not, apart from what only a plot needs (a position integrated from
+velocity when none was logged).
 
 A replay adds a section with one row and one overlay per PC variant
 (:func:`write_replay_html`; generic per-variant series in
@@ -234,13 +233,8 @@ def _axis_labels(bp: BoundPort, names: tuple[str, ...] = ()) -> list[str]:
 
 
 def _port_energy_axes(result: AuditResult, bp: BoundPort) -> FloatArray:
-    """Per-axis PO of a multi-axis port (eq. 3 per axis), with the observer's own kernels."""
-    from pocli.observer import energy
-
-    p = bp.force * bp.velocity
-    if bp.port.sign != 1.0:
-        p *= bp.port.sign
-    return energy(p, result.observation.clock, overwrite=True)
+    """Per-axis PO of a multi-axis port (eq. 3 per axis), as the observer computed it."""
+    return result.observation.axis_energy[bp.port.key]
 
 
 def _unit(units: set[str]) -> str:
@@ -447,6 +441,39 @@ def _ports_html(result: AuditResult, fig: Figures) -> str:
         "<th>direction</th><th>axes</th><th>units</th><th>verdict</th></tr>"
     )
     return f'<table class="ports"><thead>{head}</thead><tbody>{"".join(rows)}</tbody></table>'
+
+
+JOINT_NOTE = (
+    "Each joint's share of the arm's energy (the axes of its port). The joints of an arm exchange energy "
+    "through the links, so a single joint is not passive on its own and has no verdict here: the arm's "
+    "verdict is on their sum (docs/robots.md)."
+)
+
+
+def _joints_html(result: AuditResult, fig: Figures) -> str:
+    """The per-joint table of a ``robot`` block: each axis' PO figures, without a verdict."""
+    if fig.kind != "robot":
+        return ""
+    rows = []
+    for port in result.observation.ports:
+        if port.name not in fig.ports:
+            continue
+        for a in port.axes:
+            rows.append(
+                f'<tr><td>{_e(a.name)}</td><td class="n">{_num(a.energy_final_J)}</td>'
+                f'<td class="n">{_num(a.energy_min_J)}</td><td class="n">{_num(a.energy_min_time_s)}</td>'
+                f'<td class="n">{_num(a.generated_max_J)}</td><td class="n">{_num(a.flow_J)}</td></tr>'
+            )
+    if not rows:
+        return ""
+    head = (
+        "<tr><th>joint</th><th>E final [J]</th><th>E min [J]</th><th>at [s]</th>"
+        "<th>generated max [J]</th><th>flow [J]</th></tr>"
+    )
+    return (
+        f'<h3>Joints</h3><p class="joint-note">{_e(JOINT_NOTE)}</p>'
+        f'<table class="joints"><thead>{head}</thead><tbody>{"".join(rows)}</tbody></table>'
+    )
 
 
 _CSS = """
@@ -703,7 +730,7 @@ def audit_report_html(
             f"{_num(f.generated_max_J)} J between {_num(f.generated_max_start_s)} s and "
             f"{_num(f.generated_max_end_s)} s; PO minimum {_num(f.energy_min_J)} J at {_num(f.energy_min_time_s)} s; "
             f"final {_num(f.energy_final_J)} J; tolerance {_num(f.tol_J)} J.</p>"
-            f"{_ports_html(result, f)}{_plot_html(rp, cap)}<h3>Active intervals</h3>"
+            f"{_ports_html(result, f)}{_joints_html(result, f)}{_plot_html(rp, cap)}<h3>Active intervals</h3>"
             f"{_intervals_html(f, plot_ids[f.name])}</section>"
         )
     if replay is not None:

@@ -10,7 +10,7 @@ from pocli.observer import Figures
 if TYPE_CHECKING:
     from pocli.replay import ReplayResult
 
-__all__ = ["audit_summary", "replay_summary"]
+__all__ = ["JOINT_NOTE", "audit_summary", "replay_summary"]
 
 _COLUMNS = ("name", "kind", "verdict", "E_final [J]", "E_min [J]", "at [s]", "generated_max [J]", "intervals")
 
@@ -31,6 +31,26 @@ def _row(f: Figures) -> tuple[str, ...]:
         _g(f.generated_max_J),
         str(len(f.active_intervals)),
     )
+
+
+JOINT_NOTE = (
+    "joint rows (kind joint): each joint's share of its arm's energy, without a verdict: the joints of an arm "
+    "exchange energy through the links, so a single joint is not passive on its own; the arm's verdict is on "
+    "their sum (docs/robots.md)"
+)
+
+
+def _joint_rows(result: AuditResult, fig: Figures) -> list[tuple[str, ...]]:
+    """The per-joint rows under a ``robot`` block: the axes of its ports, verdict ``-``."""
+    if fig.kind != "robot":
+        return []
+    rows = []
+    for port in result.observation.ports:
+        if port.name in fig.ports:
+            for a in port.axes:
+                row = _row(a)
+                rows.append(("  " + row[0], "joint", "-", *row[3:]))
+    return rows
 
 
 def _table(rows: list[tuple[str, ...]]) -> list[str]:
@@ -62,8 +82,16 @@ def audit_summary(result: AuditResult, max_findings: int = 8) -> str:
     )
     lines.extend(_origin_note(result))
     lines.append("")
-    rows = [_COLUMNS] + [_row(f) for f in result.blocks + result.links]
+    rows: list[tuple[str, ...]] = [_COLUMNS]
+    joints = 0
+    for fig in result.blocks + result.links:
+        rows.append(_row(fig))
+        for a in _joint_rows(result, fig):
+            rows.append(a)
+            joints += 1
     lines.extend(_table(rows))
+    if joints:
+        lines.append(JOINT_NOTE)
     obs = result.observation
     lines.append("")
     lines.append(
