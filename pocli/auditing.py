@@ -12,7 +12,6 @@ import numpy as np
 
 from pocli.errors import NetworkFileError, RecordingError, UsageError
 from pocli.findings import Finding, diagnose
-from pocli.io import ReadOptions, read
 from pocli.network import Block, BoundNetwork, Network, NetworkOrigin, sidecars_for
 from pocli.observer import Figures, Observation, Tolerances, observe
 from pocli.recording import Recording
@@ -160,10 +159,30 @@ def audit(recording: Recording, network: Network, tolerances: Tolerances | None 
     """Audit a recording against a network: per-port and per-block observers, Tellegen check, findings.
 
     >>> import pocli
-    >>> rec = pocli.read("sample_logs/wall-sine.csv")            # doctest: +SKIP
     >>> net = pocli.Network.from_toml("sample_logs/wall-sine.pocli.toml")  # doctest: +SKIP
-    >>> pocli.audit(rec, net).to_frame()                         # doctest: +SKIP
+    >>> pocli.audit(net.read("sample_logs/wall-sine.csv"), net).to_frame()  # doctest: +SKIP
+
+    ``net.read(path)`` reads the run as the network's ``[recording]`` table says
+    (units, time unit), as ``pocli audit`` does, and gives the CLI's figures.
+
+    Raises
+    ------
+    UsageError
+        If ``recording`` was not read as the network's ``[recording]`` table says
+        (:meth:`Network.unread_options`: ``pocli.read(path)`` of a run whose
+        velocity is in mm/s): its energies would be wrong, not just different.
     """
+    unread = network.unread_options(recording)
+    if unread:
+        raise UsageError(
+            f"the recording {recording.source!r} was not read as the network {network.source!r} says in "
+            f"[recording]: {'; '.join(unread)}; its energies would be wrong: read it with net.read(path) "
+            "(what pocli audit does), or give Recording.from_frame/from_arrays the same time_unit and units"
+        )
+    return _audit(recording, network, tolerances)
+
+
+def _audit(recording: Recording, network: Network, tolerances: Tolerances | None) -> AuditResult:
     tol = tolerances or _tolerances_from(network)
     bound = network.bind(recording)
     obs = observe(bound, tol)
@@ -255,14 +274,6 @@ def audit_file(
     if not p.exists():
         raise RecordingError(f"{str(p)!r} does not exist; check the path")
     net = network if isinstance(network, Network) else resolve_network(p, network, ports, joint_ports)
-    rec_opts = net.recording_options
-    options = ReadOptions(
-        time_column=time_column or rec_opts.get("time_column"),
-        time_unit=time_unit or rec_opts.get("time_unit"),
-        units=dict(rec_opts.get("units", {})),
-        wanted=tuple(net.signal_names()),
-        time_source=time_source,
-    )
-    recording = read(p, options)
+    recording = net.read(p, time_source=time_source, time_column=time_column, time_unit=time_unit)
     tol = _tolerances_from(net, tol_abs_J=tol_abs_J, tol_rel=tol_rel, tol_residual_rel=tol_residual_rel)
-    return audit(recording, net, tol)
+    return _audit(recording, net, tol)  # --time-unit/--time-column may override [recording]: read as asked

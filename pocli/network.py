@@ -24,6 +24,7 @@ import numpy.typing as npt
 from pocli._toml import read_toml
 from pocli._values import finite_number
 from pocli.errors import NetworkFileError, UsageError
+from pocli.io import ReadOptions, read
 from pocli.io.msgpath import split_topic
 from pocli.recording import DataIssue, Recording, Signal, median
 from pocli.units import parse_unit
@@ -203,8 +204,18 @@ class Network:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "<inline>") -> Network:
-        """Build a network from the parsed TOML tables."""
+        """Build a network from the parsed TOML tables (a notebook's dict of the same shape, docs/guide.md).
+
+        ``{"block": [{"name": ..., "port": [{...}]}], "connection": [...],
+        "recording": {...}, "audit": {...}}``, checked exactly as
+        :meth:`from_toml` checks a file (lists where TOML has arrays).
+        """
         where = f"network file {source!r}"
+        if not isinstance(data, dict):
+            raise NetworkFileError(
+                f"{where}: a network is a dict of TOML tables such as {{'block': [{{'name': 've', 'port': [...]}}]}}, "
+                f"not {type(data).__name__}"
+            )
         known = {"block", "connection", "signals", "audit", "recording"}
         for key in data:
             if key not in known:
@@ -323,6 +334,63 @@ class Network:
                 need(n)
         if self.clock:
             need(self.clock)
+        return out
+
+    def read_options(
+        self, *, time_source: str | None = None, time_column: str | None = None, time_unit: str | None = None
+    ) -> ReadOptions:
+        """How to read a run for this network: its ``[recording]`` table and the signals it needs.
+
+        ``time_column`` and ``time_unit`` (the CLI's ``--time-column``,
+        ``--time-unit``) win over the table's; ``time_source`` is for message logs.
+        """
+        rec = self.recording_options
+        return ReadOptions(
+            time_column=time_column or rec.get("time_column"),
+            time_unit=time_unit or rec.get("time_unit"),
+            units=dict(rec.get("units", {})),
+            wanted=tuple(self.signal_names()),
+            time_source=time_source,
+        )
+
+    def read(
+        self,
+        path: str | Path,
+        *,
+        time_source: str | None = None,
+        time_column: str | None = None,
+        time_unit: str | None = None,
+    ) -> Recording:
+        """Read a run as this network says (:meth:`read_options`): what ``pocli audit`` reads.
+
+        >>> net = pocli.Network.from_toml("run.pocli.toml")  # doctest: +SKIP
+        >>> result = pocli.audit(net.read("run.csv"), net)   # doctest: +SKIP
+        """
+        options = self.read_options(time_source=time_source, time_column=time_column, time_unit=time_unit)
+        return read(Path(path), options)
+
+    def unread_options(self, recording: Recording) -> list[str]:
+        """What this network's ``[recording]`` table says that ``recording`` was not read with ([] when none).
+
+        Compared by outcome: the time column and unit the reader used
+        (``metadata``) and each declared signal's ``source_unit``. A recording
+        read without the table (``pocli.read(path)`` of a run with a velocity in
+        mm/s) would give wrong energies (1000x): :func:`pocli.audit` refuses it.
+        """
+        rec = self.recording_options
+        meta = recording.metadata
+        out: list[str] = []
+        unit = rec.get("time_unit")
+        if unit and "time_unit" in meta and meta["time_unit"] != unit:
+            how = meta.get("time_unit_source", "")
+            out.append(f"time_unit = {unit!r} (read as {meta['time_unit']!r}{', ' + how if how else ''})")
+        column = rec.get("time_column")
+        if column and "time_column" in meta and meta["time_column"] != column:
+            out.append(f"time_column = {column!r} (read from {meta['time_column']!r})")
+        for name, declared in rec.get("units", {}).items():
+            sig = recording.signals.get(name)
+            if sig is not None and sig.source_unit != declared:
+                out.append(f"units {name} = {declared!r} (read as {sig.source_unit or 'no unit'!r})")
         return out
 
     # ---- binding --------------------------------------------------------

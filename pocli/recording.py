@@ -189,6 +189,51 @@ class Recording:
             starts = [int(s.t_ns[0]) for s in self.signals.values() if len(s)]
             self.t0_ns = min(starts) if starts else 0
 
+    @classmethod
+    def from_frame(
+        cls,
+        df: Any,
+        time: str | None = None,
+        time_unit: str | None = None,
+        units: dict[str, str] | None = None,
+        source: str = "<DataFrame>",
+    ) -> Recording:
+        """A recording from a pandas DataFrame, exactly as :func:`pocli.read` makes one from the same CSV.
+
+        >>> rec = pocli.Recording.from_frame(df, time="t", time_unit="ms", units={"v": "mm/s"})  # doctest: +SKIP
+
+        ``time`` is the time column (default: inferred from the names, as for a
+        CSV; a datetime column is read in ns), ``time_unit`` its unit (``s``,
+        ``ms``, ``us``, ``ns``; default: the name's suffix, else inferred and
+        reported), ``units`` a unit per column (``mm/s``, ``deg``...): what a
+        network file's ``[recording]`` table says. See
+        :func:`pocli.io.frames.recording_from_frame`.
+        """
+        from pocli.io.frames import recording_from_frame
+
+        return recording_from_frame(df, time, time_unit, units, source)
+
+    @classmethod
+    def from_arrays(
+        cls,
+        t: Any,
+        *,
+        time_unit: str = "s",
+        units: dict[str, str] | None = None,
+        source: str = "<arrays>",
+        **signals: Any,
+    ) -> Recording:
+        """A recording from a time array and named arrays: ``Recording.from_arrays(t, v=v, f=f)``.
+
+        A ``(n, d)`` array is one d-axis signal. ``time_unit`` is the unit of
+        ``t`` (default s), ``units`` a unit per signal. ``time_unit``, ``units``
+        and ``source`` cannot be signal names. See
+        :func:`pocli.io.frames.recording_from_arrays`.
+        """
+        from pocli.io.frames import recording_from_arrays
+
+        return recording_from_arrays(t, signals, time_unit, units, source)
+
     def __getitem__(self, name: str) -> Signal:
         return self.signals[name]
 

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import json
-from html import escape
 from dataclasses import dataclass
+from html import escape
 from pathlib import Path
 from typing import Any
 
@@ -115,7 +115,7 @@ def test_joint_names_come_from_the_first_message(tmp_path: Path, capsys: pytest.
 
 
 def test_the_topic_is_decoded_once(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    import pocli.io.pipeline as pipeline
+    from pocli.io import pipeline
 
     decoded: list[str] = []
     real = pipeline.decode_topic
@@ -183,7 +183,9 @@ def test_joint_ports_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     assert main(["audit", str(path), "--joint-ports", "/joint_states:sideways"]) == 2
     assert "must be :into or :out" in capsys.readouterr().err
     with pytest.raises(UsageError, match="the block name 'joint_states' is given twice"):
-        audit_file(path, ports=["joint_states=/joint_states.effort,/joint_states.velocity"], joint_ports=["/joint_states"])
+        audit_file(
+            path, ports=["joint_states=/joint_states.effort,/joint_states.velocity"], joint_ports=["/joint_states"]
+        )
 
 
 def test_joint_ports_need_efforts_and_velocities_of_one_length(tmp_path: Path) -> None:
@@ -199,7 +201,11 @@ def test_joint_block_builds_the_arm_without_reading() -> None:
     from pocli.inspect import JOINT_PORT, joint_block
 
     b = joint_block("/robot/joint_states", "out")
-    assert (b.name, b.kind, [p.key for p in b.ports]) == ("robot_joint_states", "robot", [f"robot_joint_states.{JOINT_PORT}"])
+    assert (b.name, b.kind, [p.key for p in b.ports]) == (
+        "robot_joint_states",
+        "robot",
+        [f"robot_joint_states.{JOINT_PORT}"],
+    )
     port = b.ports[0]
     assert (port.force, port.velocity, port.position, port.direction) == (
         ("/robot/joint_states.effort",),

@@ -22,7 +22,7 @@ from pocli.io import ReadOptions
 from pocli.recording import MAX_LOCATIONS, DataIssue, Recording, Signal, clean_clock, median
 from pocli.units import Unit, parse_unit, split_suffix
 
-__all__ = ["TIME_NAMES", "read_csv"]
+__all__ = ["TIME_NAMES", "read_csv", "table_recording"]
 
 # Stems (after any unit suffix) that name a time column.
 TIME_NAMES = ("t", "time", "timestamp", "stamp", "time_stamp", "sec", "seconds")
@@ -435,7 +435,38 @@ def read_csv(path: Path, options: ReadOptions) -> Recording:
             f"{str(path)!r}: the column names are not {encoding} text (byte offset {err.start} of a name); "
             "check the header line and its quotes"
         ) from err
-    every = header_names if include is not None else names
+    metadata: dict[str, str] = {"format": "csv"}
+    if encoding != "utf8":
+        metadata["encoding"] = encoding
+    return table_recording(
+        table, path, options, header_names if include is not None else names, metadata=metadata, issues=issues
+    )
+
+
+def table_recording(
+    table: Any,
+    path: Path,
+    options: ReadOptions,
+    every: list[str] | None = None,
+    *,
+    metadata: dict[str, str] | None = None,
+    issues: list[DataIssue] | None = None,
+) -> Recording:
+    """A :class:`Recording` from a pyarrow Table of columns: one time column and numeric value columns.
+
+    What :func:`read_csv` does once the file is parsed, and what
+    :meth:`pocli.recording.Recording.from_frame` does with a DataFrame, so both
+    give the same signals from the same numbers: the time column and its unit
+    (declared, from the name's suffix, else inferred and reported), units from
+    suffixes or ``options.units``, cleaning (sorted, duplicates, gaps,
+    non-finite cells) reported as issues. ``path`` names the source in messages
+    (a text cell's line is looked up in it when it is a file); ``every`` is the
+    full list of column names when ``table`` holds only some; ``metadata`` is
+    extended with ``time_column``, ``time_unit`` and ``time_unit_source``.
+    """
+    issues = [] if issues is None else issues
+    names = [str(n) for n in table.column_names]
+    every = names if every is None else every
     if len(set(every)) != len(every):
         dup = sorted(n for n, c in Counter(every).items() if c > 1)
         shown = ", ".join(_clip(d) for d in dup[:5])
@@ -451,9 +482,7 @@ def read_csv(path: Path, options: ReadOptions) -> Recording:
     if int_t is not None and int_t[1] is not None:
         raw_t[int_t[1]] = np.nan
 
-    metadata: dict[str, str] = {"format": "csv", "time_column": tname}
-    if encoding != "utf8":
-        metadata["encoding"] = encoding
+    metadata = {"format": "csv", **(metadata or {}), "time_column": tname}
     _, t_suffix = split_suffix(tname)
     if options.time_unit is not None:
         if options.time_unit not in _TIME_UNITS:
