@@ -2,7 +2,8 @@
 passivity controller would have stopped it (Hannaford & Ryu, 2002).
 
 >>> import pocli
->>> result = pocli.audit(pocli.read("run.csv"), pocli.Network.from_toml("run.pocli.toml"))  # doctest: +SKIP
+>>> net = pocli.Network.from_toml("run.pocli.toml")                                       # doctest: +SKIP
+>>> result = pocli.audit(net.read("run.csv"), net)                                       # doctest: +SKIP
 >>> result.to_frame()                                                                    # doctest: +SKIP
 
 The names below are loaded on first use, so that ``pocli --help`` does not pay

@@ -196,21 +196,33 @@ def _tolerances_from(network: Network, **override: float | None) -> Tolerances:
     return Tolerances(**values)
 
 
-def joint_blocks(topics: list[str]) -> list[Block]:
+def joint_blocks(topics: list[str], urdf: str | Path | None = None) -> list[Block]:
     """One ``robot`` block per JointState topic of ``--joint-ports TOPIC[:out]`` (:func:`pocli.inspect.joint_block`).
 
     The direction defaults to ``into`` the driven side: ``effort * velocity > 0``
     is power the actuators put into the arm and what it touches, so an active
     arm is one the load pushed energy back into through the joints (their sum).
+    ``urdf`` (``--urdf``) is the storage of the one arm: the rigid-body model's
+    energy (docs/robots.md).
     """
     from pocli.inspect import joint_block
 
+    if urdf is not None and len(topics) != 1:
+        raise UsageError(
+            "--urdf attaches a rigid-body model to the arm of one --joint-ports topic"
+            + (
+                "; give --joint-ports TOPIC with it (or declare storage = { urdf = ... } on a block of a network file)"
+                if not topics
+                else f", not {len(topics)}; for several arms declare storage = {{ urdf = ... }} per block "
+                "in a network file"
+            )
+        )
     out = []
     for item in topics:
         topic, _, direction = item.partition(":")
         if direction not in ("", "into", "out"):
             raise UsageError(f"--joint-ports {item!r}: the direction must be :into or :out")
-        out.append(joint_block(topic, direction or "into"))
+        out.append(joint_block(topic, direction or "into", urdf=urdf))
     return out
 
 
@@ -219,6 +231,7 @@ def resolve_network(
     network: str | Path | None,
     ports: list[str] | None,
     joint_ports: list[str] | None = None,
+    urdf: str | Path | None = None,
 ) -> Network:
     """The network for ``path``: ``--network``, else ``--port``/``--joint-ports`` specs, else the sidecar file.
 
@@ -228,12 +241,14 @@ def resolve_network(
     """
     if network is not None and (ports or joint_ports):
         raise UsageError("give either --network or --port/--joint-ports, not both")
+    if urdf is not None and not joint_ports:
+        joint_blocks([], urdf)  # the one error for --urdf without --joint-ports
     if network is not None:
         net = Network.from_toml(network)
         net.origin = NetworkOrigin(str(Path(network)), "--network")
         return net
     if ports or joint_ports:
-        return Network.from_port_specs(list(ports or []), joint_blocks(joint_ports or []))
+        return Network.from_port_specs(list(ports or []), joint_blocks(joint_ports or [], urdf))
     found = sidecars_for(path)
     if not found:
         stem = path.name[: -len(path.suffix)] if path.suffix else path.name
@@ -258,6 +273,7 @@ def audit_file(
     ports: list[str] | None = None,
     *,
     joint_ports: list[str] | None = None,
+    urdf: str | Path | None = None,
     time_source: str | None = None,
     time_column: str | None = None,
     time_unit: str | None = None,
@@ -268,12 +284,13 @@ def audit_file(
     """Read ``path`` and audit it (what ``pocli audit FILE`` does).
 
     The network is ``network`` (a file or a :class:`Network`), else the quick
-    ``ports`` specs, else the sidecar ``FILE.pocli.toml`` beside the run.
+    ``ports`` specs (and ``joint_ports`` topics, ``urdf`` the storage of their
+    arm), else the sidecar ``FILE.pocli.toml`` beside the run.
     """
     p = Path(path)
     if not p.exists():
         raise RecordingError(f"{str(p)!r} does not exist; check the path")
-    net = network if isinstance(network, Network) else resolve_network(p, network, ports, joint_ports)
+    net = network if isinstance(network, Network) else resolve_network(p, network, ports, joint_ports, urdf)
     recording = net.read(p, time_source=time_source, time_column=time_column, time_unit=time_unit)
     tol = _tolerances_from(net, tol_abs_J=tol_abs_J, tol_rel=tol_rel, tol_residual_rel=tol_residual_rel)
     return _audit(recording, net, tol)  # --time-unit/--time-column may override [recording]: read as asked

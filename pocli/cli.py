@@ -114,7 +114,13 @@ def _add_audit(sub: Any) -> None:
         "--joint-ports",
         action="append",
         metavar="TOPIC[:out]",
-        help="one block per joint of a JointState topic (effort, velocity), direction into the driven side",
+        help="one robot block per JointState topic: the joints are the axes of one port (effort, velocity), "
+        "the verdict on their sum; direction into the driven side",
+    )
+    p.add_argument(
+        "--urdf",
+        metavar="FILE",
+        help="with --joint-ports: the arm's URDF model; its kinetic + potential energy is the block's storage",
     )
     p.add_argument("--json", metavar="OUT.json", help="write the audit as JSON (docs/schema.md); '-' for stdout")
     p.add_argument("--time-source", choices=("header", "log"), help="message logs: header.stamp or log time")
@@ -171,6 +177,7 @@ def _run_inputs_of(args: argparse.Namespace) -> dict[str, Any]:
         "network": args.network,
         "ports": args.port,
         "joint_ports": args.joint_ports,
+        "urdf": args.urdf,
         "time_source": args.time_source,
         "time_column": args.time_column,
         "time_unit": args.time_unit,
@@ -184,7 +191,7 @@ def _cmd_audit(args: argparse.Namespace) -> int:
     paths = _expand(args.files)
     refuse_overwriting(
         {"--json": args.json, "--html": args.html, "--emit-mcap": args.emit_mcap},
-        _runs_inputs(paths) + _option_files(network=args.network),
+        _runs_inputs(paths) + _option_files(network=args.network, urdf=args.urdf),
     )
     for option, value in (("--html", args.html), ("--emit-mcap", args.emit_mcap)):
         if value and len(paths) > 1:
@@ -418,8 +425,9 @@ def _add_gate(sub: Any) -> None:
         "--joint-ports",
         action="append",
         metavar="TOPIC[:out]",
-        help="one block per joint of a JointState topic (effort, velocity), as for pocli audit",
+        help="one robot block per JointState topic (its joints the axes of one port), as for pocli audit",
     )
+    p.add_argument("--urdf", metavar="FILE", help="with --joint-ports: the arm's URDF model (storage), as for audit")
     p.add_argument("--time-source", choices=("header", "log"), help="message logs: header.stamp or log time")
     p.add_argument("--time-column", metavar="COL", help="the CSV column holding time (default: inferred)")
     p.add_argument("--time-unit", choices=("s", "ms", "us", "ns"), help="unit of the time column")
@@ -440,7 +448,7 @@ def _refuse_gate_outputs(args: argparse.Namespace) -> None:
             inputs.extend(_runs_inputs(_expand([name])))
     refuse_overwriting(
         {"--junit": args.junit, "--markdown": args.markdown},
-        inputs + _option_files(budget=args.budget, baseline=args.baseline, network=args.network),
+        inputs + _option_files(budget=args.budget, baseline=args.baseline, network=args.network, urdf=args.urdf),
     )
 
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from pocli.errors import UsageError
 from pocli.io import ReadOptions, detect_format, read
-from pocli.network import Block, Port
+from pocli.network import Block, Port, Storage
 from pocli.recording import GAP_FACTOR, DataIssue, Recording
 
 __all__ = ["JOINT_PORT", "CandidatePort", "InspectResult", "TopicSummary", "inspect", "joint_block"]
@@ -347,7 +347,9 @@ def inspect(path: str | Path, time_source: str | None = None) -> InspectResult:
     return InspectResult(str(p), fmt, rec.duration_s, topics, ports, notes, issues)
 
 
-def joint_block(topic: str, direction: str = "into", *, position: bool = False) -> Block:
+def joint_block(
+    topic: str, direction: str = "into", *, position: bool = False, urdf: str | Path | None = None
+) -> Block:
     """The arm of a ``JointState`` topic as one block (``--joint-ports /joint_states``).
 
     One block of kind ``robot`` named after the topic, with one port ``joints``:
@@ -358,13 +360,16 @@ def joint_block(topic: str, direction: str = "into", *, position: bool = False) 
     reads nothing: the audit decodes the topic once. The block's verdict is on
     the sum of the joints' powers: the joints of an arm exchange energy through
     the links, so a single joint's PO is not a passivity test (docs/robots.md);
-    the joints' own energies stay visible as the port's ``axes``.
+    the joints' own energies stay visible as the port's ``axes``. ``urdf``
+    attaches the rigid-body model's energy as the block's storage
+    (:class:`pocli.network.Storage`, ``--urdf``), with the port's position
+    ``{topic}.position`` (the joint angles it needs; joints matched by name).
 
     Raises
     ------
     UsageError
-        If ``direction`` is not ``into`` or ``out`` (the read names a topic or
-        field the log lacks).
+        If ``direction`` is not ``into`` or ``out``, or ``urdf`` is not a file
+        (the read names a topic or field the log lacks).
     """
     if direction not in ("into", "out"):
         raise UsageError(f"--joint-ports {topic}:{direction}: the direction must be :into or :out")
@@ -374,6 +379,11 @@ def joint_block(topic: str, direction: str = "into", *, position: bool = False) 
         (f"{topic}.effort",),
         (f"{topic}.velocity",),
         direction,
-        (f"{topic}.position",) if position else (),
+        (f"{topic}.position",) if position or urdf is not None else (),
     )
-    return Block(port.block, "robot", (port,))
+    storage = None
+    if urdf is not None:
+        if not Path(urdf).is_file():
+            raise UsageError(f"--urdf {str(urdf)!r} is not a file; give the path of the arm's URDF model")
+        storage = Storage(urdf=Path(urdf))
+    return Block(port.block, "robot", (port,), storage=storage)

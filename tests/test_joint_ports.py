@@ -217,3 +217,37 @@ def test_joint_block_builds_the_arm_without_reading() -> None:
     assert joint_block("/2arm", position=True).ports[0].position == ("/2arm.position",)
     with pytest.raises(UsageError, match="must be :into or :out"):
         joint_block("/js", "sideways")
+
+
+def test_urdf_attaches_the_storage_to_the_arm(tmp_path: Path) -> None:
+    from pocli.auditing import resolve_network
+
+    path, _ = _joint_log(tmp_path, "mcap")
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text("<robot name='arm'/>\n", encoding="utf-8")
+    net = resolve_network(path, None, None, ["/joint_states"], urdf)
+    (arm,) = net.blocks
+    assert arm.storage is not None and arm.storage.urdf == urdf and arm.storage.form == "urdf"
+    # The model needs the joint angles: the port gains the JointState's position (same axes as velocity).
+    assert arm.ports[0].position == ("/joint_states.position",)
+    assert resolve_network(path, None, None, ["/joint_states"]).blocks[0].storage is None
+
+
+def test_urdf_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path, _ = _joint_log(tmp_path, "mcap")
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text("<robot name='arm'/>\n", encoding="utf-8")
+    assert (
+        main(["audit", str(path), "--urdf", str(urdf), "--port", "a=/joint_states.effort,/joint_states.velocity"]) == 2
+    )
+    err = capsys.readouterr().err
+    assert "--urdf attaches a rigid-body model to the arm of one --joint-ports topic; give --joint-ports TOPIC" in err
+    argv = ["audit", str(path), "--joint-ports", "/joint_states", "--joint-ports", "/other", "--urdf", str(urdf)]
+    assert main(argv) == 2
+    assert "not 2; for several arms declare storage" in capsys.readouterr().err
+    assert main(["audit", str(path), "--joint-ports", "/joint_states", "--urdf", str(tmp_path / "no.urdf")]) == 2
+    assert "--urdf" in (err := capsys.readouterr().err) and "is not a file" in err
+    budget = tmp_path / "b.toml"
+    budget.write_text('[[block]]\nname = "joint_states"\ngenerated_max_J = 1.0\n', encoding="utf-8")
+    assert main(["gate", str(path), "--budget", str(budget), "--urdf", str(urdf)]) == 2
+    assert "give --joint-ports TOPIC" in capsys.readouterr().err
