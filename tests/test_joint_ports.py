@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pocli.auditing import audit_file
 from pocli.cli import main
@@ -251,3 +253,49 @@ def test_urdf_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     budget.write_text('[[block]]\nname = "joint_states"\ngenerated_max_J = 1.0\n', encoding="utf-8")
     assert main(["gate", str(path), "--budget", str(budget), "--urdf", str(urdf)]) == 2
     assert "give --joint-ports TOPIC" in capsys.readouterr().err
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    coupling=st.floats(-50.0, 50.0, allow_nan=False),
+    joints=st.integers(2, 7),
+)
+def test_trading_energy_between_joints_leaves_the_arm_unchanged(seed: int, coupling: float, joints: int) -> None:
+    """Adding k v2 to joint 1's effort and -k v1 to joint 2's moves energy between them; the arm's sum is the same."""
+    import pocli
+
+    rng = np.random.default_rng(seed)
+    n = 400
+    t = np.arange(n) * DT
+    vel = rng.normal(0, 1, (n, joints))
+    effort = rng.normal(0, 1, (n, joints)) + 0.5 * vel
+    traded = effort.copy()
+    traded[:, 0] += coupling * vel[:, 1]
+    traded[:, 1] -= coupling * vel[:, 0]
+    net = pocli.Network.from_dict(
+        {
+            "block": [
+                {
+                    "name": "arm",
+                    "kind": "robot",
+                    "port": [{"name": "joints", "force": "f", "velocity": "v", "direction": "into"}],
+                }
+            ]
+        }
+    )
+    a = pocli.audit(pocli.Recording.from_arrays(t, f=effort, v=vel), net)
+    b = pocli.audit(pocli.Recording.from_arrays(t, f=traded, v=vel), net)
+    scale = float(np.sum(np.abs(effort * vel)) + np.sum(np.abs(traded * vel))) * DT
+    ea, eb = a.observation.block_energy["arm"], b.observation.block_energy["arm"]
+    np.testing.assert_allclose(ea, eb, rtol=0, atol=1e-12 * max(scale, 1.0))
+    for r in (a, b):
+        arm = r.block("arm")
+        axes = r.ports[0].axes
+        assert len(axes) == joints
+        assert sum(x.energy_final_J for x in axes) == pytest.approx(arm.energy_final_J, abs=1e-12 * max(scale, 1.0))
+    # The joints' own energies differ by the traded work, which the sum does not see.
+    moved = float(np.sum(coupling * vel[:, 0] * vel[:, 1])) * DT
+    assert b.ports[0].axes[0].energy_final_J - a.ports[0].axes[0].energy_final_J == pytest.approx(
+        moved, abs=1e-9 * max(scale, 1.0)
+    )
