@@ -12,8 +12,7 @@ import numpy as np
 
 from pocli.errors import NetworkFileError, RecordingError, UsageError
 from pocli.findings import Finding, diagnose
-from pocli.io import ReadOptions, read
-from pocli.network import BoundNetwork, Network, NetworkOrigin, sidecars_for
+from pocli.network import Block, BoundNetwork, Network, NetworkOrigin, sidecars_for
 from pocli.observer import Figures, Observation, Tolerances, observe
 from pocli.recording import Recording
 from pocli.results import SCHEMA_VERSION
@@ -172,10 +171,30 @@ def audit(recording: Recording, network: Network, tolerances: Tolerances | None 
     """Audit a recording against a network: per-port and per-block observers, Tellegen check, findings.
 
     >>> import pocli
-    >>> rec = pocli.read("sample_logs/wall-sine.csv")            # doctest: +SKIP
     >>> net = pocli.Network.from_toml("sample_logs/wall-sine.pocli.toml")  # doctest: +SKIP
-    >>> pocli.audit(rec, net).to_frame()                         # doctest: +SKIP
+    >>> pocli.audit(net.read("sample_logs/wall-sine.csv"), net).to_frame()  # doctest: +SKIP
+
+    ``net.read(path)`` reads the run as the network's ``[recording]`` table says
+    (units, time unit), as ``pocli audit`` does, and gives the CLI's figures.
+
+    Raises
+    ------
+    UsageError
+        If ``recording`` was not read as the network's ``[recording]`` table says
+        (:meth:`Network.unread_options`: ``pocli.read(path)`` of a run whose
+        velocity is in mm/s): its energies would be wrong, not just different.
     """
+    unread = network.unread_options(recording)
+    if unread:
+        raise UsageError(
+            f"the recording {recording.source!r} was not read as the network {network.source!r} says in "
+            f"[recording]: {'; '.join(unread)}; its energies would be wrong: read it with net.read(path) "
+            "(what pocli audit does), or give Recording.from_frame/from_arrays the same time_unit and units"
+        )
+    return _audit(recording, network, tolerances)
+
+
+def _audit(recording: Recording, network: Network, tolerances: Tolerances | None) -> AuditResult:
     tol = tolerances or _tolerances_from(network)
     bound = network.bind(recording)
     obs = observe(bound, tol)
@@ -189,24 +208,34 @@ def _tolerances_from(network: Network, **override: float | None) -> Tolerances:
     return Tolerances(**values)
 
 
-def joint_port_specs(path: Path, topics: list[str], time_source: str | None = None) -> list[str]:
-    """``--port`` specs for one block per joint of each JointState topic (``TOPIC[:out]``).
+def joint_blocks(topics: list[str], urdf: str | Path | None = None) -> list[Block]:
+    """One ``robot`` block per JointState topic of ``--joint-ports TOPIC[:out]`` (:func:`pocli.inspect.joint_block`).
 
     The direction defaults to ``into`` the driven side: ``effort * velocity > 0``
-    is power the actuator puts into the mechanism and what it touches, so an
-    active joint is one where the load pushed energy back.
+    is power the actuators put into the arm and what it touches, so an active
+    arm is one the load pushed energy back into through the joints (their sum).
+    ``urdf`` (``--urdf``) is the storage of the one arm: the rigid-body model's
+    energy (docs/robots.md).
     """
-    from pocli.inspect import joint_ports
+    from pocli.inspect import joint_block
 
-    specs = []
+    if urdf is not None and len(topics) != 1:
+        raise UsageError(
+            "--urdf attaches a rigid-body model to the arm of one --joint-ports topic"
+            + (
+                "; give --joint-ports TOPIC with it (or declare storage = { urdf = ... } on a block of a network file)"
+                if not topics
+                else f", not {len(topics)}; for several arms declare storage = {{ urdf = ... }} per block "
+                "in a network file"
+            )
+        )
+    out = []
     for item in topics:
         topic, _, direction = item.partition(":")
         if direction not in ("", "into", "out"):
             raise UsageError(f"--joint-ports {item!r}: the direction must be :into or :out")
-        tag = ":out" if direction == "out" else ""
-        for cand in joint_ports(path, topic, time_source):
-            specs.append(f"{cand.name}{tag}={cand.force},{cand.velocity}")
-    return specs
+        out.append(joint_block(topic, direction or "into", urdf=urdf))
+    return out
 
 
 def resolve_network(
@@ -214,7 +243,7 @@ def resolve_network(
     network: str | Path | None,
     ports: list[str] | None,
     joint_ports: list[str] | None = None,
-    time_source: str | None = None,
+    urdf: str | Path | None = None,
 ) -> Network:
     """The network for ``path``: ``--network``, else ``--port``/``--joint-ports`` specs, else the sidecar file.
 
@@ -224,17 +253,14 @@ def resolve_network(
     """
     if network is not None and (ports or joint_ports):
         raise UsageError("give either --network or --port/--joint-ports, not both")
+    if urdf is not None and not joint_ports:
+        joint_blocks([], urdf)  # the one error for --urdf without --joint-ports
     if network is not None:
         net = Network.from_toml(network)
         net.origin = NetworkOrigin(str(Path(network)), "--network")
         return net
     if ports or joint_ports:
-        specs = list(ports or [])
-        if joint_ports:
-            specs += joint_port_specs(path, joint_ports, time_source)
-        net = Network.from_port_specs(specs)
-        net.origin = NetworkOrigin(None, "--joint-ports" if joint_ports else "--port")
-        return net
+        return Network.from_port_specs(list(ports or []), joint_blocks(joint_ports or [], urdf))
     found = sidecars_for(path)
     if not found:
         stem = path.name[: -len(path.suffix)] if path.suffix else path.name
@@ -259,6 +285,7 @@ def audit_file(
     ports: list[str] | None = None,
     *,
     joint_ports: list[str] | None = None,
+    urdf: str | Path | None = None,
     time_source: str | None = None,
     time_column: str | None = None,
     time_unit: str | None = None,
@@ -269,20 +296,13 @@ def audit_file(
     """Read ``path`` and audit it (what ``pocli audit FILE`` does).
 
     The network is ``network`` (a file or a :class:`Network`), else the quick
-    ``ports`` specs, else the sidecar ``FILE.pocli.toml`` beside the run.
+    ``ports`` specs (and ``joint_ports`` topics, ``urdf`` the storage of their
+    arm), else the sidecar ``FILE.pocli.toml`` beside the run.
     """
     p = Path(path)
     if not p.exists():
         raise RecordingError(f"{str(p)!r} does not exist; check the path")
-    net = network if isinstance(network, Network) else resolve_network(p, network, ports, joint_ports, time_source)
-    rec_opts = net.recording_options
-    options = ReadOptions(
-        time_column=time_column or rec_opts.get("time_column"),
-        time_unit=time_unit or rec_opts.get("time_unit"),
-        units=dict(rec_opts.get("units", {})),
-        wanted=tuple(net.signal_names()),
-        time_source=time_source,
-    )
-    recording = read(p, options)
+    net = network if isinstance(network, Network) else resolve_network(p, network, ports, joint_ports, urdf)
+    recording = net.read(p, time_source=time_source, time_column=time_column, time_unit=time_unit)
     tol = _tolerances_from(net, tol_abs_J=tol_abs_J, tol_rel=tol_rel, tol_residual_rel=tol_residual_rel)
-    return audit(recording, net, tol)
+    return _audit(recording, net, tol)  # --time-unit/--time-column may override [recording]: read as asked

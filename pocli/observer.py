@@ -545,7 +545,9 @@ class Observation:
     """Energies of every port, block and implicit link on the network's clock.
 
     ``port_energy[key]``, ``block_energy[name]``, ``link_energy[name]`` are E(n)
-    arrays; ``residual`` is eq. (10) minus eq. (12): the sum of block and link
+    arrays, ``axis_energy[key]`` the ``(n, d)`` per-axis E(n) of a multi-axis port
+    (a robot arm's joints: each joint's share, not a passivity test on its own);
+    ``residual`` is eq. (10) minus eq. (12): the sum of block and link
     energies minus the energy through the open ports, which Tellegen's theorem
     makes zero when the bookkeeping is right.
     """
@@ -569,6 +571,7 @@ class Observation:
     """Block name -> ``D(n) = E(n) - (S(n) - S(0)) + E0`` for a block with a storage."""
     storage_notes: list[tuple[str, str, str, dict[str, object]]] = field(default_factory=list)
     """``(block, code, message, evidence)`` from computing the storages (findings)."""
+    axis_energy: dict[str, FloatArray] = field(default_factory=dict)
 
 
 def _same_signals(a: BoundPort, b: BoundPort) -> bool:
@@ -589,6 +592,7 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
     clock = Clock.from_bound(bound)
     t_s = clock.t_s
     port_e: dict[str, FloatArray] = {}
+    axis_e: dict[str, FloatArray] = {}
     port_figs: list[Figures] = []
     flows: dict[str, float] = {}
     for bp in bound.ports:
@@ -604,6 +608,7 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
             if bp.port.sign != 1.0:
                 pa *= bp.port.sign
             ea = energy(pa, clock, overwrite=True)
+            axis_e[key] = ea
             labels = bp.axes or tuple(str(i) for i in range(bp.dim))
             fig.axes = [
                 figures(f"{key}[{labels[i]}]", "axis", np.ascontiguousarray(ea[:, i]), None, t_s, tol)
@@ -691,4 +696,5 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
         block_storage=stored,
         block_dissipated=dissipated,
         storage_notes=notes,
+        axis_energy=axis_e,
     )

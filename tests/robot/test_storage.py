@@ -378,3 +378,17 @@ def test_storage_in_python_without_a_file(tmp_path: Path) -> None:
     assert fig.storage.dissipated_final_J == pytest.approx(
         _friction_work(cols["t"])[-1], abs=1e-3 * np.ptp(cols["S_J"])
     )
+
+
+def test_joint_ports_with_urdf_equal_the_network_file_form(tmp_path: Path) -> None:
+    """``--joint-ports /joint_states --urdf arm.urdf`` is the arm block of ARM_NET: the same D, the same verdicts."""
+    path, work, scale = _two_link(tmp_path, ["shoulder", "elbow"])
+    quick = _audit_json(path, tmp_path, "--joint-ports", "/joint_states", "--urdf", str(tmp_path / "arm.urdf"))
+    (arm,) = quick["blocks"]
+    assert arm["kind"] == "robot" and arm["storage"] == "urdf"
+    assert arm["raw_verdict"] == "active" and arm["verdict"] == "passive"
+    assert arm["dissipated_final_J"] == pytest.approx(work[-1], abs=1e-3 * scale)
+    path.with_name("arm.mcap.pocli.toml").write_text(ARM_NET.format(storage='{ urdf = "arm.urdf" }'))
+    (full,) = _audit_json(path, tmp_path)["blocks"]
+    for key in ("energy_min_J", "storage_start_J", "storage_end_J", "dissipated_final_J", "dissipated_min_J"):
+        assert arm[key] == full[key], key
