@@ -250,6 +250,7 @@ def audit_file(
     time_source: str | None = None,
     time_column: str | None = None,
     time_unit: str | None = None,
+    rate_hz: float | None = None,
     tol_abs_J: float | None = None,
     tol_rel: float | None = None,
     tol_residual_rel: float | None = None,
@@ -270,6 +271,8 @@ def audit_file(
         units=dict(rec_opts.get("units", {})),
         wanted=tuple(net.signal_names()),
         time_source=time_source,
+        columns=tuple(rec_opts["columns"]) if "columns" in rec_opts else None,
+        rate_hz=rate_hz if rate_hz is not None else rec_opts.get("rate_hz"),
     )
     recording = read(p, options)
     tol = _tolerances_from(net, tol_abs_J=tol_abs_J, tol_rel=tol_rel, tol_residual_rel=tol_residual_rel)

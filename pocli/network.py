@@ -69,7 +69,7 @@ AUDIT_NUMBERS: dict[str, dict[str, Any]] = {
     "max_gap_s": {"positive": True},
 }
 _AUDIT_KEYS = ("clock", *AUDIT_NUMBERS)
-_RECORDING_KEYS = ("time_column", "time_unit", "units")
+_RECORDING_KEYS = ("time_column", "time_unit", "units", "columns", "rate_hz")
 
 
 @dataclass(frozen=True)
@@ -502,6 +502,16 @@ def _recording(where: str, table: dict[str, Any]) -> dict[str, Any]:
                     parse_unit(unit)
                 except UsageError as err:
                     raise NetworkFileError(f"{where}: [recording] units, {column!r}: {err}") from err
+        elif key == "columns":
+            if not (isinstance(value, list) and value and all(isinstance(c, str) and c for c in value)):
+                raise NetworkFileError(
+                    f'{where}: [recording] columns must be a list of column names, e.g. ["t", "x", "f"]'
+                )
+            twice = sorted({c for c in value if value.count(c) > 1})
+            if twice:
+                raise NetworkFileError(f"{where}: [recording] columns names {twice[0]!r} twice; name each column once")
+        elif key == "rate_hz":
+            table[key] = finite_number(value, f"{where}: [recording] rate_hz", NetworkFileError, positive=True)
         elif not (isinstance(value, str) and value):
             example = 'time_unit = "ms"' if key == "time_unit" else 'time_column = "t"'
             raise NetworkFileError(f"{where}: [recording] {key} must be a non-empty string such as {example}")

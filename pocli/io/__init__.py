@@ -16,7 +16,8 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pocli.errors import RecordingError
+from pocli._values import finite_number
+from pocli.errors import RecordingError, UsageError
 from pocli.io.compression import DEFAULT_MAX_CHUNK_BYTES
 from pocli.recording import Recording
 
@@ -87,6 +88,12 @@ class ReadOptions:
     max_chunk_bytes
         The largest decompressed chunk a container may claim (default 1 GiB,
         or what :func:`verification` set).
+    columns
+        Tables without names: the names of a headerless CSV's columns, or of
+        the columns of a 2-D ``.npy`` array, in order.
+    rate_hz
+        Tables without a time column: the sampling rate that gives them a
+        clock (``t_k = k / rate_hz``, reported as ``clock_assumed``).
     """
 
     time_column: str | None = None
@@ -96,6 +103,21 @@ class ReadOptions:
     time_source: str | None = None
     strict: bool = field(default_factory=_default_strict)
     max_chunk_bytes: int = field(default_factory=_default_max_chunk_bytes)
+    columns: tuple[str, ...] | None = None
+    rate_hz: float | None = None
+
+    def __post_init__(self) -> None:
+        # frozen: the checked values are set through object.__setattr__
+        if self.rate_hz is not None:
+            object.__setattr__(self, "rate_hz", finite_number(self.rate_hz, "rate_hz", UsageError, positive=True))
+        if self.columns is not None:
+            cols = self.columns
+            if isinstance(cols, str) or not all(isinstance(c, str) and c for c in cols):
+                raise UsageError(f"columns must be a list of non-empty column names, not {cols!r}")
+            twice = sorted({c for c in cols if list(cols).count(c) > 1})
+            if twice:
+                raise UsageError(f"columns name {', '.join(repr(c) for c in twice)} more than once; name each once")
+            object.__setattr__(self, "columns", tuple(cols))
 
 
 ReaderFn = Callable[[Path, ReadOptions], Recording]
@@ -107,6 +129,11 @@ FORMATS: dict[str, tuple[str, str, tuple[str, ...]]] = {
     "mcap": ("pocli.io.mcap", "read_mcap", (".mcap",)),
     "rosbag1": ("pocli.io.rosbag", "read_rosbag1", (".bag",)),
     "rosbag2": ("pocli.io.rosbag", "read_rosbag2", (".db3",)),
+    "npy": ("pocli.io.arrays", "read_npy", (".npy",)),
+    "npz": ("pocli.io.arrays", "read_npz", (".npz",)),
+    "parquet": ("pocli.io.arrow", "read_parquet", (".parquet", ".pq")),
+    "feather": ("pocli.io.arrow", "read_feather", (".feather", ".arrow")),
+    "hdf5": ("pocli.io.hdf5", "read_hdf5", (".h5", ".hdf5", ".hdf")),
 }
 
 

@@ -19,15 +19,12 @@ import numpy.typing as npt
 
 from pocli.errors import RecordingError, UsageError
 from pocli.io import ReadOptions
-from pocli.recording import MAX_LOCATIONS, DataIssue, Recording, Signal, clean_clock, median
+from pocli.io.table import TIME_NAMES, TIME_UNITS, infer_time_unit, precision_loss, rate_clock, time_to_ns
+from pocli.recording import MAX_LOCATIONS, DataIssue, Recording, Signal, clean_clock
 from pocli.units import Unit, parse_unit, split_suffix
 
 __all__ = ["TIME_NAMES", "read_csv"]
 
-# Stems (after any unit suffix) that name a time column.
-TIME_NAMES = ("t", "time", "timestamp", "stamp", "time_stamp", "sec", "seconds")
-_TIME_UNITS = {"s": 1_000_000_000, "ms": 1_000_000, "us": 1_000, "ns": 1}
-_INT64_NS = 9.2e18  # just under 2**63 ns
 
 
 def _delimiter(path: Path, header: str) -> str:
@@ -39,16 +36,16 @@ def _delimiter(path: Path, header: str) -> str:
     return ","
 
 
-def _line_of_row(path: Path, row: int) -> int:
+def _line_of_row(path: Path, row: int, headerless: bool = False) -> int:
     """1-based file line of 0-based data row ``row`` (blank lines are skipped by the parser)."""
-    seen = -1  # the header is row -1
+    seen = 0 if headerless else -1  # the header is row -1
     with path.open("r", encoding="utf-8", errors="replace") as fh:
         for lineno, line in enumerate(fh, start=1):
             if line.strip():
                 if seen == row:
                     return lineno
                 seen += 1
-    return row + 2
+    return row + (1 if headerless else 2)
 
 
 def _primitive(column: Any) -> tuple[npt.NDArray[Any], npt.NDArray[np.bool_] | None]:
@@ -73,7 +70,9 @@ def _primitive(column: Any) -> tuple[npt.NDArray[Any], npt.NDArray[np.bool_] | N
     return vals, empty
 
 
-def _numeric(path: Path, name: str, col_index: int, column: object) -> npt.NDArray[np.float64]:
+def _numeric(
+    path: Path, name: str, col_index: int, column: object, headerless: bool = False
+) -> npt.NDArray[np.float64]:
     """The column as float64, or a RecordingError naming the first bad cell."""
     import pyarrow as pa
 
@@ -110,7 +109,7 @@ def _numeric(path: Path, name: str, col_index: int, column: object) -> npt.NDArr
                 try:
                     values[pos] = float(cell)
                 except ValueError:
-                    line = _line_of_row(path, pos)
+                    line = _line_of_row(path, pos, headerless)
                     if isinstance(cell, bytes):  # not text in the file's encoding: show the bytes
                         shown = repr(cell.strip()[:60]) + (f" ({len(cell)} bytes)" if len(cell) > 60 else "")
                     else:
@@ -121,74 +120,6 @@ def _numeric(path: Path, name: str, col_index: int, column: object) -> npt.NDArr
                     ) from None
             pos += 1
     return values
-
-
-def _infer_time_unit(raw: npt.NDArray[np.float64]) -> tuple[str, str]:
-    """Guess the unit of an unsuffixed time column; returns (unit, reason)."""
-    finite = raw[np.isfinite(raw)]
-    if finite.size == 0:
-        return "s", "no finite values"
-    top = float(np.max(np.abs(finite)))
-    for unit, limit in (("ns", 1e17), ("us", 1e14), ("ms", 1e11), ("s", 1e8)):
-        if top > limit:
-            return unit, f"values up to {top:.6g} look like a Unix epoch in {unit}"
-    integral = bool(np.all(finite == np.round(finite)))
-    steps = np.diff(finite)
-    steps = steps[steps > 0]
-    step = float(median(steps)) if steps.size else 0.0
-    if integral and step >= 1e5:
-        return "ns", f"integer values with a median step of {step:.6g}"
-    if integral and step >= 100:
-        return "us", f"integer values with a median step of {step:.6g}"
-    if integral and step >= 1:
-        return "ms", f"integer values with a median step of {step:.6g}"
-    return "s", f"median step {step:.6g}"
-
-
-def _time_to_ns(
-    path: Path, raw: npt.NDArray[np.float64], exact: npt.NDArray[np.int64] | None, unit: str
-) -> npt.NDArray[np.int64]:
-    """Time in int64 ns; an integer column is scaled in integers (epoch ns exceed float64's 53 bits).
-
-    A time beyond int64 nanoseconds (about 292 years either side of zero) is an error, not a wrapped value.
-    """
-    scale = _TIME_UNITS[unit]
-    if raw.size:
-        top = max(abs(float(raw.min())), abs(float(raw.max())))
-        if not top * scale < _INT64_NS:
-            raise RecordingError(
-                f"{str(path)!r}: the time column holds {top:.6g} {unit}, beyond what int64 nanoseconds hold "
-                f"(about 9.2e18 ns); check its unit (--time-unit) or the values"
-            )
-    if exact is not None:
-        return exact * np.int64(scale)
-    return np.rint(raw * scale).astype(np.int64)
-
-
-def _precision_loss(name: str, unit: str, t_ns: npt.NDArray[np.int64]) -> DataIssue | None:
-    """``time_precision_loss`` when a float time column cannot resolve 1 ns at its largest value.
-
-    A float64 holds 53 bits: at 1.7e9 s (a Unix epoch in seconds) its spacing is
-    238 ns, at 1.7e18 ns 256 ns; the times read are rounded to that, and so is
-    every ``dt`` of eq. (3). An integer column is kept exact instead.
-    """
-    scale = _TIME_UNITS[unit]
-    top = max(abs(int(t_ns.min())), abs(int(t_ns.max())))
-    ulp_ns = float(np.spacing(top / scale)) * scale
-    if not ulp_ns > PRECISION_LOSS_NS:
-        return None
-    steps = np.diff(np.sort(t_ns))
-    steps = steps[steps > 0]
-    step_ns = float(np.median(steps)) if steps.size else 0.0
-    share = f", {100.0 * ulp_ns / step_ns:.2g}% of the median step of {step_ns * 1e-9:.6g} s" if step_ns else ""
-    return DataIssue(
-        "time_precision_loss",
-        f"time column {name!r} holds floating-point values up to {top / scale:.6g} {unit}, where a float64 "
-        f"resolves only {ulp_ns:.3g} ns{share}: every time (and step) is rounded to that; write the time as "
-        "integer nanoseconds (a t_ns column) to keep it exact",
-        name,
-        1,
-    )
 
 
 def _integer_time(column: object) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.bool_] | None] | None:
@@ -206,6 +137,7 @@ def _integer_time(column: object) -> tuple[npt.NDArray[np.int64], npt.NDArray[np
 
 
 def _find_time_column(path: Path, names: list[str], options: ReadOptions) -> int:
+    """The index of the time column; -1 for none when ``rate_hz`` gives the clock."""
     if options.time_column is not None:
         if options.time_column not in names:
             raise RecordingError(
@@ -215,10 +147,18 @@ def _find_time_column(path: Path, names: list[str], options: ReadOptions) -> int
     for i, name in enumerate(names):
         stem, _ = split_suffix(name)
         if stem.strip().lower() in TIME_NAMES or name.strip().lower() in TIME_NAMES:
+            if options.rate_hz is not None:
+                raise RecordingError(
+                    f"{str(path)!r} has a time column {_clip(name)!r}, and rate_hz = {options.rate_hz:g} was given "
+                    "as well; drop rate_hz (it is for files without time), or rename the column if it is not time"
+                )
             return i
+    if options.rate_hz is not None:
+        return -1
     raise RecordingError(
         f"{str(path)!r} has no time column (looked for {', '.join(TIME_NAMES)}, with an "
-        "optional unit suffix such as t_ms); rename it or pass --time-column"
+        "optional unit suffix such as t_ms); rename it or pass --time-column, or give the sampling rate "
+        "with [recording] rate_hz (--rate-hz)"
     )
 
 
@@ -228,9 +168,6 @@ DEFAULT_BLOCK_BYTES = 1 << 20
 MAX_ROW_BYTES = 256 << 20
 # Columns read without being told which are needed; a wider file is read only for options.wanted.
 MAX_COLUMNS = 4096
-# A float time column whose spacing (ulp) at its largest value exceeds this many ns cannot hold pocli's
-# int64 ns clock: time_precision_loss.
-PRECISION_LOSS_NS = 1.0
 
 _BOMS = (
     (codecs.BOM_UTF32_LE, "utf-32"),
@@ -368,7 +305,15 @@ def _locate(path: Path, delim: str, encoding: str, ncols: int) -> str:
     return ""
 
 
-def _parse(path: Path, delim: str, encoding: str, block: int, include: list[str] | None, ncols: int) -> Any:
+def _parse(
+    path: Path,
+    delim: str,
+    encoding: str,
+    block: int,
+    include: list[str] | None,
+    ncols: int,
+    column_names: list[str] | None = None,
+) -> Any:
     """The file as a pyarrow Table; a row longer than the block is retried once with a block that holds it."""
     import pyarrow as pa
     import pyarrow.csv as pacsv
@@ -377,7 +322,7 @@ def _parse(path: Path, delim: str, encoding: str, block: int, include: list[str]
         try:
             return pacsv.read_csv(
                 path,
-                read_options=pacsv.ReadOptions(block_size=block, encoding=encoding),
+                read_options=pacsv.ReadOptions(block_size=block, encoding=encoding, column_names=column_names),
                 parse_options=pacsv.ParseOptions(delimiter=delim),
                 convert_options=pacsv.ConvertOptions(strings_can_be_null=True, include_columns=include),
             )
@@ -423,11 +368,20 @@ def read_csv(path: Path, options: ReadOptions) -> Recording:
         raise RecordingError(f"{str(path)!r} is empty; expected a header line and data rows")
     delim = _delimiter(path, header)
     header_names = _header_names(header, delim)
+    given: list[str] | None = None
+    if options.columns is not None:  # a headerless file: the first line is data
+        given = list(options.columns)
+        if len(header_names) != len(given):
+            raise RecordingError(
+                f"{str(path)!r}: its first line has {len(header_names)} fields, but [recording] columns names "
+                f"{len(given)}; name one column per field (or drop columns if the file has a header)"
+            )
+        header_names = given
     include: list[str] | None = None
     if len(header_names) > MAX_COLUMNS:
         include = _wanted_columns(path, header_names, options)
     block = max(DEFAULT_BLOCK_BYTES, 2 * header_bytes + 4096)
-    table = _parse(path, delim, encoding, block, include, len(header_names))
+    table = _parse(path, delim, encoding, block, include, len(header_names), given)
     try:
         names = [str(n) for n in table.column_names]
     except UnicodeDecodeError as err:  # a quoted header name running into later lines
@@ -443,11 +397,14 @@ def read_csv(path: Path, options: ReadOptions) -> Recording:
     if table.num_rows == 0:
         raise RecordingError(f"{str(path)!r} has a header but no data rows")
     ti = _find_time_column(path, names, options)
+    if ti < 0:
+        return _rate_recording(path, table, names, options, issues, encoding)
     tname = names[ti]
     tcol = table.column(ti)
     int_t = _integer_time(tcol)
     exact_t = int_t[0] if int_t is not None else None
-    raw_t = exact_t.astype(np.float64) if exact_t is not None else _numeric(path, tname, ti, tcol)
+    headerless = options.columns is not None
+    raw_t = exact_t.astype(np.float64) if exact_t is not None else _numeric(path, tname, ti, tcol, headerless)
     if int_t is not None and int_t[1] is not None:
         raw_t[int_t[1]] = np.nan
 
@@ -456,17 +413,17 @@ def read_csv(path: Path, options: ReadOptions) -> Recording:
         metadata["encoding"] = encoding
     _, t_suffix = split_suffix(tname)
     if options.time_unit is not None:
-        if options.time_unit not in _TIME_UNITS:
+        if options.time_unit not in TIME_UNITS:
             raise UsageError(f"time unit {options.time_unit!r} is not one of s, ms, us, ns")
         tunit, how = options.time_unit, "declared"
     elif tname in options.units:
         tunit, how = options.units[tname], "declared"
-        if tunit not in _TIME_UNITS:
+        if tunit not in TIME_UNITS:
             raise UsageError(f"time unit {tunit!r} of column {tname!r} is not one of s, ms, us, ns")
     elif t_suffix is not None and t_suffix.quantity == "time":
         tunit, how = t_suffix.name, f"from the column name {tname!r}"
     else:
-        tunit, reason = _infer_time_unit(raw_t)
+        tunit, reason = infer_time_unit(raw_t)
         how = f"inferred ({reason})"
         issues.append(
             DataIssue(
@@ -494,11 +451,11 @@ def read_csv(path: Path, options: ReadOptions) -> Recording:
     any_bad_t = bool(bad_t.any())
     valid_rows = np.flatnonzero(~bad_t) if any_bad_t else np.arange(raw_t.size)
     if any_bad_t:
-        t_all = _time_to_ns(path, raw_t[valid_rows], exact_t[valid_rows] if exact_t is not None else None, tunit)
+        t_all = time_to_ns(str(path), raw_t[valid_rows], exact_t[valid_rows] if exact_t is not None else None, tunit)
     else:
-        t_all = _time_to_ns(path, raw_t, exact_t, tunit)
+        t_all = time_to_ns(str(path), raw_t, exact_t, tunit)
     if exact_t is None and t_all.size:
-        loss = _precision_loss(tname, tunit, t_all)
+        loss = precision_loss(tname, tunit, t_all)
         if loss is not None:
             issues.append(loss)
     t0 = int(t_all.min()) if t_all.size else 0
@@ -523,11 +480,28 @@ def read_csv(path: Path, options: ReadOptions) -> Recording:
     if t_ns.size == 0:
         raise RecordingError(f"{str(path)!r} has no row with a finite time value")
 
+    signals = _value_signals(path, table, names, ti, options, t_ns, rows, identity, t0, issues)
+    return Recording(source=str(path), signals=signals, issues=issues, metadata=metadata, t0_ns=t0)
+
+
+def _value_signals(
+    path: Path,
+    table: Any,
+    names: list[str],
+    ti: int,
+    options: ReadOptions,
+    t_ns: npt.NDArray[np.int64],
+    rows: npt.NDArray[np.intp],
+    identity: bool,
+    t0: int,
+    issues: list[DataIssue],
+) -> dict[str, Signal]:
+    """The value columns as signals on the clock ``t_ns`` (rows ``rows`` of the file, unless ``identity``)."""
     signals: dict[str, Signal] = {}
     for ci, name in enumerate(names):
         if ci == ti:
             continue
-        raw = _numeric(path, name, ci, table.column(ci))
+        raw = _numeric(path, name, ci, table.column(ci), options.columns is not None)
         unit: Unit | None
         if name in options.units:
             unit = parse_unit(options.units[name], f"unit of column {name!r}")
@@ -563,4 +537,25 @@ def read_csv(path: Path, options: ReadOptions) -> Recording:
         )
     if not signals:
         raise RecordingError(f"{str(path)!r} has only a time column; add value columns")
-    return Recording(source=str(path), signals=signals, issues=issues, metadata=metadata, t0_ns=t0)
+    return signals
+
+
+def _rate_recording(
+    path: Path, table: Any, names: list[str], options: ReadOptions, issues: list[DataIssue], encoding: str
+) -> Recording:
+    """A file without a time column, on the clock ``k / rate_hz`` (a ``clock_assumed`` issue)."""
+    assert options.rate_hz is not None
+    n = int(table.num_rows)
+    t_ns, assumed = rate_clock(str(path), n, options.rate_hz)
+    issues.append(assumed)
+    metadata = {
+        "format": "csv",
+        "time_column": "",
+        "time_unit": "s",
+        "time_unit_source": f"assumed (rate_hz = {options.rate_hz:g})",
+    }
+    if encoding != "utf8":
+        metadata["encoding"] = encoding
+    rows = np.arange(n)
+    signals = _value_signals(path, table, names, -1, options, t_ns, rows, True, 0, issues)
+    return Recording(source=str(path), signals=signals, issues=issues, metadata=metadata, t0_ns=0)

@@ -1,0 +1,215 @@
+"""Parquet and Feather (Arrow IPC) readers.
+
+Each top-level column is a table column: integers and floats are 1-D signals
+(nulls are NaN, reported and dropped as CSV's empty cells are); a list column
+of numbers whose rows all have one length (LeRobot's ``observation.state``,
+``action``) is a 2-D signal, one axis per element (``observation.state[2]`` one
+of them); an Arrow ``timestamp``/``duration`` column states its own time unit.
+Other columns (text, booleans, structs, ragged lists) are listed in
+``Recording.topics`` and give no signal. Only the columns a read needs are
+read; the file's own metadata (row count, uncompressed column sizes) is checked
+against :data:`~pocli.io.table.MAX_TABLE_BYTES` first. pyarrow is imported only
+when such a file is read.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pocli.errors import RecordingError
+from pocli.io import ReadOptions
+from pocli.io.msgpath import split_topic
+from pocli.io.table import MAX_TABLE_BYTES, Column, check_size, table_recording
+from pocli.recording import Recording
+
+__all__ = ["read_feather", "read_parquet"]
+
+_TIME_UNIT = {"s": "s", "ms": "ms", "us": "us", "ns": "ns"}
+
+
+def _first(err: BaseException) -> str:
+    text = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+    return text[:160]
+
+
+def _numeric_type(typ: Any) -> bool:
+    import pyarrow as pa
+
+    return bool(pa.types.is_integer(typ) or pa.types.is_floating(typ))
+
+
+def _to_numpy(arr: Any) -> np.ndarray[Any, Any]:
+    """A numeric Arrow array as numpy; nulls become NaN (integers with nulls become float64)."""
+    import pyarrow as pa
+
+    if pa.types.is_timestamp(arr.type) or pa.types.is_duration(arr.type):
+        arr = arr.cast(pa.int64())
+    if arr.null_count:
+        return np.asarray(arr.cast(pa.float64()).to_numpy(zero_copy_only=False), dtype=np.float64)
+    return np.asarray(arr.to_numpy(zero_copy_only=False))
+
+
+def _list_width(source: str, name: str, arr: Any) -> tuple[int | None, str]:
+    """``(width, "")`` of a list column whose non-null rows all have one length, else ``(None, why)``."""
+    import pyarrow as pa
+
+    if pa.types.is_fixed_size_list(arr.type):
+        return int(arr.type.list_size), ""
+    offsets = np.asarray(arr.offsets.to_numpy(zero_copy_only=False), dtype=np.int64)
+    lengths = np.diff(offsets)
+    if arr.null_count:
+        valid = ~np.asarray(arr.is_null().to_numpy(zero_copy_only=False), dtype=bool)
+        lengths = lengths[valid]
+    widths = np.unique(lengths)
+    if widths.size == 0:
+        return 0, ""
+    if widths.size > 1:
+        row = int(np.flatnonzero(np.diff(offsets) != lengths[0])[0]) if lengths.size else 0
+        return None, (
+            f"its rows have {widths.size} different lengths ({', '.join(str(int(w)) for w in widths[:5])}; "
+            f"row {row} differs from row 0), so they are not the axes of one signal"
+        )
+    return int(widths[0]), ""
+
+
+def _list_values(arr: Any, width: int) -> np.ndarray[Any, Any]:
+    """A list column of one width as an ``(n, width)`` float64 array (null rows NaN)."""
+    n = len(arr)
+    out = np.full((n, width), np.nan)
+    valid = ~np.asarray(arr.is_null().to_numpy(zero_copy_only=False), dtype=bool) if arr.null_count else None
+    flat = np.asarray(_to_numpy(arr.flatten()), dtype=np.float64)
+    if valid is None:
+        out[:] = flat.reshape(n, width)
+    else:
+        out[valid] = flat.reshape(int(valid.sum()), width)
+    return out
+
+
+def _read_numeric(read: Any, name: str) -> np.ndarray[Any, Any]:
+    return _to_numpy(read(name))
+
+
+def _read_list(read: Any, name: str, width: int) -> np.ndarray[Any, Any]:
+    return _list_values(read(name), width)
+
+
+def _columns(source: str, schema: Any, num_rows: int, read: Any, sizes: dict[str, int], needed: Any) -> list[Column]:
+    """The table columns of an Arrow schema; ``read(name)`` returns one column as a combined Array."""
+    import pyarrow as pa
+
+    out: list[Column] = []
+    for fld in schema:
+        name, typ = str(fld.name), fld.type
+        if name in sizes and sizes[name] > MAX_TABLE_BYTES:
+            check_size(source, name, (sizes[name],), 1)
+        if _numeric_type(typ) or pa.types.is_timestamp(typ) or pa.types.is_duration(typ):
+            unit = _TIME_UNIT.get(str(typ.unit), "") if hasattr(typ, "unit") else ""
+            dtype = np.dtype(np.int64) if unit else np.dtype(typ.to_pandas_dtype())
+            check_size(source, name, (num_rows,), 8)
+            out.append(Column(name, (num_rows,), dtype, functools.partial(_read_numeric, read, name), unit=unit))
+            continue
+        if (pa.types.is_list(typ) or pa.types.is_large_list(typ) or pa.types.is_fixed_size_list(typ)) and (
+            _numeric_type(typ.value_type)
+        ):
+            dtype = np.dtype(typ.value_type.to_pandas_dtype())
+            if pa.types.is_fixed_size_list(typ):
+                width: int | None = int(typ.list_size)
+                why = ""
+            elif needed(name):
+                width, why = _list_width(source, name, read(name))
+            else:  # its width is only known once read: a column no path needs is listed as a list
+                out.append(Column(name, (num_rows, 0), dtype, lambda: np.empty(0), note="not read"))
+                continue
+            if width is None:
+                out.append(Column(name, (num_rows, 0), dtype, lambda: np.empty(0), note=why))
+                continue
+            check_size(source, name, (num_rows, width), 8)
+            out.append(Column(name, (num_rows, width), dtype, functools.partial(_read_list, read, name, width)))
+            continue
+        out.append(Column(name, (num_rows,), np.dtype(object), lambda: np.empty(0), note=f"it holds {typ} values"))
+    return out
+
+
+def _needed(options: ReadOptions, names: list[str]) -> Any:
+    if options.wanted is None:
+        return lambda name: True
+    wanted = {s[0] for w in options.wanted if (s := split_topic(w, names)) is not None}
+    return lambda name: name in wanted
+
+
+def read_parquet(path: Path, options: ReadOptions) -> Recording:
+    """Read a Parquet file as a table (see the module docstring)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    source = str(path)
+    try:
+        pf = pq.ParquetFile(path)
+        schema = pf.schema_arrow
+        meta = pf.metadata
+    except (pa.ArrowException, OSError, ValueError) as err:
+        raise RecordingError(f"{source!r} is not a readable Parquet file ({_first(err)}); check the file") from err
+    sizes: dict[str, int] = {}
+    try:
+        for g in range(meta.num_row_groups):
+            rg = meta.row_group(g)
+            for c in range(rg.num_columns):
+                col = rg.column(c)
+                top = str(col.path_in_schema).split(".", 1)[0]
+                sizes[top] = sizes.get(top, 0) + max(int(col.total_uncompressed_size), 0)
+    except (pa.ArrowException, OSError, ValueError):  # sizes are a bound to check, not needed to read
+        sizes = {}
+    # path_in_schema splits a dotted top-level name ("observation.state") too: key the sizes by schema names
+    names = [str(f.name) for f in schema]
+    sizes = {n: sizes.get(n.split(".", 1)[0], 0) for n in names}
+    cache: dict[str, Any] = {}
+
+    def read(name: str) -> Any:
+        if name not in cache:
+            try:
+                cache[name] = pf.read(columns=[name]).column(0).combine_chunks()
+            except (pa.ArrowException, OSError, ValueError) as err:
+                raise RecordingError(
+                    f"{source!r}: column {name!r} cannot be read ({_first(err)}); the file is damaged"
+                ) from err
+        return cache[name]
+
+    columns = _columns(source, schema, int(meta.num_rows), read, sizes, _needed(options, names))
+    return table_recording(source, "parquet", columns, options, metadata={"rows": str(meta.num_rows)})
+
+
+def read_feather(path: Path, options: ReadOptions) -> Recording:
+    """Read a Feather (v2, Arrow IPC file) as a table (see the module docstring)."""
+    import pyarrow as pa
+
+    source = str(path)
+    try:
+        reader = pa.ipc.open_file(pa.memory_map(str(path), "r"))
+        schema = reader.schema
+        num_rows = sum(reader.get_batch(i).num_rows for i in range(reader.num_record_batches))
+    except (pa.ArrowException, OSError, ValueError) as err:
+        raise RecordingError(
+            f"{source!r} is not a readable Feather v2 (Arrow IPC) file ({_first(err)}); "
+            "re-save it with pyarrow.feather.write_feather"
+        ) from err
+    cache: dict[str, Any] = {}
+
+    def read(name: str) -> Any:
+        if name not in cache:
+            try:
+                i = schema.get_field_index(name)
+                parts = [reader.get_batch(b).column(i) for b in range(reader.num_record_batches)]
+                cache[name] = pa.concat_arrays(parts) if parts else pa.array([], type=schema.field(i).type)
+            except (pa.ArrowException, OSError, ValueError) as err:
+                raise RecordingError(
+                    f"{source!r}: column {name!r} cannot be read ({_first(err)}); the file is damaged"
+                ) from err
+        return cache[name]
+
+    names = [str(f.name) for f in schema]
+    columns = _columns(source, schema, num_rows, read, {}, _needed(options, names))
+    return table_recording(source, "feather", columns, options)
