@@ -120,6 +120,9 @@ def _add_audit(sub: Any) -> None:
     p.add_argument("--time-source", choices=("header", "log"), help="message logs: header.stamp or log time")
     p.add_argument("--time-column", metavar="COL", help="the CSV column holding time (default: inferred)")
     p.add_argument("--time-unit", choices=("s", "ms", "us", "ns"), help="unit of the time column")
+    p.add_argument(
+        "--rate-hz", type=_positive, metavar="HZ", help="a file without a time column: its sampling rate (assumed)"
+    )
     p.add_argument("--tol-abs", type=_positive, metavar="J", help="absolute energy tolerance (default 1e-6 J)")
     p.add_argument(
         "--tol-rel", type=_positive, metavar="FRAC", help="tolerance as a fraction of a block's flow (default 1e-3)"
@@ -193,7 +196,9 @@ def _cmd_audit(args: argparse.Namespace) -> int:
     docs: list[dict[str, Any]] = []
     for path in paths:
         try:
-            result = audit_file(path, **_run_inputs_of(args), tol_abs_J=args.tol_abs, tol_rel=args.tol_rel)
+            result = audit_file(
+                path, **_run_inputs_of(args), rate_hz=args.rate_hz, tol_abs_J=args.tol_abs, tol_rel=args.tol_rel
+            )
         except PocliError as err:
             if len(paths) == 1:
                 raise
@@ -484,8 +489,13 @@ def _add_inspect(sub: Any) -> None:
         epilog=INSPECT_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("file", metavar="FILE", help="an MCAP, ROS 1 bag, ROS 2 bag or CSV file")
+    p.add_argument(
+        "file", metavar="FILE", help="an MCAP, ROS 1 bag, ROS 2 bag, CSV, npy/npz, Parquet, Feather or HDF5 file"
+    )
     p.add_argument("--emit-network", metavar="NET.toml", help="write the candidate ports as a network file")
+    p.add_argument(
+        "--rate-hz", type=_positive, metavar="HZ", help="a file without a time column: its sampling rate (assumed)"
+    )
     p.add_argument("--json", metavar="OUT.json", help="write what was found as JSON; '-' for stdout")
     p.add_argument("--time-source", choices=("header", "log"), help="message logs: header.stamp or log time")
     _add_verify(p)
@@ -501,7 +511,7 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
     )
     if args.emit_network and Path(args.emit_network).exists():
         raise UsageError(f"--emit-network {args.emit_network!r} exists; pocli does not overwrite it")
-    result = inspect(args.file, time_source=args.time_source)
+    result = inspect(args.file, time_source=args.time_source, rate_hz=args.rate_hz)
     if args.emit_network:
         _write_text(args.emit_network, result.network_snippet().rstrip("\n"), "--emit-network")
     if args.json:

@@ -295,15 +295,19 @@ def _ports(rec: Recording, topics: list[TopicSummary]) -> tuple[list[CandidatePo
     return ports, notes
 
 
-def inspect(path: str | Path, time_source: str | None = None) -> InspectResult:
+def inspect(path: str | Path, time_source: str | None = None, rate_hz: float | None = None) -> InspectResult:
     """Summarise a log and find its candidate ports.
 
     Parameters
     ----------
     path
-        An MCAP file, a ROS 1 bag, or a ROS 2 bag (directory or ``.db3``).
+        An MCAP file, a ROS 1 bag, or a ROS 2 bag (directory or ``.db3``), or a
+        table (CSV, npy/npz, Parquet, Feather, HDF5): then each column is
+        listed as a topic with its dtype and shape.
     time_source
         ``header``, ``log`` or ``None`` (header when the message has one).
+    rate_hz
+        A table without a time column: the sampling rate to assume.
 
     Raises
     ------
@@ -311,7 +315,7 @@ def inspect(path: str | Path, time_source: str | None = None) -> InspectResult:
         If the file cannot be read at all (see :func:`pocli.io.read`).
     """
     p = Path(path)
-    options = ReadOptions(time_source=time_source)
+    options = ReadOptions(time_source=time_source, rate_hz=rate_hz)
     windows: dict[str, list[tuple[int, int]]] = {}
     if p.is_file() and detect_format(p) == "mcap" and not options.strict:
         from pocli.io.mcap import sample_mcap

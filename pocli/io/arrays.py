@@ -116,8 +116,7 @@ def _columns_of(
     if len(shape) == 1:
         return [Column(options.columns[0], shape, dtype, whole)]
     return [
-        Column(col, (shape[0],), dtype, functools.partial(_part, whole, k))
-        for k, col in enumerate(options.columns)
+        Column(col, (shape[0],), dtype, functools.partial(_part, whole, k)) for k, col in enumerate(options.columns)
     ]
 
 

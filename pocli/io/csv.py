@@ -19,12 +19,19 @@ import numpy.typing as npt
 
 from pocli.errors import RecordingError, UsageError
 from pocli.io import ReadOptions
-from pocli.io.table import TIME_NAMES, TIME_UNITS, infer_time_unit, precision_loss, rate_clock, time_to_ns
+from pocli.io.table import (
+    TIME_NAMES,
+    TIME_UNITS,
+    infer_time_unit,
+    precision_loss,
+    rate_clock,
+    table_topics,
+    time_to_ns,
+)
 from pocli.recording import MAX_LOCATIONS, DataIssue, Recording, Signal, clean_clock
 from pocli.units import Unit, parse_unit, split_suffix
 
 __all__ = ["TIME_NAMES", "read_csv"]
-
 
 
 def _delimiter(path: Path, header: str) -> str:
@@ -481,7 +488,8 @@ def read_csv(path: Path, options: ReadOptions) -> Recording:
         raise RecordingError(f"{str(path)!r} has no row with a finite time value")
 
     signals = _value_signals(path, table, names, ti, options, t_ns, rows, identity, t0, issues)
-    return Recording(source=str(path), signals=signals, issues=issues, metadata=metadata, t0_ns=t0)
+    topics, sources = table_topics("csv", int(table.num_rows), signals, tname)
+    return Recording(str(path), signals, issues, metadata, t0, topics, sources)
 
 
 def _value_signals(
@@ -558,4 +566,5 @@ def _rate_recording(
         metadata["encoding"] = encoding
     rows = np.arange(n)
     signals = _value_signals(path, table, names, -1, options, t_ns, rows, True, 0, issues)
-    return Recording(source=str(path), signals=signals, issues=issues, metadata=metadata, t0_ns=0)
+    topics, sources = table_topics("csv", n, signals, f"rate_hz = {options.rate_hz:g}")
+    return Recording(str(path), signals, issues, metadata, 0, topics, sources)

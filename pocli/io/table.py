@@ -23,7 +23,7 @@ how to load it) and calls :func:`table_recording`, which
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -45,6 +45,7 @@ __all__ = [
     "precision_loss",
     "rate_clock",
     "table_recording",
+    "table_topics",
     "time_to_ns",
 ]
 
@@ -274,8 +275,7 @@ def _selection(source: str, columns: Mapping[str, Column], wanted: Sequence[str]
             )
         if not -width <= index < width:
             raise RecordingError(
-                f"{source!r}: index [{index}] of {_clip(text)!r} is outside the {width} axes of column "
-                f"{_clip(name)!r}"
+                f"{source!r}: index [{index}] of {_clip(text)!r} is outside the {width} axes of column {_clip(name)!r}"
             )
         out[text] = (name, index % width)
     return out
@@ -518,7 +518,22 @@ def table_recording(
         sources[text] = SignalSource(name, clock_name)
     if not signals:
         raise RecordingError(f"{source!r} has only a time column; add value columns")
+    for name in {src.topic for src in sources.values()}:
+        infos[name] = replace(infos[name], time_sources=(clock_name,))
     return Recording(source, signals, all_issues, metadata_out, t0, infos, sources)
+
+
+def table_topics(
+    fmt: str, n: int, signals: Mapping[str, Signal], clock: str
+) -> tuple[dict[str, TopicInfo], dict[str, SignalSource]]:
+    """``(topics, signal_sources)`` of a table read whole (CSV): one topic per value column, on ``clock``."""
+    infos = {
+        name: TopicInfo(
+            name, "float64" if s.values.ndim == 1 else f"float64[{s.dim}]", fmt, count=n, time_sources=(clock,)
+        )
+        for name, s in signals.items()
+    }
+    return infos, {name: SignalSource(name, clock) for name in signals}
 
 
 def check_size(source: str, name: str, shape: Sequence[int], itemsize: int, limit: int = MAX_TABLE_BYTES) -> None:

@@ -10,7 +10,7 @@ from numpy.testing import assert_array_equal
 
 import pocli.io.csv as csv_reader
 from pocli.errors import RecordingError
-from pocli.io import ReadOptions, read
+from pocli.io import ReadOptions, read, table
 
 
 def _write(tmp_path: Path, data: bytes | str, name: str = "run.csv") -> Path:
@@ -174,7 +174,7 @@ def test_precision_threshold_is_one_nanosecond(tmp_path: Path) -> None:
     below = read(_write(tmp_path, f"t,f\n{2.0**22:.6f},1\n{2.0**22 + 0.001:.6f},2\n", "b.csv"))
     assert [i.code for i in above.issues].count("time_precision_loss") == 1
     assert [i.code for i in below.issues].count("time_precision_loss") == 0
-    assert np.spacing(2.0**23) * 1e9 > csv_reader.PRECISION_LOSS_NS > np.spacing(2.0**22) * 1e9
+    assert np.spacing(2.0**23) * 1e9 > table.PRECISION_LOSS_NS > np.spacing(2.0**22) * 1e9
 
 
 @pytest.mark.parametrize(
