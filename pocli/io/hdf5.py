@@ -115,7 +115,11 @@ def read_hdf5(path: Path, options: ReadOptions) -> Recording:
         except (OSError, ValueError, KeyError, RuntimeError) as err:
             raise RecordingError(f"{source!r}: the HDF5 structure cannot be read ({_first(err)})") from err
         names = [c.name for c in columns]
-        needed = None if options.wanted is None else {s[0] for w in options.wanted if (s := split_topic(w, names))}
+        needed = (
+            None
+            if options.wanted is None
+            else {s[0] for w in options.wanted if (s := split_topic(w if w.startswith("/") else "/" + w, names))}
+        )
         for c in columns:
             if c.readable and (needed is None or c.name in needed):
                 check_size(source, c.name, c.shape, c.dtype.itemsize)

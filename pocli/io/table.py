@@ -237,6 +237,8 @@ def _selection(source: str, columns: Mapping[str, Column], wanted: Sequence[str]
     out: dict[str, tuple[str, int | None]] = {}
     for text in wanted:
         split = split_topic(text, columns)
+        if split is None and not text.startswith("/"):  # an HDF5 path without its root slash: h5py's "fa" = "/fa"
+            split = split_topic("/" + text, columns)
         if split is None:
             near = near_matches(text, columns)
             hint = f"; did you mean {', '.join(repr(c) for c in near)}?" if near else ""
