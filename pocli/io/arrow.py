@@ -141,6 +141,31 @@ def _needed(options: ReadOptions, names: list[str]) -> Any:
     return lambda name: name in wanted
 
 
+def _column_sizes(meta: Any, names: list[str]) -> dict[str, int]:
+    """Uncompressed bytes per top-level column, summed over row groups, from the Parquet footer.
+
+    A leaf's ``path_in_schema`` is its top-level name and the nested parts
+    (``observation.state.list.element``), and a top-level name may hold dots
+    itself: each leaf counts for the longest name it starts with.
+    """
+    import pyarrow as pa
+
+    sizes = dict.fromkeys(names, 0)
+    by_length = sorted(names, key=len, reverse=True)
+    try:
+        for g in range(meta.num_row_groups):
+            rg = meta.row_group(g)
+            for c in range(rg.num_columns):
+                col = rg.column(c)
+                leaf = str(col.path_in_schema)
+                top = next((n for n in by_length if leaf == n or leaf.startswith(n + ".")), None)
+                if top is not None:
+                    sizes[top] += max(int(col.total_uncompressed_size), 0)
+    except (pa.ArrowException, OSError, ValueError):  # the sizes are a bound to check, not needed to read
+        return {}
+    return sizes
+
+
 def read_parquet(path: Path, options: ReadOptions) -> Recording:
     """Read a Parquet file as a table (see the module docstring)."""
     import pyarrow as pa
@@ -153,19 +178,8 @@ def read_parquet(path: Path, options: ReadOptions) -> Recording:
         meta = pf.metadata
     except (pa.ArrowException, OSError, ValueError) as err:
         raise RecordingError(f"{source!r} is not a readable Parquet file ({_first(err)}); check the file") from err
-    sizes: dict[str, int] = {}
-    try:
-        for g in range(meta.num_row_groups):
-            rg = meta.row_group(g)
-            for c in range(rg.num_columns):
-                col = rg.column(c)
-                top = str(col.path_in_schema).split(".", 1)[0]
-                sizes[top] = sizes.get(top, 0) + max(int(col.total_uncompressed_size), 0)
-    except (pa.ArrowException, OSError, ValueError):  # sizes are a bound to check, not needed to read
-        sizes = {}
-    # path_in_schema splits a dotted top-level name ("observation.state") too: key the sizes by schema names
     names = [str(f.name) for f in schema]
-    sizes = {n: sizes.get(n.split(".", 1)[0], 0) for n in names}
+    sizes = _column_sizes(meta, names)
     cache: dict[str, Any] = {}
 
     def read(name: str) -> Any:
@@ -179,18 +193,18 @@ def read_parquet(path: Path, options: ReadOptions) -> Recording:
         return cache[name]
 
     columns = _columns(source, schema, int(meta.num_rows), read, sizes, _needed(options, names))
-    return table_recording(source, "parquet", columns, options, metadata={"rows": str(meta.num_rows)})
+    return table_recording(source, "parquet", columns, options)
 
 
 def read_feather(path: Path, options: ReadOptions) -> Recording:
     """Read a Feather (v2, Arrow IPC file) as a table (see the module docstring)."""
     import pyarrow as pa
+    import pyarrow.feather as pf
 
     source = str(path)
     try:
-        reader = pa.ipc.open_file(pa.memory_map(str(path), "r"))
-        schema = reader.schema
-        num_rows = sum(reader.get_batch(i).num_rows for i in range(reader.num_record_batches))
+        schema = pa.ipc.open_file(pa.memory_map(str(path), "r")).schema
+        num_rows = int(pf.read_table(path, columns=[], memory_map=True).num_rows)  # no column is decompressed
     except (pa.ArrowException, OSError, ValueError) as err:
         raise RecordingError(
             f"{source!r} is not a readable Feather v2 (Arrow IPC) file ({_first(err)}); "
@@ -200,10 +214,8 @@ def read_feather(path: Path, options: ReadOptions) -> Recording:
 
     def read(name: str) -> Any:
         if name not in cache:
-            try:
-                i = schema.get_field_index(name)
-                parts = [reader.get_batch(b).column(i) for b in range(reader.num_record_batches)]
-                cache[name] = pa.concat_arrays(parts) if parts else pa.array([], type=schema.field(i).type)
+            try:  # only this column's buffers are read (and decompressed)
+                cache[name] = pf.read_table(path, columns=[name], memory_map=True).column(0).combine_chunks()
             except (pa.ArrowException, OSError, ValueError) as err:
                 raise RecordingError(
                     f"{source!r}: column {name!r} cannot be read ({_first(err)}); the file is damaged"
