@@ -27,7 +27,7 @@ import numpy as np
 
 from pocli.errors import RecordingError, UsageError
 from pocli.io import ReadOptions
-from pocli.io.table import Column, check_size, table_recording
+from pocli.io.table import DEFLATE_RATIO, Column, check_ratio, check_size, table_recording
 from pocli.recording import Recording
 
 __all__ = ["read_npy", "read_npz"]
@@ -120,10 +120,15 @@ def _columns_of(
     ]
 
 
-def _data_check(source: str, what: str, shape: tuple[int, ...], dtype: np.dtype[Any], have: int) -> None:
-    need = dtype.itemsize
+def _nbytes(shape: tuple[int, ...], dtype: np.dtype[Any]) -> int:
+    total = dtype.itemsize
     for s in shape:
-        need *= s
+        total *= s
+    return total
+
+
+def _data_check(source: str, what: str, shape: tuple[int, ...], dtype: np.dtype[Any], have: int) -> None:
+    need = _nbytes(shape, dtype)
     if have < need:
         raise RecordingError(
             f"{source!r}: {what} declares {shape} {dtype} values ({need} bytes) but holds only {have} bytes; "
@@ -186,6 +191,8 @@ def read_npz(path: Path, options: ReadOptions) -> Recording:
                 raise RecordingError(f"{source!r}: {what} cannot be read ({_first(err)}); re-save it") from err
             # A member's stated size bounds what it can hold; its data are read no further than its header says.
             _data_check(source, what, shape, dtype, info.file_size - header_bytes)
+            check_size(source, name, shape, dtype.itemsize)
+            check_ratio(source, name, _nbytes(shape, dtype), info.compress_size, DEFLATE_RATIO)
 
             def load(info: zipfile.ZipInfo = info, what: str = what) -> np.ndarray[Any, Any]:
                 try:

@@ -23,7 +23,7 @@ import numpy as np
 from pocli.errors import RecordingError
 from pocli.io import ReadOptions
 from pocli.io.msgpath import split_topic
-from pocli.io.table import MAX_TABLE_BYTES, Column, check_size, table_recording
+from pocli.io.table import MAX_TABLE_BYTES, Column, check_ratio, check_size, table_recording
 from pocli.recording import Recording
 
 __all__ = ["read_feather", "read_parquet"]
@@ -97,8 +97,13 @@ def _read_list(read: Any, name: str, width: int) -> np.ndarray[Any, Any]:
     return _list_values(read(name), width)
 
 
-def _columns(source: str, schema: Any, num_rows: int, read: Any, sizes: dict[str, int], needed: Any) -> list[Column]:
-    """The table columns of an Arrow schema; ``read(name)`` returns one column as a combined Array."""
+def _columns(
+    source: str, schema: Any, num_rows: int, read: Any, sizes: dict[str, int], stored: dict[str, int], needed: Any
+) -> list[Column]:
+    """The table columns of an Arrow schema; ``read(name)`` returns one column as a combined Array.
+
+    ``sizes`` are the uncompressed and ``stored`` the stored bytes per column, where the file states them.
+    """
     import pyarrow as pa
 
     out: list[Column] = []
@@ -110,6 +115,8 @@ def _columns(source: str, schema: Any, num_rows: int, read: Any, sizes: dict[str
             unit = _TIME_UNIT.get(str(typ.unit), "") if hasattr(typ, "unit") else ""
             dtype = np.dtype(np.int64) if unit else np.dtype(typ.to_pandas_dtype())
             check_size(source, name, (num_rows,), 8)
+            if name in stored and needed(name):
+                check_ratio(source, name, num_rows * 8, stored[name])
             out.append(Column(name, (num_rows,), dtype, functools.partial(_read_numeric, read, name), unit=unit))
             continue
         if (pa.types.is_list(typ) or pa.types.is_large_list(typ) or pa.types.is_fixed_size_list(typ)) and (
@@ -128,6 +135,8 @@ def _columns(source: str, schema: Any, num_rows: int, read: Any, sizes: dict[str
                 out.append(Column(name, (num_rows, 0), dtype, lambda: np.empty(0), note=why))
                 continue
             check_size(source, name, (num_rows, width), 8)
+            if name in stored and needed(name):
+                check_ratio(source, name, num_rows * width * 8, stored[name])
             out.append(Column(name, (num_rows, width), dtype, functools.partial(_read_list, read, name, width)))
             continue
         out.append(Column(name, (num_rows,), np.dtype(object), lambda: np.empty(0), note=f"it holds {typ} values"))
@@ -141,8 +150,8 @@ def _needed(options: ReadOptions, names: list[str]) -> Any:
     return lambda name: name in wanted
 
 
-def _column_sizes(meta: Any, names: list[str]) -> dict[str, int]:
-    """Uncompressed bytes per top-level column, summed over row groups, from the Parquet footer.
+def _column_sizes(meta: Any, names: list[str]) -> tuple[dict[str, int], dict[str, int]]:
+    """Uncompressed and stored bytes per top-level column, summed over row groups, from the Parquet footer.
 
     A leaf's ``path_in_schema`` is its top-level name and the nested parts
     (``observation.state.list.element``), and a top-level name may hold dots
@@ -151,6 +160,7 @@ def _column_sizes(meta: Any, names: list[str]) -> dict[str, int]:
     import pyarrow as pa
 
     sizes = dict.fromkeys(names, 0)
+    stored = dict.fromkeys(names, 0)
     by_length = sorted(names, key=len, reverse=True)
     try:
         for g in range(meta.num_row_groups):
@@ -161,9 +171,10 @@ def _column_sizes(meta: Any, names: list[str]) -> dict[str, int]:
                 top = next((n for n in by_length if leaf == n or leaf.startswith(n + ".")), None)
                 if top is not None:
                     sizes[top] += max(int(col.total_uncompressed_size), 0)
+                    stored[top] += max(int(col.total_compressed_size), 0)
     except (pa.ArrowException, OSError, ValueError):  # the sizes are a bound to check, not needed to read
-        return {}
-    return sizes
+        return {}, {}
+    return sizes, stored
 
 
 def read_parquet(path: Path, options: ReadOptions) -> Recording:
@@ -179,7 +190,7 @@ def read_parquet(path: Path, options: ReadOptions) -> Recording:
     except (pa.ArrowException, OSError, ValueError) as err:
         raise RecordingError(f"{source!r} is not a readable Parquet file ({_first(err)}); check the file") from err
     names = [str(f.name) for f in schema]
-    sizes = _column_sizes(meta, names)
+    sizes, stored = _column_sizes(meta, names)
     cache: dict[str, Any] = {}
 
     def read(name: str) -> Any:
@@ -192,7 +203,7 @@ def read_parquet(path: Path, options: ReadOptions) -> Recording:
                 ) from err
         return cache[name]
 
-    columns = _columns(source, schema, int(meta.num_rows), read, sizes, _needed(options, names))
+    columns = _columns(source, schema, int(meta.num_rows), read, sizes, stored, _needed(options, names))
     return table_recording(source, "parquet", columns, options)
 
 
@@ -223,5 +234,7 @@ def read_feather(path: Path, options: ReadOptions) -> Recording:
         return cache[name]
 
     names = [str(f.name) for f in schema]
-    columns = _columns(source, schema, num_rows, read, {}, _needed(options, names))
+    # the file bounds what any column can hold once decompressed, short of a bomb
+    file_bytes = dict.fromkeys(names, path.stat().st_size)
+    columns = _columns(source, schema, num_rows, read, {}, file_bytes, _needed(options, names))
     return table_recording(source, "feather", columns, options)

@@ -25,7 +25,7 @@ import numpy as np
 from pocli.errors import RecordingError
 from pocli.io import ReadOptions
 from pocli.io.msgpath import split_topic
-from pocli.io.table import Column, check_size, table_recording
+from pocli.io.table import DEFLATE_RATIO, Column, check_ratio, check_size, table_recording
 from pocli.recording import DataIssue, Recording
 
 __all__ = ["read_hdf5"]
@@ -93,8 +93,16 @@ def _walk(source: str, h5py: Any, root: Any, options: ReadOptions) -> tuple[list
                 note = "it is a virtual dataset (its data live in other files), which pocli does not follow"
             elif obj.external:
                 note = "its data are stored in external files, which pocli does not follow"
-            columns.append(Column(path, shape, dtype, functools.partial(_load, obj), note=note))
+            columns.append(Column(path, shape, dtype, functools.partial(_load, obj), note=note, stored=_stored(obj)))
     return columns, issues
+
+
+def _stored(dataset: Any) -> int:
+    """Bytes the file allocates for the dataset (0 for chunks never written)."""
+    try:
+        return int(dataset.id.get_storage_size())
+    except (OSError, ValueError, RuntimeError, AttributeError):
+        return 0
 
 
 def _load(dataset: Any) -> np.ndarray[Any, Any]:
@@ -123,6 +131,8 @@ def read_hdf5(path: Path, options: ReadOptions) -> Recording:
         for c in columns:
             if c.readable and (needed is None or c.name in needed):
                 check_size(source, c.name, c.shape, c.dtype.itemsize)
+                nbytes = c.dtype.itemsize * int(np.prod(c.shape, dtype=np.float64))
+                check_ratio(source, c.name, nbytes, c.stored, DEFLATE_RATIO)
         wrapped = [_guarded(source, c) for c in columns]
         return table_recording(source, "hdf5", wrapped, options, issues=issues)
 
@@ -140,4 +150,4 @@ def _guarded(source: str, col: Column) -> Column:
                 "uses a compression filter h5py does not have"
             ) from err
 
-    return Column(col.name, col.shape, col.dtype, load, col.axes, col.unit, col.note)
+    return Column(col.name, col.shape, col.dtype, load, col.axes, col.unit, col.note, col.stored)

@@ -30,16 +30,20 @@ import numpy.typing as npt
 
 from pocli.errors import RecordingError, UsageError
 from pocli.io import ReadOptions
+from pocli.io.compression import BOMB_BYTES, BOMB_RATIO
 from pocli.io.msgpath import near_matches, split_topic
 from pocli.recording import MAX_LOCATIONS, DataIssue, Recording, Signal, SignalSource, TopicInfo, clean_clock, median
 from pocli.units import Unit, parse_unit, split_suffix
 
 __all__ = [
+    "DEFLATE_RATIO",
     "MAX_TABLE_BYTES",
     "PRECISION_LOSS_NS",
     "TIME_NAMES",
     "TIME_UNITS",
     "Column",
+    "check_ratio",
+    "check_size",
     "find_time_name",
     "infer_time_unit",
     "precision_loss",
@@ -84,6 +88,9 @@ class Column:
         Axis labels of a 2-D column, when the file names them.
     unit
         The time unit the file's type states (an Arrow timestamp), ``""`` if none.
+    stored
+        Bytes the file stores for it (compressed), when known; checked by
+        :func:`check_ratio` against what it would expand to.
     note
         Why the column gives no signal even though its shape fits (e.g. an
         HDF5 virtual dataset); ``""`` if it can be read.
@@ -96,6 +103,7 @@ class Column:
     axes: tuple[str, ...] = ()
     unit: str = ""
     note: str = ""
+    stored: int = -1
 
     @property
     def numeric(self) -> bool:
@@ -548,4 +556,25 @@ def check_size(source: str, name: str, shape: Sequence[int], itemsize: int, limi
             f"{source!r}: column {_clip(name)!r} declares {tuple(int(s) for s in shape)} values "
             f"({total / (1 << 30):.3g} GiB), more than the {limit / (1 << 30):.3g} GiB pocli loads per column; "
             "the file is damaged, or split the run into shorter files"
+        )
+
+
+# Deflate (zip, HDF5's gzip filter) cannot exceed about 1032:1, so BOMB_RATIO would never fire on it.
+DEFLATE_RATIO = 100
+
+
+def check_ratio(source: str, name: str, declared: int, stored: int, ratio: int = BOMB_RATIO) -> None:
+    """Refuse a column that would expand more than ``BOMB_BYTES`` at over ``ratio``:1 from what the file stores.
+
+    The rule of the message logs' chunks (pocli.io.compression): recorded numbers
+    do not compress that far, a decompression bomb (or a declared shape no data
+    back) does, and a file of 1 MB then never makes pocli allocate more than
+    about 200 MB. ``ratio`` is :data:`DEFLATE_RATIO` for deflate-compressed
+    containers (``.npz``, HDF5).
+    """
+    if declared > BOMB_BYTES and declared > ratio * max(stored, 0):
+        raise RecordingError(
+            f"{source!r}: column {_clip(name)!r} would expand to {declared / (1 << 20):.1f} MiB from "
+            f"{max(stored, 0)} stored bytes, a ratio over {ratio}:1 that recorded data do not reach "
+            "(a decompression bomb, or a declared shape the file does not hold); check the file"
         )

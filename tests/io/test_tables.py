@@ -574,3 +574,26 @@ def test_units_apply_to_a_column_and_to_one_axis(tmp_path: Path) -> None:
     assert_array_equal(rec["q"].values, np.ones((3, 2)))
     assert_array_equal(rec["q[1]"].values, np.full(3, 10.0))
     assert rec["q"].unit == "m" and rec["q"].source_unit == "mm"
+
+
+def test_decompression_bombs_are_refused_before_they_expand(tmp_path: Path) -> None:
+    import zipfile
+
+    n = 1 << 24  # 128 MiB of float64 zeros, about 130 KB deflated
+    with zipfile.ZipFile(tmp_path / "bomb.npz", "w", compression=zipfile.ZIP_DEFLATED) as z:
+        z.writestr("t.npy", _npy_header((4,)) + np.arange(4.0).tobytes())
+        with z.open("v.npy", "w", force_zip64=True) as f:
+            f.write(_npy_header((n,)))
+            block = bytes(1 << 20)
+            for _ in range(n * 8 // len(block)):
+                f.write(block)
+    assert (tmp_path / "bomb.npz").stat().st_size < 1 << 20
+    with pytest.raises(
+        RecordingError, match=r"'v' would expand to 128.0 MiB from \d+ stored bytes, a ratio over 100:1"
+    ):
+        read(tmp_path / "bomb.npz")
+    with h5py.File(tmp_path / "bomb.h5", "w") as h:
+        h["t"] = np.arange(4.0)
+        h.create_dataset("v", shape=(5_000_000, 14), dtype="f8", chunks=(10_000, 14))  # 534 MiB, nothing stored
+    with pytest.raises(RecordingError, match=r"'/v' would expand to 534\.1 MiB from 0 stored bytes"):
+        read(tmp_path / "bomb.h5", ReadOptions(wanted=("/v",)))
