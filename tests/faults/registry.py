@@ -21,6 +21,7 @@ GENERATORS = (
     "gen_config",
     "gen_csv",
     "gen_special",
+    "gen_tables",
 )
 
 
