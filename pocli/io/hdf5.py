@@ -133,8 +133,9 @@ def read_hdf5(path: Path, options: ReadOptions) -> Recording:
                 check_size(source, c.name, c.shape, c.dtype.itemsize)
                 nbytes = c.dtype.itemsize * int(np.prod(c.shape, dtype=np.float64))
                 check_ratio(source, c.name, nbytes, c.stored, DEFLATE_RATIO)
-        wrapped = [_guarded(source, c) for c in columns]
-        return table_recording(source, "hdf5", wrapped, options, issues=issues)
+        # the shallowest datasets first, so that /t is the clock rather than /calibration/t
+        wrapped = [_guarded(source, c) for c in sorted(columns, key=lambda c: (c.name.count("/"), c.name))]
+        return table_recording(source, "hdf5", wrapped, options, issues=issues, skip_other_lengths=True)
 
 
 def _guarded(source: str, col: Column) -> Column:

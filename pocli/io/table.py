@@ -299,6 +299,7 @@ def table_recording(
     *,
     issues: Sequence[DataIssue] = (),
     metadata: Mapping[str, str] | None = None,
+    skip_other_lengths: bool = False,
 ) -> Recording:
     """A :class:`Recording` from a table's columns (see the module docstring).
 
@@ -315,6 +316,11 @@ def table_recording(
         (message paths: a column name, optionally with ``[k]``).
     issues, metadata
         What the reader found itself, and facts about the whole file.
+    skip_other_lengths
+        Without wanted paths, leave out (listed in ``topics``, no signal) the
+        columns whose length is not the run's: an HDF5 file may hold
+        calibration arrays beside its episode. Otherwise, and for any wanted
+        column, a different length is an error.
 
     Raises
     ------
@@ -364,15 +370,18 @@ def table_recording(
                 "time must be one number per row"
             )
         n = tcol.shape[0]
-    else:
-        n = max(rows_of.values(), key=lambda k: list(rows_of.values()).count(k))
-    if n == 0:
-        raise RecordingError(f"{source!r} has columns but no rows")
     wanted = options.wanted
     if wanted is not None:
         selection = _selection(source, by_name, [w for w in wanted if w != tname])
     else:
         selection = {c.name: (c.name, None) for c in columns if c.readable and c.name != tname}
+    if tname is None:
+        lengths_here = [by_name[name].shape[0] for name, _ in selection.values()] or list(rows_of.values())
+        n = max(lengths_here, key=lengths_here.count)
+    if n == 0:
+        raise RecordingError(f"{source!r} has columns but no rows")
+    if wanted is None and skip_other_lengths:
+        selection = {k: v for k, v in selection.items() if by_name[v[0]].shape[0] == n}
     for name, _ in selection.values():
         if by_name[name].shape[0] != n:
             against = f"the time column {tname!r}" if tname is not None else "the other columns"

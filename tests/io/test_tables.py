@@ -485,9 +485,15 @@ def test_ragged_columns_and_lists(tmp_path: Path) -> None:
         read(tmp_path / "r.parquet", ReadOptions(wanted=("s",)))
     assert "s" not in read(tmp_path / "r.parquet").signals  # listed without a signal
     with h5py.File(tmp_path / "r.h5", "w") as h:
-        h["t"], h["v"] = np.arange(10.0), np.ones(9)
-    with pytest.raises(RecordingError, match="has 9 rows"):
-        read(tmp_path / "r.h5")
+        h["t"], h["v"], h["f"], h["calib/k"] = np.arange(10.0), np.ones(10), np.ones(9), np.ones(7)
+    rec = read(tmp_path / "r.h5")  # an HDF5 file may hold other arrays: listed, no signal
+    assert set(rec.signals) == {"/v"} and rec.topics["/calib/k"].count == 7
+    with pytest.raises(RecordingError, match="column '/f' has 9 rows where the time column '/t' has 10"):
+        read(tmp_path / "r.h5", ReadOptions(wanted=("/f", "/v")))
+    with h5py.File(tmp_path / "q.h5", "w") as h:
+        h["v"], h["f"], h["calib"] = np.ones(10), np.ones(10), np.ones(3)
+    assert len(read(tmp_path / "q.h5", ReadOptions(rate_hz=10))["/v"]) == 10
+    assert len(read(tmp_path / "q.h5", ReadOptions(rate_hz=10, wanted=("calib",)))["calib"]) == 3
 
 
 def test_non_finite_and_unsorted_rows_are_reported(tmp_path: Path) -> None:
@@ -597,3 +603,11 @@ def test_decompression_bombs_are_refused_before_they_expand(tmp_path: Path) -> N
         h.create_dataset("v", shape=(5_000_000, 14), dtype="f8", chunks=(10_000, 14))  # 534 MiB, nothing stored
     with pytest.raises(RecordingError, match=r"'/v' would expand to 534\.1 MiB from 0 stored bytes"):
         read(tmp_path / "bomb.h5", ReadOptions(wanted=("/v",)))
+
+
+def test_hdf5_clock_is_the_shallowest_time_dataset(tmp_path: Path) -> None:
+    with h5py.File(tmp_path / "r.h5", "w") as h:
+        h["a/t"], h["t"], h["v"] = np.arange(5.0) * 7, np.arange(5.0) * 1e-3, np.ones(5)
+    rec = read(tmp_path / "r.h5")
+    assert rec.metadata["time_column"] == "/t"
+    assert_array_equal(rec["/v"].t_ns, np.arange(5) * 1_000_000)
