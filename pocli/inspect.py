@@ -32,6 +32,10 @@ _WRENCH = "geometry_msgs/msg/WrenchStamped"
 _TWIST = "geometry_msgs/msg/TwistStamped"
 _JOINTS = "sensor_msgs/msg/JointState"
 _CONTROLLER_STATES = ("control_msgs/msg/JointTrajectoryControllerState",)
+# Tables: column names (the last part of an HDF5 path) that hold joint efforts and joint velocities.
+_TABLE_FORMATS = ("csv", "npy", "npz", "parquet", "feather", "hdf5")
+_EFFORT_NAMES = ("effort", "efforts", "torque", "torques", "tau")
+_VELOCITY_NAMES = ("qvel", "velocity", "velocities", "dq", "qd", "joint_velocity")
 
 
 @dataclass(frozen=True)
@@ -278,6 +282,7 @@ def _ports(rec: Recording, topics: list[TopicSummary]) -> tuple[list[CandidatePo
                     f"wrench and twist in frame {w.frame_id!r}",
                 )
             )
+    ports.extend(_table_ports(rec, topics))
     for t in topics:
         pairs: list[tuple[str, str]] = []
         if t.msgtype in (_JOINTS, "sensor_msgs/JointState"):
@@ -293,6 +298,31 @@ def _ports(rec: Recording, topics: list[TopicSummary]) -> tuple[list[CandidatePo
             elif f is not None and v is None:
                 notes.append(f"{t.topic} has joint efforts without velocities ({velocity} is empty): no port")
     return ports, notes
+
+
+def _table_ports(rec: Recording, topics: list[TopicSummary]) -> list[CandidatePort]:
+    """Tables: an effort-like and a velocity-like column of one group (HDF5 group) with the same axes.
+
+    ALOHA's ``/observations/effort`` and ``/observations/qvel``; a Panda run's
+    ``tau`` and ``dq``. The direction is not known, as for every candidate.
+    """
+    out: list[CandidatePort] = []
+    groups: dict[str, dict[str, str]] = {}
+    for t in topics:
+        if t.encoding not in _TABLE_FORMATS or t.topic not in rec.signals:
+            continue
+        parent, _, leaf = t.topic.rpartition("/")
+        role = "f" if leaf.lower() in _EFFORT_NAMES else "v" if leaf.lower() in _VELOCITY_NAMES else ""
+        if role:
+            groups.setdefault(parent, {}).setdefault(role, t.topic)
+    for parent, found in sorted(groups.items()):
+        if "f" in found and "v" in found:
+            f, v = rec.signals[found["f"]], rec.signals[found["v"]]
+            if f.dim == v.dim:
+                name = _slug(parent) if parent.strip("/") else "joints"
+                why = "effort and velocity columns" + (f" of {parent}" if parent else "")
+                out.append(CandidatePort(name, found["f"], found["v"], f.dim, why))
+    return out
 
 
 def inspect(path: str | Path, time_source: str | None = None, rate_hz: float | None = None) -> InspectResult:

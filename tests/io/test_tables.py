@@ -611,3 +611,20 @@ def test_hdf5_clock_is_the_shallowest_time_dataset(tmp_path: Path) -> None:
     rec = read(tmp_path / "r.h5")
     assert rec.metadata["time_column"] == "/t"
     assert_array_equal(rec["/v"].t_ns, np.arange(5) * 1_000_000)
+
+
+def test_inspect_pairs_effort_and_velocity_columns(tmp_path: Path) -> None:
+    from pocli.inspect import inspect
+
+    _aloha(tmp_path / "ep.hdf5")
+    found = inspect(tmp_path / "ep.hdf5", rate_hz=50)
+    assert [(p.name, p.force, p.velocity, p.dim) for p in found.ports] == [
+        ("observations", "/observations/effort", "/observations/qvel", 14)
+    ]
+    assert found.format == "hdf5" and "clock_assumed" in {i.code for i in found.issues}
+    assert "/observations/qpos" in found.to_text() and "float64[14]" in found.to_text()
+    np.savez(tmp_path / "p.npz", t=np.arange(5) * 1e-3, tau=np.ones((5, 7)), dq=np.ones((5, 7)), q=np.ones((5, 7)))
+    assert [(p.name, p.force, p.velocity) for p in inspect(tmp_path / "p.npz").ports] == [("joints", "tau", "dq")]
+    snippet = inspect(tmp_path / "p.npz").network_snippet()
+    net = Network.from_dict(_toml(snippet))
+    assert net.signal_names() == ["tau", "dq"]
