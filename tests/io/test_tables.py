@@ -628,3 +628,20 @@ def test_inspect_pairs_effort_and_velocity_columns(tmp_path: Path) -> None:
     snippet = inspect(tmp_path / "p.npz").network_snippet()
     net = Network.from_dict(_toml(snippet))
     assert net.signal_names() == ["tau", "dq"]
+
+
+@pytest.mark.parametrize("fmt", ["npz", "parquet", "h5"])
+def test_the_python_api_gives_the_cli_figures(tmp_path: Path, fmt: str) -> None:
+    import pocli
+
+    cols = _run(150)
+    WRITERS[fmt](tmp_path / f"run.{fmt}", cols)
+    (tmp_path / "run.pocli.toml").write_text(NET)
+    net = pocli.Network.from_toml(tmp_path / "run.pocli.toml")
+    wanted = tuple(net.signal_names())
+    api = json.loads(pocli.audit(pocli.read(tmp_path / f"run.{fmt}", pocli.ReadOptions(wanted=wanted)), net).to_json())
+    out = tmp_path / "cli.json"
+    assert main(["audit", str(tmp_path / f"run.{fmt}"), "--json", str(out), "-q"]) == 0
+    cli = json.loads(out.read_text())
+    assert api["blocks"] == cli["blocks"] and api["ports"] == cli["ports"]
+    assert {b["name"]: b["verdict"] for b in cli["blocks"]} == {"damper": "passive", "pump": "active"}
