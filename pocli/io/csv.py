@@ -146,6 +146,11 @@ def _integer_time(column: object) -> tuple[npt.NDArray[np.int64], npt.NDArray[np
 def _find_time_column(path: Path, names: list[str], options: ReadOptions) -> int:
     """The index of the time column; -1 for none when ``rate_hz`` gives the clock."""
     if options.time_column is not None:
+        if options.rate_hz is not None:
+            raise RecordingError(
+                f"{str(path)!r}: time_column {options.time_column!r} and rate_hz = {options.rate_hz:g} were both "
+                "given; keep one (rate_hz is for files without time)"
+            )
         if options.time_column not in names:
             raise RecordingError(
                 f"{str(path)!r} has no column {options.time_column!r} for time; columns: {_names(names)}"

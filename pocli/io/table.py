@@ -112,7 +112,8 @@ class Column:
 
     @property
     def readable(self) -> bool:
-        return self.numeric and len(self.shape) in (1, 2) and not self.note
+        width_ok = len(self.shape) == 1 or (len(self.shape) == 2 and self.shape[1] > 0)
+        return self.numeric and width_ok and not self.note
 
     def describe(self) -> str:
         """``float64`` or ``float64[14]`` (a 2-D column), ``uint8[480,640,3]``: its type for ``inspect``."""
@@ -259,6 +260,7 @@ def _selection(source: str, columns: Mapping[str, Column], wanted: Sequence[str]
         if not col.readable:
             why = col.note or (
                 f"it holds {col.describe()} values"
+                + (" with no axes" if len(col.shape) == 2 and col.shape[1] == 0 else "")
                 + ("" if col.numeric else ", not numbers")
                 + (f" with {len(col.shape)} dimensions (a signal has 1 or 2)" if len(col.shape) not in (1, 2) else "")
             )
@@ -350,6 +352,11 @@ def table_recording(
             raise RecordingError(f"{source!r} has no column {tname!r} for time; columns: {_listing(list(by_name))}")
     else:
         tname = find_time_name([c.name for c in columns if c.readable and len(c.shape) == 1])
+    if options.time_column is not None and rate is not None:
+        raise RecordingError(
+            f"{source!r}: time_column {tname!r} and rate_hz = {rate:g} were both given; keep one "
+            "(rate_hz is for files without time)"
+        )
     if tname is not None and rate is not None:
         raise RecordingError(
             f"{source!r} has a time column {_clip(tname)!r}, and rate_hz = {rate:g} was given as well; "

@@ -645,3 +645,16 @@ def test_the_python_api_gives_the_cli_figures(tmp_path: Path, fmt: str) -> None:
     cli = json.loads(out.read_text())
     assert api["blocks"] == cli["blocks"] and api["ports"] == cli["ports"]
     assert {b["name"]: b["verdict"] for b in cli["blocks"]} == {"damper": "passive", "pump": "active"}
+
+
+def test_time_column_and_rate_together_and_empty_axes(tmp_path: Path) -> None:
+    cols = _run(10)
+    _csv(tmp_path / "r.csv", cols)
+    _npz(tmp_path / "r.npz", cols)
+    for p in (tmp_path / "r.csv", tmp_path / "r.npz"):
+        with pytest.raises(RecordingError, match="time_column 't' and rate_hz = 5 were both given"):
+            read(p, ReadOptions(time_column="t", rate_hz=5))
+    np.savez(tmp_path / "e.npz", t=np.arange(3.0), v=np.ones(3), q=np.ones((3, 0)))
+    assert set(read(tmp_path / "e.npz").signals) == {"v"}
+    with pytest.raises(RecordingError, match=r"'q' gives no signal: it holds float64\[0\] values with no axes"):
+        read(tmp_path / "e.npz", ReadOptions(wanted=("q",)))
