@@ -150,6 +150,42 @@ def _needed(options: ReadOptions, names: list[str]) -> Any:
     return lambda name: name in wanted
 
 
+def _numeric_names(schema: Any, needed: Any) -> list[str]:
+    """The needed columns that can give a signal (numbers, times, lists of numbers): read in one call."""
+    import pyarrow as pa
+
+    out = []
+    for fld in schema:
+        typ = fld.type
+        listed = pa.types.is_list(typ) or pa.types.is_large_list(typ) or pa.types.is_fixed_size_list(typ)
+        timed = pa.types.is_timestamp(typ) or pa.types.is_duration(typ)
+        if needed(str(fld.name)) and (_numeric_type(typ) or timed or (listed and _numeric_type(typ.value_type))):
+            out.append(str(fld.name))
+    return out
+
+
+def _reader(source: str, read_columns: Any, batch: list[str]) -> Any:
+    """``read(name)``: one column as a combined Array; the first call reads every column of ``batch`` at once."""
+    import pyarrow as pa
+
+    cache: dict[str, Any] = {}
+
+    def read(name: str) -> Any:
+        if name not in cache:
+            cols = [c for c in batch if c not in cache] if name in batch else [name]
+            try:
+                table = read_columns(cols)
+                for i, c in enumerate(cols):
+                    cache[c] = table.column(i).combine_chunks()
+            except (pa.ArrowException, OSError, ValueError) as err:
+                raise RecordingError(
+                    f"{source!r}: column {name!r} cannot be read ({_first(err)}); the file is damaged"
+                ) from err
+        return cache[name]
+
+    return read
+
+
 def _column_sizes(meta: Any, names: list[str]) -> tuple[dict[str, int], dict[str, int]]:
     """Uncompressed and stored bytes per top-level column, summed over row groups, from the Parquet footer.
 
@@ -191,17 +227,7 @@ def read_parquet(path: Path, options: ReadOptions) -> Recording:
         raise RecordingError(f"{source!r} is not a readable Parquet file ({_first(err)}); check the file") from err
     names = [str(f.name) for f in schema]
     sizes, stored = _column_sizes(meta, names)
-    cache: dict[str, Any] = {}
-
-    def read(name: str) -> Any:
-        if name not in cache:
-            try:
-                cache[name] = pf.read(columns=[name]).column(0).combine_chunks()
-            except (pa.ArrowException, OSError, ValueError) as err:
-                raise RecordingError(
-                    f"{source!r}: column {name!r} cannot be read ({_first(err)}); the file is damaged"
-                ) from err
-        return cache[name]
+    read = _reader(source, lambda cols: pf.read(columns=cols), _numeric_names(schema, _needed(options, names)))
 
     columns = _columns(source, schema, int(meta.num_rows), read, sizes, stored, _needed(options, names))
     return table_recording(source, "parquet", columns, options)
@@ -221,19 +247,14 @@ def read_feather(path: Path, options: ReadOptions) -> Recording:
             f"{source!r} is not a readable Feather v2 (Arrow IPC) file ({_first(err)}); "
             "re-save it with pyarrow.feather.write_feather"
         ) from err
-    cache: dict[str, Any] = {}
-
-    def read(name: str) -> Any:
-        if name not in cache:
-            try:  # only this column's buffers are read (and decompressed)
-                cache[name] = pf.read_table(path, columns=[name], memory_map=True).column(0).combine_chunks()
-            except (pa.ArrowException, OSError, ValueError) as err:
-                raise RecordingError(
-                    f"{source!r}: column {name!r} cannot be read ({_first(err)}); the file is damaged"
-                ) from err
-        return cache[name]
-
     names = [str(f.name) for f in schema]
+    # only the named columns' buffers are read (and decompressed)
+    read = _reader(
+        source,
+        lambda cols: pf.read_table(path, columns=cols, memory_map=True),
+        _numeric_names(schema, _needed(options, names)),
+    )
+
     # the file bounds what any column can hold once decompressed, short of a bomb
     file_bytes = dict.fromkeys(names, path.stat().st_size)
     columns = _columns(source, schema, num_rows, read, {}, file_bytes, _needed(options, names))
