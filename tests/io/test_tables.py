@@ -658,3 +658,31 @@ def test_time_column_and_rate_together_and_empty_axes(tmp_path: Path) -> None:
     assert set(read(tmp_path / "e.npz").signals) == {"v"}
     with pytest.raises(RecordingError, match=r"'q' gives no signal: it holds float64\[0\] values with no axes"):
         read(tmp_path / "e.npz", ReadOptions(wanted=("q",)))
+
+
+@settings(max_examples=20, deadline=None, derandomize=True)
+@given(n=st.integers(6, 50), seed=st.integers(0, 2**32 - 1), holes=st.integers(0, 3), swaps=st.integers(0, 2))
+def test_damaged_runs_read_the_same_in_every_format(n: int, seed: int, holes: int, swaps: int) -> None:
+    """NaN cells and rows out of order: every table format gives the CSV reader's signals and issues."""
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.uniform(0.5, 1.5, n)) * 1e-3
+    v = rng.normal(size=n)
+    cols = {"t": t, "v": v, "fa": 20 * v, "fb": -15 * v}
+    for _ in range(holes):
+        cols[str(rng.choice(["v", "fa", "fb"]))][int(rng.integers(n))] = np.nan
+    for _ in range(swaps):
+        i = int(rng.integers(n - 1))
+        t[[i, i + 1]] = t[[i + 1, i]]
+    with tempfile.TemporaryDirectory() as d:
+        root = Path(d)
+        _csv(root / "run.csv", cols)
+        ref = read(root / "run.csv")
+        for fmt, write in WRITERS.items():
+            write(root / f"run.{fmt}", cols)
+            rec = read(root / f"run.{fmt}")
+            for name in ("v", "fa", "fb"):
+                got = rec["/" + name if fmt == "h5" else name]
+                assert_array_equal(got.t_ns, ref[name].t_ns)
+                assert_array_equal(got.values, ref[name].values)
+            codes = sorted((i.code, i.count, i.rows) for i in rec.issues)
+            assert codes == sorted((i.code, i.count, i.rows) for i in ref.issues), fmt
