@@ -42,15 +42,35 @@ def _numeric_type(typ: Any) -> bool:
     return bool(pa.types.is_integer(typ) or pa.types.is_floating(typ))
 
 
+def _valid(arr: Any) -> np.ndarray[Any, Any] | None:
+    """Which rows of an Arrow array hold a value (``None``: all), from its validity bitmap."""
+    if not arr.null_count:
+        return None
+    bitmap = arr.buffers()[0]
+    bits = np.unpackbits(np.frombuffer(bitmap, dtype=np.uint8), bitorder="little")
+    return np.asarray(bits[arr.offset : arr.offset + len(arr)], dtype=bool)
+
+
 def _to_numpy(arr: Any) -> np.ndarray[Any, Any]:
-    """A numeric Arrow array as numpy; nulls become NaN (integers with nulls become float64)."""
+    """A numeric (or timestamp, duration) Arrow array as numpy; nulls become NaN (then float64).
+
+    Read from the Arrow buffers, as the CSV reader does: pyarrow's ``to_numpy``,
+    ``cast`` and ``is_null`` would import pandas and pyarrow.compute.
+    """
     import pyarrow as pa
 
-    if pa.types.is_timestamp(arr.type) or pa.types.is_duration(arr.type):
-        arr = arr.cast(pa.int64())
-    if arr.null_count:
-        return np.asarray(arr.cast(pa.float64()).to_numpy(zero_copy_only=False), dtype=np.float64)
-    return np.asarray(arr.to_numpy(zero_copy_only=False))
+    typ = arr.type
+    kind = "f" if pa.types.is_floating(typ) else "u" if pa.types.is_unsigned_integer(typ) else "i"
+    dtype = np.dtype(f"<{kind}{typ.bit_width // 8}")
+    n, offset = len(arr), arr.offset
+    data = arr.buffers()[1]
+    vals = np.frombuffer(data, dtype=dtype, count=offset + n)[offset:] if n else np.empty(0, dtype=dtype)
+    valid = _valid(arr)
+    if valid is None:
+        return vals
+    out = vals.astype(np.float64)
+    out[~valid] = np.nan
+    return out
 
 
 def _list_width(source: str, name: str, arr: Any) -> tuple[int | None, str]:
@@ -59,33 +79,43 @@ def _list_width(source: str, name: str, arr: Any) -> tuple[int | None, str]:
 
     if pa.types.is_fixed_size_list(arr.type):
         return int(arr.type.list_size), ""
-    offsets = np.asarray(arr.offsets.to_numpy(zero_copy_only=False), dtype=np.int64)
-    lengths = np.diff(offsets)
-    if arr.null_count:
-        valid = ~np.asarray(arr.is_null().to_numpy(zero_copy_only=False), dtype=bool)
-        lengths = lengths[valid]
-    widths = np.unique(lengths)
+    lengths = np.diff(np.asarray(_to_numpy(arr.offsets), dtype=np.int64))
+    valid = _valid(arr)
+    rows = np.flatnonzero(valid) if valid is not None else np.arange(lengths.size)
+    widths = np.unique(lengths[rows])
     if widths.size == 0:
         return 0, ""
     if widths.size > 1:
-        row = int(np.flatnonzero(np.diff(offsets) != lengths[0])[0]) if lengths.size else 0
+        first = int(rows[0])
+        row = int(rows[np.flatnonzero(lengths[rows] != lengths[first])[0]])
         return None, (
             f"its rows have {widths.size} different lengths ({', '.join(str(int(w)) for w in widths[:5])}; "
-            f"row {row} differs from row 0), so they are not the axes of one signal"
+            f"row {row} differs from row {first}), so they are not the axes of one signal"
         )
     return int(widths[0]), ""
 
 
 def _list_values(arr: Any, width: int) -> np.ndarray[Any, Any]:
     """A list column of one width as an ``(n, width)`` float64 array (null rows NaN)."""
+    import pyarrow as pa
+
     n = len(arr)
+    valid = _valid(arr)
+    if pa.types.is_fixed_size_list(arr.type):
+        # every row has its slots in the child array, null or not
+        flat = np.asarray(_to_numpy(arr.values.slice(arr.offset * width, n * width)), dtype=np.float64)
+        out = flat.reshape(n, width)
+        if valid is not None:
+            out = out.copy()
+            out[~valid] = np.nan
+        return out
+    # a list: row r is values[offsets[r] : offsets[r] + width] (offsets index the whole child array;
+    # ListArray.flatten would import pyarrow.compute)
+    starts = np.asarray(_to_numpy(arr.offsets), dtype=np.int64)[:-1]
+    child = np.asarray(_to_numpy(arr.values), dtype=np.float64)
+    rows = np.flatnonzero(valid) if valid is not None else np.arange(n)
     out = np.full((n, width), np.nan)
-    valid = ~np.asarray(arr.is_null().to_numpy(zero_copy_only=False), dtype=bool) if arr.null_count else None
-    flat = np.asarray(_to_numpy(arr.flatten()), dtype=np.float64)
-    if valid is None:
-        out[:] = flat.reshape(n, width)
-    else:
-        out[valid] = flat.reshape(int(valid.sum()), width)
+    out[rows] = child[starts[rows, None] + np.arange(width)]
     return out
 
 

@@ -686,3 +686,28 @@ def test_damaged_runs_read_the_same_in_every_format(n: int, seed: int, holes: in
                 assert_array_equal(got.values, ref[name].values)
             codes = sorted((i.code, i.count, i.rows) for i in rec.issues)
             assert codes == sorted((i.code, i.count, i.rows) for i in ref.issues), fmt
+
+
+def test_parquet_nulls_are_nan_rows_and_no_pandas_is_imported(tmp_path: Path) -> None:
+    rows = [[1.0, 2.0], None, [5.0, 6.0], [7.0, None]]
+    for typ in (pa.list_(pa.float64()), pa.list_(pa.float64(), 2), pa.large_list(pa.float32())):
+        table = pa.table({"t": [0.0, 0.001, 0.002, 0.003], "s": pa.array(rows, type=typ), "v": [1, None, 3, 4]})
+        pq.write_table(table, tmp_path / "n.parquet")
+        pf.write_feather(table.slice(1), tmp_path / "n.feather")  # a slice: buffers with an offset
+        rec = read(tmp_path / "n.parquet")
+        assert_array_equal(rec["s"].values, [[1.0, 2.0], [5.0, 6.0]])
+        assert_array_equal(rec["s"].t_ns, [0, 2_000_000])
+        assert_array_equal(rec["v"].values, [1.0, 3.0, 4.0])
+        sliced = read(tmp_path / "n.feather")
+        assert_array_equal(sliced["s"].values, [[5.0, 6.0]]) and len(sliced["v"]) == 2
+        nf = [i for i in rec.issues if i.code == "non_finite_values"]
+        assert sorted((i.signal, i.rows) for i in nf) == [("s", (1, 3)), ("v", (1,))]
+    code = (
+        "import sys; from pocli.io import read; "
+        f"read({str(tmp_path / 'n.parquet')!r}); read({str(tmp_path / 'n.feather')!r}); "
+        "print([m for m in ('pandas', 'pyarrow.compute') if m in sys.modules])"
+    )
+    import subprocess
+
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "[]"
