@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import functools
 import os
+import tokenize
 import zipfile
 import zlib
 from collections.abc import Callable
@@ -32,7 +33,21 @@ from pocli.recording import Recording
 
 __all__ = ["read_npy", "read_npz"]
 
-_READ_ERRORS = (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error, NotImplementedError, KeyError)
+# numpy parses an .npy header as a Python literal: a damaged one raises the parser's errors too.
+_READ_ERRORS = (
+    ValueError,
+    OSError,
+    EOFError,
+    zipfile.BadZipFile,
+    zlib.error,
+    NotImplementedError,
+    KeyError,
+    SyntaxError,
+    tokenize.TokenError,
+    TypeError,
+    OverflowError,
+    RecursionError,
+)
 
 
 def _header(source: str, what: str, fh: IO[bytes]) -> tuple[tuple[int, ...], bool, np.dtype[Any]]:

@@ -711,3 +711,17 @@ def test_parquet_nulls_are_nan_rows_and_no_pandas_is_imported(tmp_path: Path) ->
 
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.strip() == "[]"
+
+
+@pytest.mark.parametrize(
+    "header",
+    [b"{'descr': '<f8', 'fortran_order': False, 'shape': (3,", b"{'descr': '<f8' 'fortran_order'}", b"[1, 2]"],
+)
+def test_a_damaged_npy_header_is_a_clean_error(tmp_path: Path, header: bytes) -> None:
+    # found by flipping bits in headers: numpy parses the header as a Python literal (tokenize, ast errors)
+    import struct
+
+    text = header + b" " * (118 - len(header)) + b"\n"
+    (tmp_path / "h.npy").write_bytes(b"\x93NUMPY\x01\x00" + struct.pack("<H", len(text)) + text + bytes(24))
+    with pytest.raises(RecordingError, match=r"not a readable \.npy array"):
+        read(tmp_path / "h.npy", ReadOptions(columns=("t",)))
