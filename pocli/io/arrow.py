@@ -159,17 +159,21 @@ def _columns(
             elif needed(name):
                 width, why = _list_width(source, name, read(name))
             else:  # its width is only known once read: a column no path needs is listed as a list
-                out.append(Column(name, (num_rows, 0), dtype, lambda: np.empty(0), note="not read"))
+                out.append(Column(name, (num_rows, 0), dtype, lambda: np.empty(0), note="not read", kind=str(typ)))
                 continue
             if width is None:
-                out.append(Column(name, (num_rows, 0), dtype, lambda: np.empty(0), note=why))
+                out.append(Column(name, (num_rows, 0), dtype, lambda: np.empty(0), note=why, kind=str(typ)))
                 continue
             check_size(source, name, (num_rows, width), 8)
             if name in stored and needed(name):
                 check_ratio(source, name, num_rows * width * 8, stored[name])
             out.append(Column(name, (num_rows, width), dtype, functools.partial(_read_list, read, name, width)))
             continue
-        out.append(Column(name, (num_rows,), np.dtype(object), lambda: np.empty(0), note=f"it holds {typ} values"))
+        out.append(
+            Column(
+                name, (num_rows,), np.dtype(object), lambda: np.empty(0), note=f"it holds {typ} values", kind=str(typ)
+            )
+        )
     return out
 
 

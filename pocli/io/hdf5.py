@@ -78,7 +78,8 @@ def _walk(source: str, h5py: Any, root: Any, options: ReadOptions) -> tuple[list
                     else f"a soft link to {link.path!r}"
                 )
                 note = f"it is {where}, which pocli does not follow; name the dataset it points at"
-                columns.append(Column(path, (), np.dtype(object), lambda: np.empty(0), note=note))
+                kind = "external link" if isinstance(link, h5py.ExternalLink) else "soft link"
+                columns.append(Column(path, (), np.dtype(object), lambda: np.empty(0), note=note, kind=kind))
                 continue
             obj = group.get(key)
             if isinstance(obj, h5py.Group):
@@ -151,4 +152,4 @@ def _guarded(source: str, col: Column) -> Column:
                 "uses a compression filter h5py does not have"
             ) from err
 
-    return Column(col.name, col.shape, col.dtype, load, col.axes, col.unit, col.note, col.stored)
+    return Column(col.name, col.shape, col.dtype, load, col.axes, col.unit, col.note, col.stored, col.kind)

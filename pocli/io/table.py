@@ -91,6 +91,9 @@ class Column:
     stored
         Bytes the file stores for it (compressed), when known; checked by
         :func:`check_ratio` against what it would expand to.
+    kind
+        Its type as the file names it, when numpy's dtype does not say
+        (``string``, ``external link``); shown instead of the dtype.
     note
         Why the column gives no signal even though its shape fits (e.g. an
         HDF5 virtual dataset); ``""`` if it can be read.
@@ -104,6 +107,7 @@ class Column:
     unit: str = ""
     note: str = ""
     stored: int = -1
+    kind: str = ""
 
     @property
     def numeric(self) -> bool:
@@ -117,6 +121,8 @@ class Column:
 
     def describe(self) -> str:
         """``float64`` or ``float64[14]`` (a 2-D column), ``uint8[480,640,3]``: its type for ``inspect``."""
+        if self.kind:
+            return self.kind
         tail = self.shape[1:]
         return str(self.dtype) + (f"[{','.join(str(s) for s in tail)}]" if tail else "")
 

@@ -262,7 +262,7 @@ def test_lerobot_parquet_list_columns_are_axes(tmp_path: Path) -> None:
     assert rec["observation.state"].values.shape == (n, 6)
     assert_array_equal(rec["observation.state"].values, state.astype(np.float32).astype(np.float64))
     assert_array_equal(rec["action"].values, action.astype(np.float32).astype(np.float64))
-    assert rec.topics["task"].msgtype == "object" and "task" not in rec.signals
+    assert rec.topics["task"].msgtype == "string" and "task" not in rec.signals
     assert rec.metadata["time_column"] == "timestamp"
     one = read(tmp_path / "episode_000000.parquet", ReadOptions(wanted=("observation.state[2]", "action[-1]")))
     assert_array_equal(one["observation.state[2]"].values, state[:, 2].astype(np.float32))
@@ -539,6 +539,7 @@ def test_hdf5_links_out_of_the_file_are_not_followed(tmp_path: Path) -> None:
         ("/raw", "external files"),
     ):
         assert name in rec.topics
+        assert rec.topics["/ext"].msgtype == "external link" and rec.topics["/soft"].msgtype == "soft link"
         with pytest.raises(RecordingError, match=match):
             read(tmp_path / "r.h5", ReadOptions(wanted=(name,)))
 
