@@ -289,6 +289,7 @@ def audit_file(
     time_source: str | None = None,
     time_column: str | None = None,
     time_unit: str | None = None,
+    rate_hz: float | None = None,
     tol_abs_J: float | None = None,
     tol_rel: float | None = None,
     tol_residual_rel: float | None = None,
@@ -303,6 +304,6 @@ def audit_file(
     if not p.exists():
         raise RecordingError(f"{str(p)!r} does not exist; check the path")
     net = network if isinstance(network, Network) else resolve_network(p, network, ports, joint_ports, urdf)
-    recording = net.read(p, time_source=time_source, time_column=time_column, time_unit=time_unit)
+    recording = net.read(p, time_source=time_source, time_column=time_column, time_unit=time_unit, rate_hz=rate_hz)
     tol = _tolerances_from(net, tol_abs_J=tol_abs_J, tol_rel=tol_rel, tol_residual_rel=tol_residual_rel)
     return _audit(recording, net, tol)  # --time-unit/--time-column may override [recording]: read as asked

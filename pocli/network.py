@@ -72,7 +72,7 @@ AUDIT_NUMBERS: dict[str, dict[str, Any]] = {
     "max_gap_s": {"positive": True},
 }
 _AUDIT_KEYS = ("clock", *AUDIT_NUMBERS)
-_RECORDING_KEYS = ("time_column", "time_unit", "units")
+_RECORDING_KEYS = ("time_column", "time_unit", "units", "columns", "rate_hz")
 
 
 @dataclass(frozen=True)
@@ -372,12 +372,17 @@ class Network:
         return out
 
     def read_options(
-        self, *, time_source: str | None = None, time_column: str | None = None, time_unit: str | None = None
+        self,
+        *,
+        time_source: str | None = None,
+        time_column: str | None = None,
+        time_unit: str | None = None,
+        rate_hz: float | None = None,
     ) -> ReadOptions:
         """How to read a run for this network: its ``[recording]`` table and the signals it needs.
 
-        ``time_column`` and ``time_unit`` (the CLI's ``--time-column``,
-        ``--time-unit``) win over the table's; ``time_source`` is for message logs.
+        ``time_column``, ``time_unit`` and ``rate_hz`` (the CLI's ``--time-column``,
+        ``--time-unit``, ``--rate-hz``) win over the table's; ``time_source`` is for message logs.
         """
         rec = self.recording_options
         return ReadOptions(
@@ -386,6 +391,8 @@ class Network:
             units=dict(rec.get("units", {})),
             wanted=tuple(self.signal_names()),
             time_source=time_source,
+            columns=tuple(rec["columns"]) if "columns" in rec else None,
+            rate_hz=rate_hz if rate_hz is not None else rec.get("rate_hz"),
         )
 
     def read(
@@ -395,13 +402,16 @@ class Network:
         time_source: str | None = None,
         time_column: str | None = None,
         time_unit: str | None = None,
+        rate_hz: float | None = None,
     ) -> Recording:
         """Read a run as this network says (:meth:`read_options`): what ``pocli audit`` reads.
 
         >>> net = pocli.Network.from_toml("run.pocli.toml")  # doctest: +SKIP
         >>> result = pocli.audit(net.read("run.csv"), net)   # doctest: +SKIP
         """
-        options = self.read_options(time_source=time_source, time_column=time_column, time_unit=time_unit)
+        options = self.read_options(
+            time_source=time_source, time_column=time_column, time_unit=time_unit, rate_hz=rate_hz
+        )
         return read(Path(path), options)
 
     def unread_options(self, recording: Recording) -> list[str]:
@@ -422,6 +432,10 @@ class Network:
         column = rec.get("time_column")
         if column and "time_column" in meta and meta["time_column"] != column:
             out.append(f"time_column = {column!r} (read from {meta['time_column']!r})")
+        rate = rec.get("rate_hz")
+        if rate is not None and meta.get("time_unit_source") != f"assumed (rate_hz = {rate:g})":
+            how = meta.get("time_unit_source", "")
+            out.append(f"rate_hz = {rate:g} (read {'with ' + how if how else 'without it'})")
         for name, declared in rec.get("units", {}).items():
             sig = recording.signals.get(name)
             if sig is not None and sig.source_unit != declared:
@@ -633,6 +647,16 @@ def _recording(where: str, table: dict[str, Any]) -> dict[str, Any]:
                     parse_unit(unit)
                 except UsageError as err:
                     raise NetworkFileError(f"{where}: [recording] units, {column!r}: {err}") from err
+        elif key == "columns":
+            if not (isinstance(value, list) and value and all(isinstance(c, str) and c for c in value)):
+                raise NetworkFileError(
+                    f'{where}: [recording] columns must be a list of column names, e.g. ["t", "x", "f"]'
+                )
+            twice = sorted({c for c in value if value.count(c) > 1})
+            if twice:
+                raise NetworkFileError(f"{where}: [recording] columns names {twice[0]!r} twice; name each column once")
+        elif key == "rate_hz":
+            table[key] = finite_number(value, f"{where}: [recording] rate_hz", NetworkFileError, positive=True)
         elif not (isinstance(value, str) and value):
             example = 'time_unit = "ms"' if key == "time_unit" else 'time_column = "t"'
             raise NetworkFileError(f"{where}: [recording] {key} must be a non-empty string such as {example}")
