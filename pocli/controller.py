@@ -555,8 +555,9 @@ class PCTrace:
     Port quantities (``fpc``, ``vpc``, ``f_out``, ``v_out``) have the shape of
     the input, ``(n,)`` or ``(n, d)``. PO quantities have shape ``(n,)`` for
     ``axes="total"`` or a 1-D input and ``(n, d)`` for ``axes="per_axis"``.
-    The PO quantities are strided views into one buffer; the port quantities
-    and ``alpha``/``conductance`` are formed from ``gain`` when first read.
+    The PO quantities are strided views into one buffer; the port quantities,
+    ``alpha``/``conductance`` (from ``gain``) and ``mode``/``saturated`` (from
+    ``flags``) are formed when first read.
 
     Attributes
     ----------
@@ -591,6 +592,9 @@ class PCTrace:
         True where ``alpha_max``, ``f_max``, ``g_max`` or ``v_max`` clamped.
     mode
         0 idle, 1 the series element acted, 2 the parallel element acted.
+    flags
+        The kernel's per-PO code, ``mode + 4`` where saturated (int8); ``mode``
+        and ``saturated`` are formed from it when first read.
     final_state
         State after the last sample, to continue with :meth:`PCVariant.step`
         or another :func:`run`.
@@ -601,14 +605,23 @@ class PCTrace:
     energy_J: FloatArray
     threshold_J: FloatArray
     dissipated_po_J: FloatArray
-    saturated: BoolArray
-    mode: Int8Array
+    flags: Int8Array = field(repr=False)
     final_state: PCState
     f2: FloatArray = field(repr=False)
     v: FloatArray = field(repr=False)
 
     def __len__(self) -> int:
         return int(self.gain.shape[0])
+
+    @cached_property
+    def mode(self) -> Int8Array:
+        out: Int8Array = self.flags & 3
+        return out
+
+    @cached_property
+    def saturated(self) -> BoolArray:
+        out: BoolArray = self.flags >= 4
+        return out
 
     @cached_property
     def carried_J(self) -> FloatArray:
@@ -823,14 +836,19 @@ def _lean_loop(
     c: float,
     q: float,
     time: float,
-) -> tuple[float, float, float]:
-    """The kernel's loop for one PO without window or reset (the common case); returns (C, Eth sum, time)."""
+    hmin: float,
+) -> tuple[float, float, float, float]:
+    """The kernel's loop for one PO without window or reset (the common case).
+
+    Returns (C, Eth sum, time, smallest dt).
+    """
     ce, ct, cd, cg = cols
     lim_axis, beta, inv_beta, z2, lims = pars
     d = f2.shape[1]
     for k in range(f2.shape[0]):
         h = dt[k]
         time += h
+        hmin = min(hmin, h)
         p, vsq, fsq, vabs, fabs = _reduce(f2, v, k, d)
         use_series, qi = _split(caus, vsq, fsq, h, beta, inv_beta, z2)
         cp = c + p * h
@@ -843,7 +861,7 @@ def _lean_loop(
         flags[k, 0] = flag
         c = cp + dd
         q = qn
-    return c, q, time
+    return c, q, time, hmin
 
 
 _HELPERS = (_reduce, _split, _damper, _free_motion, _window_start, _lean_loop)
@@ -890,7 +908,8 @@ def _pc_kernel(
     many, which is what keeps the loop fast. The port outputs (``alpha v``
     etc.) and the carried energy are formed from these by :class:`PCTrace`.
     Mutates ``control``, ``credit`` and ``scal`` (quiet time, time) into the
-    final state and returns the final window reference row.
+    final state, writes the smallest ``dt_n`` into ``scal[2]`` (for the check
+    of the inputs after the kernel) and returns the final window reference row.
     """
     n = f2.shape[0]
     d = f2.shape[1]
@@ -927,6 +946,7 @@ def _pc_kernel(
     lim_axis = lim_axis or d == 1
     quiet = scal[0]
     time = scal[1]
+    hmin = inf  # the smallest dt, for run's check after the kernel
     ref = ref0
 
     if not per_axis and not windowed and not do_reset_mode:
@@ -939,20 +959,21 @@ def _pc_kernel(
         c = control[0]
         q = credit[0]
         if caus == 0 and has_lim:
-            c, q, time = _lean_loop(f2, v, dt, buf, flags, cols, pars, 0, True, c, q, time)
+            c, q, time, hmin = _lean_loop(f2, v, dt, buf, flags, cols, pars, 0, True, c, q, time, hmin)
         elif caus == 0:
-            c, q, time = _lean_loop(f2, v, dt, buf, flags, cols, pars, 0, False, c, q, time)
+            c, q, time, hmin = _lean_loop(f2, v, dt, buf, flags, cols, pars, 0, False, c, q, time, hmin)
         elif caus == 1 and has_lim:
-            c, q, time = _lean_loop(f2, v, dt, buf, flags, cols, pars, 1, True, c, q, time)
+            c, q, time, hmin = _lean_loop(f2, v, dt, buf, flags, cols, pars, 1, True, c, q, time, hmin)
         elif caus == 1:
-            c, q, time = _lean_loop(f2, v, dt, buf, flags, cols, pars, 1, False, c, q, time)
+            c, q, time, hmin = _lean_loop(f2, v, dt, buf, flags, cols, pars, 1, False, c, q, time, hmin)
         elif has_lim:
-            c, q, time = _lean_loop(f2, v, dt, buf, flags, cols, pars, 2, True, c, q, time)
+            c, q, time, hmin = _lean_loop(f2, v, dt, buf, flags, cols, pars, 2, True, c, q, time, hmin)
         else:
-            c, q, time = _lean_loop(f2, v, dt, buf, flags, cols, pars, 2, False, c, q, time)
+            c, q, time, hmin = _lean_loop(f2, v, dt, buf, flags, cols, pars, 2, False, c, q, time, hmin)
         control[0] = c
         credit[0] = q
         scal[1] = time
+        scal[2] = hmin
         return ref
 
     if not per_axis:
@@ -962,6 +983,7 @@ def _pc_kernel(
         for k in range(n):
             h = dt[k]
             time += h
+            hmin = min(hmin, h)
             p, vsq, fsq, vabs, fabs = _reduce(f2, v, k, d)
             reset_now = False
             if do_reset_mode:
@@ -1003,12 +1025,14 @@ def _pc_kernel(
         credit[0] = q
         scal[0] = quiet
         scal[1] = time
+        scal[2] = hmin
         return ref
 
     # One PO and PC per axis (m == d).
     for k in range(n):
         h = dt[k]
         time += h
+        hmin = min(hmin, h)
         reset_now = False
         if do_reset_mode:
             fn = 0.0
@@ -1079,6 +1103,7 @@ def _pc_kernel(
                 ref = row
     scal[0] = quiet
     scal[1] = time
+    scal[2] = hmin
     return ref
 
 
@@ -1152,6 +1177,29 @@ def _params(variant: PCVariant) -> tuple[npt.NDArray[np.int64], FloatArray]:
         dtype=np.float64,
     )
     return ipar, fpar
+
+
+_HUGE_PAGE = 2 << 20  # bytes of an x86-64 transparent huge page
+
+
+def _huge_empty(shape: tuple[int, int], dtype: type[np.generic]) -> npt.NDArray[Any]:
+    """``np.empty(shape, dtype)``, starting at a 2 MiB boundary when it is large.
+
+    numpy asks Linux to back an allocation of 4 MiB or more with transparent
+    huge pages (``madvise(MADV_HUGEPAGE)``, which is what THP's ``madvise``
+    mode waits for), but only from its first 2 MiB boundary on: the head
+    before it is faulted in 4 KiB pages, about 500 page faults per array. An
+    array that starts at the boundary is faulted in 2 MiB pages only (one
+    fault per 2 MiB; the unused head is never touched, so it costs address
+    space, not memory).
+    """
+    dt = np.dtype(dtype)
+    nbytes = shape[0] * shape[1] * dt.itemsize
+    if nbytes < 2 * _HUGE_PAGE:
+        return np.empty(shape, dt)
+    raw = np.empty(nbytes + _HUGE_PAGE, np.uint8)
+    start = -raw.ctypes.data % _HUGE_PAGE
+    return raw[start : start + nbytes].view(dt).reshape(shape)
 
 
 def _as_port_array(name: str, x: npt.ArrayLike) -> FloatArray:
@@ -1240,13 +1288,15 @@ def run(
         kernel = compiled if compiled is not None else _pc_kernel
     else:
         raise UsageError(f"engine must be auto, numba or python, not {engine!r}")
-    # Compiled and without a reset, the check of f2 and v comes after the
-    # kernel, for free: a NaN or inf stays in the final energy (and in the
-    # final time), so finite ones prove the inputs finite; only otherwise (or
-    # after an overflow) are the inputs tested. dt > 0 is tested first. (The
-    # Python kernel would warn on a NaN, so it is checked first.)
+    # Compiled and without a reset, the check comes after the kernel, for
+    # free: a NaN or inf stays in the final energy (and in the final time),
+    # so finite ones prove the inputs finite, and the kernel returns the
+    # smallest dt; only otherwise (or after an overflow) are the inputs
+    # tested. (The kernel takes a dt <= 0 as a step without PC action, so
+    # running it first is safe; the Python kernel would warn on a NaN, so
+    # its inputs are checked first.)
     post_check = check and variant.reset == "none" and kernel is not _pc_kernel
-    if check and n and not (post_check and dta.min() > 0):
+    if check and n and not post_check:
         _check_inputs(fa, va, dta)
 
     ipar, fpar = _params(variant)
@@ -1273,11 +1323,11 @@ def run(
         cols[key] = width
         width += m
     ipar = np.concatenate([ipar, np.array([cols[key] for key in names], dtype=np.int64)])
-    buf = np.empty((n, width))
-    flags = np.empty((n, m), dtype=np.int8)
+    buf = _huge_empty((n, width), np.float64)
+    flags = _huge_empty((n, m), np.int8)
     control = state.control_J.copy()
     credit = state.credit_J.copy()
-    scal = np.array([state.quiet_s, state.time_s])
+    scal = np.array([state.quiet_s, state.time_s, math.inf])
     args = (f2d, v2d, dta, ipar, fpar, control, credit, scal, hist_t, hist_c, hist_q, h0, state.ref, buf, flags)
     if kernel is not _pc_kernel:
         # A call with new argument types compiles (or loads the cache). numba's
@@ -1291,7 +1341,8 @@ def run(
             ref = kernel(*args)
     else:
         ref = kernel(*args)
-    if post_check and n and not (math.isfinite(float(control.sum())) and math.isfinite(float(scal[1]))):
+    clean = math.isfinite(float(control.sum())) and math.isfinite(float(scal[1])) and scal[2] > 0.0
+    if post_check and n and not clean:
         _check_inputs(fa, va, dta)
     if windowed:
         start = max(ref, 0)
@@ -1314,9 +1365,6 @@ def run(
         return view
 
     threshold = po("thr") if has_thr else np.zeros(n if squeeze else (n, m))
-    fl = flags[:, 0] if squeeze else flags
-    mode: Int8Array = fl & 3
-    sat: BoolArray = fl >= 4
     # Views, so that marking them read-only leaves the caller's arrays alone.
     f2_in = (f2d[:, 0] if one_d else f2d).view()
     v_in = (v2d[:, 0] if one_d else v2d).view()
@@ -1328,8 +1376,7 @@ def run(
         energy_J=po("energy"),
         threshold_J=threshold,
         dissipated_po_J=po("diss"),
-        saturated=sat,
-        mode=mode,
+        flags=flags[:, 0] if squeeze else flags,
         final_state=new_state,
         f2=f2_in,
         v=v_in,

@@ -750,6 +750,21 @@ def test_overflow_deadband() -> None:
     assert trace.carried_J[0] > 0 and np.isfinite(trace.fpc).all()
 
 
+def test_large_outputs_start_at_a_huge_page_boundary() -> None:
+    # So that Linux backs every page the kernel writes with a 2 MiB page (docs/controller.md).
+    big = controller._huge_empty((1_000_000, 3), np.float64)
+    assert big.shape == (1_000_000, 3) and big.dtype == np.float64 and big.flags.c_contiguous
+    assert big.ctypes.data % (2 << 20) == 0
+    big[:] = 1.5  # writable, and as long as it says
+    assert big.sum() == 4.5e6
+    flags = controller._huge_empty((5_000_000, 1), np.int8)
+    assert flags.ctypes.data % (2 << 20) == 0 and flags.shape == (5_000_000, 1)
+    small = controller._huge_empty((10, 2), np.float64)
+    assert small.shape == (10, 2) and small.base is None  # a plain np.empty
+    trace = run(PCVariant(beta=1.0), np.ones(400_000), np.ones(400_000), np.full(400_000, DT))
+    assert trace.energy_J.ctypes.data % (2 << 20) == 0
+
+
 def test_empty_input() -> None:
     trace = run(PCVariant(), np.zeros(0), np.zeros(0), np.zeros(0))
     assert len(trace) == 0 and trace.energy_J.shape == (0,)
@@ -769,12 +784,16 @@ def test_empty_input() -> None:
         "series:reset=free_motion,f_free=0.5,t_free=0.001",
     ],
 )
-@pytest.mark.parametrize(("where", "bad"), [("f2", math.nan), ("v", math.inf), ("v", -math.inf), ("dt", math.inf)])
+@pytest.mark.parametrize(
+    ("where", "bad"),
+    [("f2", math.nan), ("v", math.inf), ("v", -math.inf), ("dt", math.inf), ("dt", 0.0), ("dt", -1e-3)],
+)
 def test_a_non_finite_sample_anywhere_raises_and_a_finite_overflow_does_not(
     spec: str, engine: Engine, where: str, bad: float
 ) -> None:
     # The check comes after the kernel where it can (a NaN or inf stays in the
-    # final energy): it must still catch one sample, wherever it is, and 2-D too.
+    # final energy, the kernel returns the smallest dt): it must still catch
+    # one sample, wherever it is, and 2-D too.
     pc = PCVariant.from_spec(spec)
     rng = np.random.default_rng(3)
     for shape in [(50,), (50, 2)]:
