@@ -631,6 +631,22 @@ class PCTrace:
         out: FloatArray = np.where(held & (short > 0.0), short, 0.0)
         return out
 
+    @property
+    def carried_final_J(self) -> float:
+        """``carried_J`` after the last sample, summed over the POs (0.0 for an empty run).
+
+        The same number as ``carried_J[-1]`` (its sum over the axes per axis),
+        computed from the last sample alone rather than over the whole run.
+        """
+        if len(self) == 0:
+            return 0.0
+        last = slice(-1, None)
+        short = (self.threshold_J[last] - self.energy_J[last]) - self.dissipated_po_J[last]
+        flags = self.flags[last]
+        held = (flags >= 4) | ((flags & 3) == MODE_IDLE)
+        out: FloatArray = np.where(held & (short > 0.0), short, 0.0)
+        return float(out[0] if out.ndim == 1 else out.sum(axis=1)[0])
+
     @cached_property
     def alpha(self) -> FloatArray:
         out: FloatArray = np.where(self.mode == MODE_SERIES, self.gain, 0.0)

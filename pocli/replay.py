@@ -231,7 +231,6 @@ def replay(result: AuditResult, blocks: list[str], variants: list[PCVariant]) ->
             threshold = threshold.sum(axis=1)
         margin = controlled - threshold
         after = figures(variant.name, "controlled", margin, flow(controlled), clock.t_s, result.tolerances)
-        carried = tr.carried_J if tr.carried_J.ndim == 1 else tr.carried_J.sum(axis=1)
         out.append(
             VariantResult(
                 variant=variant,
@@ -244,7 +243,7 @@ def replay(result: AuditResult, blocks: list[str], variants: list[PCVariant]) ->
                 pc_energy_dissipated_J=float(np.sum(tr.dissipated_J)),
                 active_fraction=float(np.count_nonzero(tr.mode)) / max(len(tr), 1),
                 saturation_time_s=float(np.dot(tr.saturated.astype(np.float64), dt)),
-                undissipated_J=float(carried[-1]) if carried.size else 0.0,
+                undissipated_J=tr.carried_final_J,
                 after=after,
             )
         )

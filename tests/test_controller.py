@@ -224,6 +224,18 @@ def test_scalar_step_equals_the_batch_kernel_bit_for_bit(
         ]
 
 
+@settings(max_examples=200, deadline=None)
+@given(any_variants(), signals(dim=None, max_n=40))
+def test_carried_final_is_the_last_carried_energy_bit_for_bit(
+    variant: PCVariant, sig: tuple[np.ndarray, np.ndarray, np.ndarray]
+) -> None:
+    # replay's undissipated_J reads it instead of forming carried_J over the whole run.
+    trace = run(variant, *sig)
+    carried = trace.carried_J if trace.carried_J.ndim == 1 else trace.carried_J.sum(axis=1)
+    assert _bits(trace.carried_final_J) == _bits(float(carried[-1]))
+    assert run(variant, np.zeros(0), np.zeros(0), np.zeros(0)).carried_final_J == 0.0
+
+
 def test_scalar_step_rejects_what_run_rejects() -> None:
     pc = PCVariant.from_spec("hybrid:beta=35,f_max=20,v_max=0.05")
     s0 = pc.initial_state()
