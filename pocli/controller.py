@@ -661,8 +661,9 @@ class PCTrace:
         g = gain if (gain.ndim == x.ndim) else gain[:, None]
         out: FloatArray = g * x
         if limit is not None:
-            # Rounding can put alpha * v one ulp past f_max.
-            out = np.minimum(np.maximum(out, -limit), limit)
+            # Rounding can put alpha * v one ulp past f_max. (In place: no second array of n.)
+            np.maximum(out, -limit, out=out)
+            np.minimum(out, limit, out=out)
         return out
 
     @cached_property
