@@ -7,7 +7,10 @@ in the file (walking the first message with the CDR or ROS 1 rules), checks
 that every message has the same size and the same length prefixes (which, by
 induction over the walk, proves every message has the same layout), gathers
 each numeric field of all messages with one numpy view, and checks the result
-against rosbags' own deserializer on the first, middle and last message. A
+against rosbags' own deserializer on the first, middle and last message (for a
+standard type of :data:`pocli.io.msgdefs.STANDARD`, whose layout the tests
+compare with rosbags, only the checks rosbags would make on those messages:
+string terminators and UTF-8, so that no rosbags deserialiser is generated). A
 topic that fails any check is decoded message by message with rosbags, so the
 values are the same either way (bit for bit: both read the same IEEE bytes).
 A message that rosbags cannot decode either is skipped and reported
@@ -35,6 +38,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pocli.errors import RecordingError
+from pocli.io.msgdefs import is_standard, strings_ok
 from pocli.io.msgpath import (
     Element,
     ResolvedPath,
@@ -428,6 +432,14 @@ class Plan:
 
 def first_frame_id(data: TopicData) -> str:
     """``header.frame_id`` of the first message, or ``""`` (informative only: inspect pairs ports by it)."""
+    if data.encoding in ("cdr", "ros1") and len(data) and is_standard(data.typesdict, data.typename):
+        # Read from the layout when rosbags would decode the message (same bytes, no deserialiser).
+        with contextlib.suppress(ValueError, KeyError, TypeError):
+            raw = data.raw(0)
+            layout = compute_layout(raw, data.typesdict, data.typename, data.encoding)
+            where = layout.strings.get(("header", "frame_id"))
+            if where is not None and strings_ok(raw, layout.strings, layout.little_endian, data.encoding == "cdr"):
+                return raw[where[0] : where[0] + where[1]].decode("utf-8")
     with contextlib.suppress(Exception):
         return str(_get(_deserializer(data)(data.raw(0)), ("header", "frame_id")))
     return ""
@@ -508,6 +520,8 @@ def decode_topic(data: TopicData, plans: Sequence[Plan], source: str, strict: bo
         columns, names = _try_fixed(data, chains, names_chains, groups)
         if columns is not None:
             decoder = "vectorised (fixed layout, checked against rosbags)"
+            if is_standard(data.typesdict, data.typename):
+                decoder = "vectorised (fixed layout, standard type)"
     if columns is None:
         columns = {}
         each, firsts, failed, first_error = _decode_each(data, list(chains.items()))
@@ -677,8 +691,16 @@ def _try_fixed(
         for j, c in enumerate(g):
             columns[c] = whole[:, j]
     # Check against rosbags on the first, middle and last message.
-    decode = _deserializer(data)
     n = sum(b.shape[0] for b in blocks)
+    if is_standard(data.typesdict, data.typename):
+        # A standard type's fields are float64, integers and strings at the offsets the tests compare with
+        # rosbags; what rosbags' deserialiser would still refuse in these messages is a bad string.
+        for i in sorted({0, n // 2, n - 1}):
+            raw = data.raw(i) if data.matrix is not None else blocks[0][i].tobytes()
+            if not strings_ok(raw, layout.strings, layout.little_endian, data.encoding == "cdr"):
+                return None, {}
+        return columns, names
+    decode = _deserializer(data)
     for i in sorted({0, n // 2, n - 1}):
         try:
             msg = decode(data.raw(i) if data.matrix is not None else blocks[0][i].tobytes())

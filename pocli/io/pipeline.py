@@ -41,6 +41,7 @@ from pocli.io.cdr import (
     has_header,
     plans_for,
 )
+from pocli.io.msgdefs import normalize_msgtype, plain_typesdict
 from pocli.io.msgpath import parse_message_path, split_topic
 from pocli.recording import DataIssue, Recording, Signal, SignalSource, TopicInfo, clean_clock
 from pocli.units import parse_unit
@@ -186,9 +187,18 @@ class Types:
 
 
 def _normalize(msgtype: str) -> str:
-    from rosbags.typesys.msg import normalize_msgtype
+    if "/" not in msgtype:
+        return msgtype
+    plain = normalize_msgtype(msgtype)
+    if plain is not None:
+        return plain
+    from rosbags.typesys.msg import normalize_msgtype as rosbags_normalize
 
-    return normalize_msgtype(msgtype) if "/" in msgtype else msgtype
+    return rosbags_normalize(msgtype)
+
+
+def _is_idl(text: str, encoding: str) -> bool:
+    return encoding == "ros2idl" or (encoding == "" and text.lstrip().startswith("=") and "IDL: " in text[:200])
 
 
 def _parse_definition(text: str, encoding: str, typename: str) -> dict[str, Any]:
@@ -196,8 +206,7 @@ def _parse_definition(text: str, encoding: str, typename: str) -> dict[str, Any]
 
     if not text.strip():
         raise ValueError("no definition stored")
-    is_idl = encoding == "ros2idl" or (encoding == "" and text.lstrip().startswith("=") and "IDL: " in text[:200])
-    if not is_idl:
+    if not _is_idl(text, encoding):
         return dict(get_types_from_msg(text, typename))
     typs: dict[str, Any] = {}
     if text.startswith(f"{_IDL_SEPARATOR}IDL: "):
@@ -206,6 +215,37 @@ def _parse_definition(text: str, encoding: str, typename: str) -> dict[str, Any]
     else:
         typs.update(get_types_from_idl(text))
     return typs
+
+
+class _LazyStore:
+    """rosbags' typestore of one plain definition, built when a per-message decode first asks for it.
+
+    The fixed-layout decoder of a standard type never does, so a small audit imports no rosbags.
+    """
+
+    def __init__(self, text: str, encoding: str, typename: str) -> None:
+        self._args = (text, encoding, typename)
+        self._store: Any = None
+
+    def __getattr__(self, name: str) -> Any:
+        if self._store is None:
+            from rosbags.typesys import Stores, get_typestore
+
+            store = get_typestore(Stores.EMPTY)
+            store.register(_parse_definition(*self._args))
+            self._store = store
+        return getattr(self._store, name)
+
+
+def _plain_types(channel: Channel, typename: str) -> Types | None:
+    """The types of a plain ``.msg`` definition without rosbags (:mod:`pocli.io.msgdefs`), or ``None``."""
+    text, encoding = channel.definition, channel.definition_encoding
+    if encoding not in ("ros2msg", "ros1msg", "") or _is_idl(text, encoding):
+        return None
+    typesdict = plain_typesdict(text, typename)
+    if typesdict is None or _cycle(typesdict, typename) is not None:
+        return None  # rosbags parses it (and reports what is wrong with it)
+    return Types(typename, typesdict, _LazyStore(text, encoding, typename))
 
 
 def _cycle(typesdict: Mapping[str, Any], typename: str) -> list[str] | None:
@@ -312,9 +352,12 @@ def types_for(channel: Channel, where: str, sample: bytes | memoryview | None = 
                     f"({error_text(err)}); re-export the topic"
                 ) from err
         return Types(name, _json_typesdict(obj, name), None)
+    typename = _normalize(channel.msgtype)
+    plain = _plain_types(channel, typename)
+    if plain is not None:
+        return plain
     from rosbags.typesys import Stores, get_typestore
 
-    typename = _normalize(channel.msgtype)
     store = get_typestore(Stores.EMPTY)
     issues: tuple[DataIssue, ...] = ()
     try:

@@ -34,6 +34,7 @@ from pocli.errors import RecordingError
 from pocli.io import ReadOptions
 from pocli.io.buffers import rows, untyped_module
 from pocli.io.compression import DEFAULT_MAX_CHUNK_BYTES, ChunkError, ClaimError, check_claim, decompress
+from pocli.io.msgdefs import normalize_msgtype
 from pocli.io.pipeline import Channel, RawMessages, build_recording, error_text, join_recordings, wants_topic
 from pocli.recording import DataIssue, Recording
 
@@ -116,9 +117,12 @@ def _stamp(h: dict[str, bytes]) -> int:
 
 def _normalize(msgtype: str) -> str:
     """``pkg/Type`` as ``pkg/msg/Type``, the name ROS 2, rosbags and MCAP use."""
-    from rosbags.typesys.msg import normalize_msgtype
+    plain = normalize_msgtype(msgtype)
+    if plain is not None:
+        return plain
+    from rosbags.typesys.msg import normalize_msgtype as rosbags_normalize
 
-    return str(normalize_msgtype(msgtype))
+    return str(rosbags_normalize(msgtype))
 
 
 def _connection(h: dict[str, bytes], body: Any) -> Channel:

@@ -385,6 +385,9 @@ def test_a_wrong_layout_is_caught_by_the_rosbags_check(mcap_file, monkeypatch: p
         return dataclasses.replace(layout, fields=fields)
 
     monkeypatch.setattr(cdr, "compute_layout", shifted)
+    # A standard type (WrenchStamped) skips the run-time comparison (tests/io/test_msgdefs.py compares its
+    # layout with rosbags instead): any other type is still compared, as here.
+    monkeypatch.setattr(cdr, "is_standard", lambda *_: False)
     path, a = mcap_file
     rec = read(path, ReadOptions(wanted=("/haptic/wrench.wrench.force",)))
     assert rec.topics["/haptic/wrench"].decoder.startswith("per-message")
