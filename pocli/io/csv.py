@@ -75,6 +75,8 @@ def _primitive(column: Any) -> tuple[npt.NDArray[Any], npt.NDArray[np.bool_] | N
 
 def _numeric(path: Path, name: str, col_index: int, column: object) -> npt.NDArray[np.float64]:
     """The column as float64, or a RecordingError naming the first bad cell."""
+    if isinstance(column, np.ndarray):  # a small plain file, parsed without pyarrow
+        return np.array(column, dtype=np.float64)
     import pyarrow as pa
 
     assert isinstance(column, pa.ChunkedArray)
@@ -193,6 +195,8 @@ def _precision_loss(name: str, unit: str, t_ns: npt.NDArray[np.int64]) -> DataIs
 
 def _integer_time(column: object) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.bool_] | None] | None:
     """An integer time column as int64, exactly (empty cells as 0), and the mask of its empty cells."""
+    if isinstance(column, np.ndarray):  # a small plain file, parsed without pyarrow
+        return (column.copy(), None) if column.dtype == np.int64 else None
     import pyarrow as pa
 
     assert isinstance(column, pa.ChunkedArray)
@@ -222,6 +226,12 @@ def _find_time_column(path: Path, names: list[str], options: ReadOptions) -> int
     )
 
 
+# A file up to this size made only of plain numbers is parsed without pyarrow (_plain_table): importing
+# pyarrow costs more than parsing such a file in Python. Not above pyarrow's block, so that pyarrow's
+# type inference saw the whole file too.
+PLAIN_MAX_BYTES = 1 << 20
+_PLAIN_CELL = r"-?[0-9]+(?:\.[0-9]+)?(?:[eE][-+]?[0-9]+)?"
+_TO_ZERO = str.maketrans("123456789", "000000000")
 # pyarrow's default block; a block must hold the header and any one row, so it grows with them.
 DEFAULT_BLOCK_BYTES = 1 << 20
 # The longest row (physical line) read: a longer one is refused, as is a longer header line.
@@ -406,6 +416,69 @@ def _parse(path: Path, delim: str, encoding: str, block: int, include: list[str]
     raise RecordingError(f"{str(path)!r}: a row is longer than the block pocli read it in; check the quoting")
 
 
+class _PlainTable:
+    """The columns of a small plain CSV as pyarrow would type them: int64 or float64 numpy arrays."""
+
+    def __init__(self, names: list[str], columns: list[npt.NDArray[Any]]) -> None:
+        self.column_names = names
+        self.num_rows = int(columns[0].shape[0])
+        self._columns = columns
+
+    def column(self, i: int) -> npt.NDArray[Any]:
+        return self._columns[i]
+
+
+def _plain_table(path: Path, header: str, encoding: str, delim: str, names: list[str]) -> _PlainTable | None:
+    """A file of at most PLAIN_MAX_BYTES of plain numbers, parsed without pyarrow; ``None`` for any other file.
+
+    Plain: ASCII, one header line, no quotes, no blank line, every row with every cell, each cell a
+    decimal number (``-12``, ``0.5``, ``1e-3``, ``-2.5E+07``; no sign +, no empty cell, no NaN).
+    pyarrow types such a column int64 when no cell has a ``.`` or an exponent, else float64, and
+    both parse a number to the nearest float64 as Python's ``float`` does (a property test compares
+    the two), so the values are the same; anything else is read by pyarrow.
+    """
+    if encoding != "utf8" or not names or "" in names or len(names) > MAX_COLUMNS or not header.endswith("\n"):
+        return None
+    try:
+        if path.stat().st_size > PLAIN_MAX_BYTES:
+            return None
+        data = path.read_bytes()
+    except OSError:
+        return None  # _parse says why
+    head = header.encode()
+    body = data[len(head) :]
+    if not data.startswith(head) or not data.isascii() or b'"' in head or not body:
+        return None
+    if body.translate(None, b"0123456789.eE+-\n" + delim.encode()):
+        return None
+    text = body.decode("ascii")
+    text = text[:-1] if text.endswith("\n") else text
+    lines = text.split("\n")
+    k = len(names)
+    if any(line.count(delim) != k - 1 for line in lines):
+        return None
+    cells = text.replace("\n", delim).split(delim)
+    # The shape of a cell (digits as 0) is what the grammar checks; a file has a few dozen shapes.
+    shapes = text.translate(_TO_ZERO).replace("\n", delim).split(delim)
+    import re
+
+    cell = re.compile(_PLAIN_CELL)
+    if not all(cell.fullmatch(s) for s in set(shapes)):
+        return None
+    n = len(lines)
+    floats = np.fromiter(map(float, cells), np.float64, count=n * k).reshape(n, k)
+    columns: list[npt.NDArray[Any]] = []
+    for j in range(k):
+        kinds = set(shapes[j::k])
+        if any("." in s or "e" in s or "E" in s for s in kinds):
+            columns.append(np.ascontiguousarray(floats[:, j]))
+        elif any(len(s) > 18 + s.startswith("-") for s in kinds):
+            return None  # an integer int64 may not hold: pyarrow decides its type
+        else:
+            columns.append(np.fromiter(map(int, cells[j::k]), np.int64, count=n))
+    return _PlainTable(names, columns)
+
+
 def read_csv(path: Path, options: ReadOptions) -> Recording:
     """Read a CSV/TSV run into a :class:`Recording` (SI units, int64 ns clocks).
 
@@ -427,7 +500,9 @@ def read_csv(path: Path, options: ReadOptions) -> Recording:
     if len(header_names) > MAX_COLUMNS:
         include = _wanted_columns(path, header_names, options)
     block = max(DEFAULT_BLOCK_BYTES, 2 * header_bytes + 4096)
-    table = _parse(path, delim, encoding, block, include, len(header_names))
+    table: Any = None if include is not None else _plain_table(path, header, encoding, delim, header_names)
+    if table is None:
+        table = _parse(path, delim, encoding, block, include, len(header_names))
     try:
         names = [str(n) for n in table.column_names]
     except UnicodeDecodeError as err:  # a quoted header name running into later lines

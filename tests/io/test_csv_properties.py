@@ -161,3 +161,96 @@ def test_numeric_columns_read_as_pyarrow_converts_them(
         ]
     else:
         assert exact is None
+
+
+# ---- the plain path (small files of plain numbers, no pyarrow) against pyarrow's -----------------------------
+
+_DIGITS = st.text(alphabet="0123456789", min_size=1, max_size=20)
+plain_cells = st.one_of(
+    st.builds(lambda neg, d: ("-" if neg else "") + d, st.booleans(), _DIGITS),  # integers, leading zeros, -0
+    st.builds(
+        lambda neg, i, f, e: ("-" if neg else "") + i + ("." + f if f else "") + e,
+        st.booleans(),
+        _DIGITS,
+        st.text(alphabet="0123456789", max_size=20),
+        st.sampled_from(["", "e5", "E-3", "e+308", "e-330", "e400", "E+0", "e-7"]),
+    ),
+    st.floats(allow_nan=False, allow_infinity=False, width=64).map(repr).filter(lambda s: "inf" not in s),
+    st.floats(allow_nan=False, allow_infinity=False, width=32).map(lambda x: f"{x:.9g}"),
+)
+OFF_GRAMMAR = ("", "nan", "+1", ".5", "5.", "1e", " 1", "inf", '"1"', "1_0", "0x1", "true", "1.5.2", "--1", "1e5e5")
+off_grammar = st.sampled_from(OFF_GRAMMAR)
+
+
+def _read_both(path: Path) -> tuple[Recording | str, Recording | str, bool]:
+    """The Recording (or the error) by the plain path and by pyarrow, and whether the plain path applied."""
+    import pocli.io.csv as csvmod
+    from pocli.io import ReadOptions
+
+    def run() -> Recording | str:
+        try:
+            return csvmod.read_csv(path, ReadOptions())
+        except RecordingError as err:
+            return str(err)
+
+    plain = run()
+    real = csvmod._plain_table
+    used = []
+    csvmod._plain_table = lambda *a: used.append(real(*a) is not None)  # type: ignore[assignment]
+    try:
+        arrow = run()
+    finally:
+        csvmod._plain_table = real
+    return plain, arrow, bool(used and used[0])
+
+
+def _same(a: Recording | str, b: Recording | str) -> None:
+    if isinstance(a, str) or isinstance(b, str):
+        assert a == b
+        return
+    assert list(a.signals) == list(b.signals) and a.metadata == b.metadata and a.t0_ns == b.t0_ns
+    assert [(i.code, i.message, i.signal, i.count, i.rows) for i in a.issues] == [
+        (i.code, i.message, i.signal, i.count, i.rows) for i in b.issues
+    ]
+    for name, s in a.signals.items():
+        assert s.t_ns.tobytes() == b.signals[name].t_ns.tobytes(), name
+        assert s.values.dtype == b.signals[name].values.dtype and s.values.tobytes() == b[name].values.tobytes(), name
+        assert (s.unit, s.source_unit) == (b[name].unit, b[name].source_unit)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    st.sampled_from(["t", "t_ms", "time_ns", "stamp"]),
+    st.integers(1, 4),
+    st.integers(1, 12),
+    st.data(),
+    st.sampled_from([",", ";", "\t"]),
+    st.booleans(),
+)
+def test_the_plain_path_reads_what_pyarrow_reads(
+    tname: str, ncols: int, nrows: int, data: st.DataObject, delim: str, newline: bool
+) -> None:
+    # Every cell of the plain grammar, in any column mix (integer and float columns, the time column either),
+    # gives the same Recording with and without pyarrow, bit for bit; a cell off the grammar leaves it to pyarrow.
+    cells = st.one_of(plain_cells, off_grammar) if data.draw(st.booleans()) else plain_cells
+    rows = [[data.draw(cells) for _ in range(ncols + 1)] for _ in range(nrows)]
+    names = [tname] + [f"c{j}_N" if j % 2 else f"c{j}" for j in range(ncols)]
+    text = delim.join(names) + "\n" + "\n".join(delim.join(r) for r in rows) + ("\n" if newline else "")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "run.csv"
+        path.write_text(text, encoding="ascii")
+        plain, arrow, used = _read_both(path)
+    grammar = all(c not in OFF_GRAMMAR for r in rows for c in r)
+    long_int = False  # an integer column with a cell int64 may not hold: pyarrow decides its type
+    for col in zip(*rows, strict=True):
+        if all("." not in c and "e" not in c.lower() for c in col):
+            long_int = long_int or any(len(c.lstrip("-")) > 18 for c in col)
+    assert used == (grammar and not long_int)
+    _same(plain, arrow)
+
+
+def test_the_plain_path_reads_the_sample_logs_as_pyarrow_does() -> None:
+    for path in sorted((Path(__file__).resolve().parents[2] / "sample_logs").glob("*.csv")):
+        plain, arrow, used = _read_both(path)
+        assert used, path  # the samples are plain: a small audit imports no pyarrow
+        _same(plain, arrow)
