@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -10,13 +9,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from pocli._schema import SCHEMA_VERSION
 from pocli.errors import NetworkFileError, RecordingError, UsageError
 from pocli.findings import Finding, diagnose
 from pocli.io import ReadOptions, read
 from pocli.network import BoundNetwork, Network, NetworkOrigin, sidecars_for
 from pocli.observer import Figures, Observation, Tolerances, observe
 from pocli.recording import Recording
-from pocli.results import SCHEMA_VERSION
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -118,6 +117,8 @@ class AuditResult:
         }
 
     def to_json(self, indent: int | None = 2) -> str:
+        import json
+
         return json.dumps(self.to_dict(), indent=indent, allow_nan=False)
 
     def to_frame(self) -> pd.DataFrame:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import json
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -219,6 +218,8 @@ def _cmd_audit(args: argparse.Namespace) -> int:
         from pocli.auditing import SCHEMA_VERSION
 
         doc: dict[str, Any] = docs[0] if len(paths) == 1 else {"schema_version": SCHEMA_VERSION, "runs": docs}
+        import json
+
         _write_text(args.json, json.dumps(doc, indent=2, allow_nan=False), "--json")
     return status
 
@@ -371,6 +372,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.plot:
         print(f"wrote {result.plot(args.plot)}")
     if args.json:
+        import json
+
         _write_text(args.json, json.dumps(summary, indent=2, allow_nan=False), "--json")
     if args.json != "-":
         for key, value in summary.items():
@@ -505,6 +508,8 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
     if args.emit_network:
         _write_text(args.emit_network, result.network_snippet().rstrip("\n"), "--emit-network")
     if args.json:
+        import json
+
         _write_text(args.json, json.dumps(result.to_dict(), indent=2, allow_nan=False), "--json")
     if args.json != "-":
         print(result.to_text())

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass, field
-from difflib import get_close_matches
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +23,6 @@ import numpy.typing as npt
 from pocli._toml import read_toml
 from pocli._values import finite_number
 from pocli.errors import NetworkFileError, UsageError
-from pocli.io.msgpath import split_topic
 from pocli.recording import DataIssue, Recording, Signal, median
 from pocli.units import parse_unit
 
@@ -206,6 +204,8 @@ class Network:
         known = {"block", "connection", "signals", "audit", "recording"}
         for key in data:
             if key not in known:
+                from difflib import get_close_matches
+
                 hint = get_close_matches(key, sorted(known), n=1)
                 also = f" (did you mean {hint[0]!r}?)" if hint else ""
                 raise NetworkFileError(f"{where}: unknown table [{key}]{also}; known: {', '.join(sorted(known))}")
@@ -536,6 +536,10 @@ def _check_derived_graph(where: str, derived: dict[str, DerivedSignal]) -> None:
 
 def _check_shadowing(where: str, derived: dict[str, DerivedSignal], recording: Recording) -> None:
     """Refuse a derived signal named like a signal of the recording (it would hide the recorded one)."""
+    if not derived:
+        return
+    from pocli.io.msgpath import split_topic
+
     topics = list(recording.topics)
     for name in derived:
         if name in recording.signals:
@@ -720,6 +724,8 @@ def sidecar_for(path: Path) -> Path | None:
 
 
 def _near(name: str, options: Any) -> str:
+    from difflib import get_close_matches
+
     close = get_close_matches(name, list(options), n=3)
     return f" (did you mean {', '.join(repr(c) for c in close)}?)" if close else ""
 

@@ -23,10 +23,8 @@ import contextlib
 import errno
 import io
 import os
-import shutil
 import stat
 import sys
-import tempfile
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import TextIO, cast
@@ -104,6 +102,8 @@ def atomic_path(target: str | Path, *, what: str = "") -> Iterator[Path]:
         raise _cannot(given, OSError(errno.EISDIR, os.strerror(errno.EISDIR)), what)
     directory = dest.parent if str(dest.parent) else Path(".")
     try:
+        import tempfile
+
         fd, name = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".part", dir=directory)
     except OSError as err:
         raise _cannot(given, err, what) from err
@@ -163,6 +163,9 @@ def atomic_dir(target: str | Path, *, what: str = "") -> Iterator[Path]:
         raise _exists_error(target, what)
     directory = dest.parent if str(dest.parent) else Path(".")
     try:
+        import shutil
+        import tempfile
+
         holder = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".part", dir=directory))
     except OSError as err:
         raise _cannot(target, err, what) from err

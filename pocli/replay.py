@@ -14,7 +14,6 @@ the closed loop would then have moved; closed-loop effects come from
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -151,6 +150,8 @@ class ReplayResult:
         }
 
     def to_json(self, series: bool = False, indent: int | None = 2) -> str:
+        import json
+
         return json.dumps(self.to_dict(series), indent=indent, allow_nan=False)
 
     def to_frame(self) -> pd.DataFrame:

@@ -13,12 +13,12 @@ output through this loader, so writer and reader cannot drift.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pocli._schema import SCHEMA_VERSION  # the version pocli writes, re-exported
 from pocli._values import finite_number
 from pocli.errors import PocliError
 
@@ -42,9 +42,6 @@ __all__ = [
     "load_documents",
     "read_documents",
 ]
-
-SCHEMA_VERSION = 1
-"""The ``schema_version`` pocli writes (docs/schema.md: no field is renamed, removed or changed without a new one)."""
 
 READABLE_SCHEMA_VERSIONS: tuple[int, ...] = (1,)
 """The versions this pocli reads back; any other (or none) is refused."""
@@ -166,6 +163,8 @@ def read_documents(path: str | Path, what: str = "audit result", error: Error = 
     except UnicodeDecodeError as err:
         raise error(f"{where} is not valid JSON: {err}") from err
     try:
+        import json
+
         data = json.loads(text)
     except (ValueError, RecursionError) as err:  # JSONDecodeError, an over-long integer, a deep nest
         raise error(f"{where} is not valid JSON: {err}") from err

@@ -1,4 +1,7 @@
-"""Cold start: a small audit imports neither pandas, matplotlib nor numba (issue 10; benchmarks/bench_coldstart.py)."""
+"""Cold start: a small audit imports neither pandas, matplotlib, numba, pyarrow nor rosbags (issue 10).
+
+benchmarks/bench_coldstart.py times it; these tests pin which modules each small run imports.
+"""
 
 from __future__ import annotations
 
@@ -14,14 +17,17 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 LOGS = Path(__file__).resolve().parent.parent / "sample_logs"
-HEAVY = ("pandas", "matplotlib", "numba", "pyarrow.compute")
+HEAVY = ("pandas", "matplotlib", "numba", "pyarrow", "rosbags", "mcap", "json", "tempfile", "difflib")
 
-# Runs the CLI in this interpreter, then prints its exit code and which heavy packages it imported.
+# Runs the CLI in this interpreter, then prints its exit code and which heavy packages (and the few standard
+# modules a small run does without) it imported; json only after looking.
 CHILD = """
-import json, sys
+import sys
 from pocli.cli import main
 code = main(sys.argv[1:])
-print(json.dumps({"code": code, "heavy": sorted(m for m in %r if m in sys.modules)}))
+heavy = sorted(m for m in %r if m in sys.modules)
+import json
+print(json.dumps({"code": code, "heavy": heavy}))
 """
 
 
@@ -30,14 +36,37 @@ def _cli(*args: str) -> dict[str, object]:
     return dict(json.loads(done.stdout.strip().splitlines()[-1]))
 
 
-@pytest.mark.parametrize("name", ["excalibur-contact-nopc.csv", "excalibur-contact-nopc.mcap"])
-def test_a_small_audit_imports_no_pandas_matplotlib_or_numba(name: str, tmp_path: Path) -> None:
-    out = tmp_path / "audit.json"
-    got = _cli("audit", str(LOGS / name), "--json", str(out), "-q")
+SAMPLES = [
+    "excalibur-contact-nopc.csv",  # a plain CSV: read without pyarrow
+    "excalibur-contact-nopc.mcap",  # standard ROS 2 types: decoded without rosbags
+    "haptic-delay-pc.bag",  # ROS 1
+    "excalibur-delay-nopc-ros2",  # a ROS 2 bag (SQLite3)
+]
+
+
+@pytest.mark.parametrize("name", SAMPLES)
+def test_a_small_audit_imports_no_heavy_package(name: str) -> None:
+    got = _cli("audit", str(LOGS / name), "-q")
     assert got["code"] in (0, 1)  # 1: the sample's friction compensator is active
     assert got["heavy"] == []
+
+
+@pytest.mark.parametrize("name", SAMPLES)
+def test_a_small_audit_with_json_imports_only_json(name: str, tmp_path: Path) -> None:
+    out = tmp_path / "audit.json"
+    got = _cli("audit", str(LOGS / name), "--json", str(out), "-q")
+    assert got["code"] in (0, 1)
+    assert got["heavy"] == ["json", "tempfile"]  # the document, written atomically
     doc = json.loads(out.read_text())
-    assert doc["samples"] > 1000 and doc["blocks"], "the audit computed nothing"
+    assert doc["samples"] > 900 and doc["blocks"], "the audit computed nothing"
+
+
+def test_a_gate_of_a_small_run_imports_no_heavy_package(tmp_path: Path) -> None:
+    budget = tmp_path / "budget.toml"
+    budget.write_text('[[block]]\nname = "ve"\ngenerated_max_J = 1e9\n', encoding="utf-8")
+    got = _cli("gate", str(LOGS / "excalibur-contact-nopc.mcap"), "--budget", str(budget), "-q")
+    assert got["code"] == 0
+    assert got["heavy"] == []
 
 
 def test_the_probe_sees_pandas_once_a_frame_is_asked_for() -> None:
@@ -54,11 +83,35 @@ def test_the_probe_sees_pandas_once_a_frame_is_asked_for() -> None:
     assert done.stdout.split() == ["False", "True", "False", "False"]
 
 
-def test_a_short_replay_runs_the_pc_as_plain_python_without_numba() -> None:
+@pytest.mark.parametrize("name", ["wall-sine-nopc.csv", "excalibur-contact-nopc.mcap"])
+def test_a_short_replay_runs_the_pc_as_plain_python_without_numba(name: str) -> None:
     # 3 k samples: importing numba and loading the kernel (0.3 s) would cost more than the whole replay.
-    got = _cli("replay", str(LOGS / "wall-sine-nopc.csv"), "--block", "ve", "--variant", "series", "-q")
+    got = _cli("replay", str(LOGS / name), "--block", "ve", "--variant", "series", "-q")
     assert got["code"] in (0, 1)
     assert got["heavy"] == []
+
+
+def test_the_probe_sees_pyarrow_and_rosbags_when_a_run_needs_them(tmp_path: Path) -> None:
+    # The checks above could pass by never seeing an import: a CSV off the plain grammar (a NaN cell) is read by
+    # pyarrow, and a ROS 2 type outside the standard ones is checked against rosbags' deserialiser.
+    text = (LOGS / "wall-sine-nopc.csv").read_text(encoding="utf-8").splitlines()
+    text[5] = ",".join(["nan" if i == 1 else c for i, c in enumerate(text[5].split(","))])
+    csv = tmp_path / "run.csv"
+    csv.write_text("\n".join(text) + "\n", encoding="utf-8")
+    got = _cli("audit", str(csv), "--port", "ve=f_ve_N,v_m_s", "-q")
+    assert got["code"] in (0, 1) and "pyarrow" in got["heavy"]
+    from mcap_ros2.writer import Writer
+
+    mcap = tmp_path / "custom.mcap"
+    with mcap.open("wb") as fh:
+        w = Writer(fh)
+        schema = w.register_msgdef("p/msg/Sample", "float64 f\nfloat64 v\n")
+        for i in range(2000):
+            v = np.sin(i * 1e-2)
+            w.write_message("/s", schema, {"f": -3.0 * v, "v": v}, log_time=10**9 + i * 10**6)
+        w.finish()
+    got = _cli("audit", str(mcap), "--port", "x=/s.f,/s.v", "-q")
+    assert got["code"] in (0, 1) and "rosbags" in got["heavy"]
 
 
 def test_the_compiled_kernels_start_at_their_measured_run_lengths() -> None:

@@ -29,7 +29,6 @@ the channels of a topic and assembles the Recording.
 from __future__ import annotations
 
 import contextlib
-import json
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -357,6 +356,8 @@ def _get(obj: Any, chain: Sequence[Element]) -> Any:
 
 def _deserializer(data: TopicData) -> Callable[[bytes], Any]:
     if data.encoding == "json":
+        import json
+
         return json.loads
     store = data.typestore
     fn = store.deserialize_cdr if data.encoding == "cdr" else store.deserialize_ros1

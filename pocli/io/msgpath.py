@@ -19,7 +19,6 @@ fields)``), so one resolver serves MCAP, ROS 1 and ROS 2 bags.
 
 from __future__ import annotations
 
-import difflib
 import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -164,6 +163,8 @@ def split_topic(text: str, topics: Iterable[str]) -> tuple[str, str] | None:
 def near_matches(word: str, candidates: Iterable[str], n: int = 5) -> list[str]:
     """The candidates closest to ``word`` (difflib), for "did you mean" messages."""
     pool = list(candidates)
+    import difflib
+
     found = difflib.get_close_matches(word, pool, n=n, cutoff=0.4)
     if not found:
         found = [c for c in pool if word.split(".", maxsplit=1)[0] and c.startswith(word.split(".", maxsplit=1)[0])][:n]

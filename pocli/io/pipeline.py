@@ -20,7 +20,6 @@ reads. It then calls :func:`build_recording`, which
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -345,6 +344,8 @@ def types_for(channel: Channel, where: str, sample: bytes | memoryview | None = 
         obj: Any = {}
         if sample is not None:
             try:
+                import json
+
                 obj = json.loads(bytes(sample))
             except (ValueError, UnicodeDecodeError) as err:
                 raise RecordingError(
