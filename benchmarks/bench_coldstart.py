@@ -4,7 +4,10 @@ Times, each in a fresh interpreter, best of ``--rounds``:
 
 - ``python -c "import numpy"`` (the baseline: pocli cannot start faster than its one hard import),
 - ``python -m pocli --help``,
-- ``python -m pocli audit sample_logs/excalibur-contact-nopc.csv`` and ``... .mcap``,
+- ``python -m pocli audit sample_logs/excalibur-contact-nopc.csv`` and ``... .mcap``, the ROS 1 bag
+  ``haptic-delay-pc.bag`` and the ROS 2 bag ``excalibur-delay-nopc-ros2``,
+- ``pocli gate`` of the sample MCAP against a one-rule budget, and ``pocli replay`` of
+  ``wall-sine-nopc.csv`` (block ``ve``, a series PC),
 
 and prints each as seconds and as a ratio against the baseline of the same run (the goal of
 issue 10: an audit of a sample <= 2x the baseline). With ``--base TREE`` (another checkout, e.g.
@@ -51,13 +54,19 @@ finally:
 """
 
 
-def _commands() -> dict[str, list[str]]:
-    csv = str(ROOT / "sample_logs" / "excalibur-contact-nopc.csv")
-    mcap = str(ROOT / "sample_logs" / "excalibur-contact-nopc.mcap")
+def _commands(tmp: Path) -> dict[str, list[str]]:
+    logs = ROOT / "sample_logs"
+    mcap = str(logs / "excalibur-contact-nopc.mcap")
+    budget = tmp / "budget.toml"
+    budget.write_text('[[block]]\nname = "ve"\ngenerated_max_J = 1e9\n', encoding="utf-8")
     return {
         "pocli --help": ["--help"],
-        "audit sample CSV": ["audit", csv],
+        "audit sample CSV": ["audit", str(logs / "excalibur-contact-nopc.csv")],
         "audit sample MCAP": ["audit", mcap],
+        "audit ROS 1 bag": ["audit", str(logs / "haptic-delay-pc.bag")],
+        "audit ROS 2 bag": ["audit", str(logs / "excalibur-delay-nopc-ros2")],
+        "gate sample MCAP": ["gate", mcap, "--budget", str(budget), "-q"],
+        "replay sample CSV": ["replay", str(logs / "wall-sine-nopc.csv"), "--block", "ve", "--variant", "series"],
     }
 
 
@@ -159,7 +168,7 @@ def main() -> int:
         base_env = _env(None, pycache)
         numpy_cmd = [sys.executable, "-c", "import numpy"]
         jobs: list[tuple[str, str, list[str], dict[str, str]]] = [("import numpy", "-", numpy_cmd, base_env)]
-        for label, cli_args in _commands().items():
+        for label, cli_args in _commands(Path(tmp)).items():
             for tree_name, tree in trees.items():
                 jobs.append((label, tree_name, [sys.executable, "-m", "pocli", *cli_args], _env(tree, pycache)))
         for _, _, argv, env in jobs:  # warm-up: writes the bytecode cache, loads the OS file cache

@@ -6,10 +6,12 @@ encoding, stored definition, message count) and the raw serialised messages
 of the channels it was asked for (:class:`RawMessages`), verifying what it
 reads. It then calls :func:`build_recording`, which
 
-1. builds a rosbags typestore for each distinct definition (``ros1msg``,
-   ``ros2msg``, ``ros2idl``; a missing or unreadable definition of a standard
-   type falls back to rosbags' standard typestore with a ``definition_missing``
-   issue; a JSON channel's fields are inferred from its first message);
+1. builds the types of each distinct definition (``ros1msg``, ``ros2msg``,
+   ``ros2idl``): a plain ``.msg`` definition with :mod:`pocli.io.msgdefs` and
+   a rosbags typestore built only if a per-message decode needs one, any other
+   with rosbags; a missing or unreadable definition of a standard type falls
+   back to rosbags' standard typestore with a ``definition_missing`` issue; a
+   JSON channel's fields are inferred from its first message;
 2. merges the channels of one topic (same type) into one time-ordered stream;
 3. decodes the wanted message paths with :mod:`pocli.io.cdr`, chooses each
    signal's clock (header.stamp or log time) and cleans it;

@@ -30,6 +30,8 @@ READER_MODULES = (
     "pocli.io.mcap",
     "pocli.io.rosbag",
     "pocli.io.cdr",
+    "pocli.io.msgdefs",
+    "pocli.io.csv",
     "pocli.io.msgpath",
     "pocli.io.pipeline",
     "pocli.io.compression",
