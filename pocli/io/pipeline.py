@@ -229,6 +229,8 @@ class _LazyStore:
         self._store: Any = None
 
     def __getattr__(self, name: str) -> Any:
+        if name.startswith("_"):  # copy/pickle probing, or _store before __init__: not the typestore's
+            raise AttributeError(name)
         if self._store is None:
             from rosbags.typesys import Stores, get_typestore
 
