@@ -35,6 +35,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pocli.errors import RecordingError
+from pocli.io.buffers import every_byte
 from pocli.io.msgpath import (
     Element,
     ResolvedPath,
@@ -49,11 +50,13 @@ from pocli.recording import DataIssue
 __all__ = [
     "ARRAY",
     "BASE",
+    "FIXED_DECODER",
     "NAME",
     "SEQUENCE",
     "Decoded",
     "Layout",
     "Plan",
+    "StreamDecoder",
     "TopicData",
     "compute_layout",
     "decode_fixed",
@@ -99,6 +102,7 @@ _DTYPES: dict[str, str] = {
     "uint64": "u8",
     "float64": "f8",
 }
+FIXED_DECODER = "vectorised (fixed layout, checked against rosbags)"
 # rosbags field-definition node kinds.
 BASE, NAME, ARRAY, SEQUENCE = 1, 2, 3, 4
 _HEADER_CHAINS: tuple[tuple[Element, ...], tuple[Element, ...]] = (
@@ -128,6 +132,10 @@ class TopicData:
     matrix
         The messages as an ``(n, size)`` uint8 array when the reader already
         gathered equal-sized messages in bulk.
+    decoded
+        ``(columns, names)`` a :class:`StreamDecoder` already filled while the
+        reader read the chunks (then ``raws`` and ``matrix`` are ``None`` and
+        ``first`` is the first message).
     """
 
     topic: str
@@ -139,6 +147,8 @@ class TopicData:
     raws: Sequence[bytes | memoryview] | None = None
     matrix: ByteMatrix | list[ByteMatrix] | None = None
     issues: list[DataIssue] = field(default_factory=list)
+    decoded: tuple[dict[tuple[Element, ...], FloatArray], dict[tuple[Element, ...], tuple[str, ...]]] | None = None
+    first: bytes | None = None
 
     def blocks(self) -> list[ByteMatrix] | None:
         """The messages as equal-width byte matrices (in order), or ``None``."""
@@ -151,6 +161,8 @@ class TopicData:
 
     def raw(self, i: int) -> bytes:
         """The serialised message ``i``."""
+        if self.first is not None and i == 0:
+            return self.first
         blocks = self.blocks()
         if blocks is not None:
             for block in blocks:
@@ -487,27 +499,21 @@ def decode_topic(data: TopicData, plans: Sequence[Plan], source: str, strict: bo
     """
     issues: list[DataIssue] = []
     header = has_header(data)
-    chains: dict[tuple[Element, ...], int | None] = {}
-    for plan in plans:
-        for leaf in plan.resolved.leaves:
-            chains[leaf.chain] = leaf.count
-    if header:
-        for chain in _HEADER_CHAINS:
-            chains[chain] = None
+    chains, names_chains, groups = _wanted_chains(data, plans)
     n = len(data)
-    names_chains = {p.resolved.names_chain for p in plans if p.resolved.is_array and p.resolved.names_chain is not None}
     columns: dict[tuple[Element, ...], FloatArray] | None = None
     decoder = "per-message (rosbags)" if data.encoding != "json" else "per-message (json)"
     names: dict[tuple[Element, ...], tuple[str, ...]] = {}
-    if data.encoding in ("cdr", "ros1") and n:
-        groups = [
-            tuple(leaf.chain for leaf in p.resolved.leaves)
-            for p in plans
-            if not p.resolved.is_array and len(p.resolved.leaves) > 1
-        ]
+    if data.decoded is not None:
+        columns, names = data.decoded
+        missing = [c for c in chains if c not in columns]
+        if missing:  # a StreamDecoder is built from the same plans: this cannot happen
+            raise AssertionError(f"streamed columns lack {missing[0]!r}")
+        decoder = FIXED_DECODER
+    elif data.encoding in ("cdr", "ros1") and n:
         columns, names = _try_fixed(data, chains, names_chains, groups)
         if columns is not None:
-            decoder = "vectorised (fixed layout, checked against rosbags)"
+            decoder = FIXED_DECODER
     if columns is None:
         columns = {}
         each, firsts, failed, first_error = _decode_each(data, list(chains.items()))
@@ -586,6 +592,26 @@ def decode_topic(data: TopicData, plans: Sequence[Plan], source: str, strict: bo
     return Decoded(data, out, header_ns, decoder, issues)
 
 
+def _wanted_chains(
+    data: TopicData, plans: Sequence[Plan]
+) -> tuple[dict[tuple[Element, ...], int | None], set[tuple[Element, ...]], list[tuple[tuple[Element, ...], ...]]]:
+    """The leaves the plans need (and the header stamp), the arrays' name chains, the multi-axis groups."""
+    chains: dict[tuple[Element, ...], int | None] = {}
+    for plan in plans:
+        for leaf in plan.resolved.leaves:
+            chains[leaf.chain] = leaf.count
+    if has_header(data):
+        for chain in _HEADER_CHAINS:
+            chains[chain] = None
+    names_chains = {p.resolved.names_chain for p in plans if p.resolved.is_array and p.resolved.names_chain is not None}
+    groups = [
+        tuple(leaf.chain for leaf in p.resolved.leaves)
+        for p in plans
+        if not p.resolved.is_array and len(p.resolved.leaves) > 1
+    ]
+    return chains, names_chains, groups
+
+
 def group_key(group: tuple[tuple[Element, ...], ...]) -> tuple[Element, ...]:
     """The ``columns`` key of a multi-axis block (no field chain starts with ``"\0"``)."""
     return ("\0", *(chain_text(c) for c in group))
@@ -608,30 +634,36 @@ def _runs(
     return out
 
 
-def _try_fixed(
+@dataclass(frozen=True)
+class _FixedPlan:
+    """What the vectorised path reads of messages that share one layout (from the first message).
+
+    ``ranges`` are byte ranges every message must repeat (the CDR encapsulation,
+    the arrays' name strings); ``wanted`` the ``(column key, offset, base type,
+    count)`` of every column to fill; ``runs`` the multi-axis groups gathered
+    as one block.
+    """
+
+    layout: Layout
+    head: ByteMatrix
+    names: dict[tuple[Element, ...], tuple[str, ...]]
+    ranges: list[tuple[int, int]]
+    runs: list[tuple[tuple[tuple[Element, ...], ...], int, str]]
+    wanted: list[tuple[tuple[Element, ...], int, str, int | None]]
+
+
+def _fixed_plan(
+    first: bytes,
     data: TopicData,
     chains: Mapping[tuple[Element, ...], int | None],
     names_chains: set[tuple[Element, ...]],
-    groups: Sequence[tuple[tuple[Element, ...], ...]] = (),
-) -> tuple[dict[tuple[Element, ...], FloatArray] | None, dict[tuple[Element, ...], tuple[str, ...]]]:
-    """The vectorised path, checked against rosbags; ``(None, {})`` when it does not apply.
-
-    ``groups`` are the leaves of multi-axis signals (a Vector3's x, y, z): when
-    they sit next to each other with one type, they are gathered as one
-    ``(n, k)`` block, returned as ``columns[group_key(group)]`` (the leaves'
-    own columns are views of it), which saves a gather per leaf and a stack.
-    """
-    blocks = data.blocks()
-    if blocks is None:
-        stacked = stack_fixed(data.raws or [])
-        blocks = None if stacked is None else [stacked]
-    if not blocks:
-        return None, {}
-    first = blocks[0][0].tobytes()
+    groups: Sequence[tuple[tuple[Element, ...], ...]],
+) -> _FixedPlan | None:
+    """The fixed layout of ``first`` and the columns to read, or ``None`` (decode per message)."""
     try:
         layout = compute_layout(first, data.typesdict, data.typename, data.encoding)
     except (ValueError, KeyError, TypeError):
-        return None, {}
+        return None
     head = np.frombuffer(first, np.uint8)
     names: dict[tuple[Element, ...], tuple[str, ...]] = {}
     ranges: list[tuple[int, int]] = [(0, 2)] if data.encoding == "cdr" else []
@@ -654,39 +686,199 @@ def _try_fixed(
         if c not in grouped:
             where = _locate(layout, c)
             if where is None:
-                return None, {}
+                return None
             wanted.append((c, *where))
-    total = sum(int(b.shape[0]) for b in blocks)
-    columns: dict[tuple[Element, ...], FloatArray] = {
-        key: np.empty((total,) if count is None else (total, count), np.float64) for key, _, _, count in wanted
+    return _FixedPlan(layout, head, names, ranges, runs, wanted)
+
+
+def _columns_for(plan: _FixedPlan, total: int) -> dict[tuple[Element, ...], FloatArray]:
+    return {
+        key: np.empty((total,) if count is None else (total, count), np.float64) for key, _, _, count in plan.wanted
     }
+
+
+def _split_runs(plan: _FixedPlan, columns: dict[tuple[Element, ...], FloatArray]) -> None:
+    """Each grouped leaf's own column: a view of its group's block."""
+    for g, _, _ in plan.runs:
+        whole = columns[group_key(g)]
+        for j, c in enumerate(g):
+            columns[c] = whole[:, j]
+
+
+def _agrees(
+    data: TopicData,
+    raw: bytes,
+    i: int,
+    chains: Mapping[tuple[Element, ...], int | None],
+    columns: Mapping[tuple[Element, ...], FloatArray],
+) -> bool:
+    """Whether rosbags' own deserializer gives message ``raw`` the values of row ``i`` of ``columns``."""
+    try:
+        msg = _deserializer(data)(raw)
+        for chain, count in chains.items():
+            want = np.asarray(_float_row(_get(msg, chain), count), dtype=np.float64)
+            got_i = columns[chain][i]
+            if want.shape != np.shape(got_i) or want.tobytes() != np.asarray(got_i).tobytes():
+                return False
+    except Exception:  # any disagreement means: decode per message
+        return False
+    return True
+
+
+def _try_fixed(
+    data: TopicData,
+    chains: Mapping[tuple[Element, ...], int | None],
+    names_chains: set[tuple[Element, ...]],
+    groups: Sequence[tuple[tuple[Element, ...], ...]] = (),
+) -> tuple[dict[tuple[Element, ...], FloatArray] | None, dict[tuple[Element, ...], tuple[str, ...]]]:
+    """The vectorised path, checked against rosbags; ``(None, {})`` when it does not apply.
+
+    ``groups`` are the leaves of multi-axis signals (a Vector3's x, y, z): when
+    they sit next to each other with one type, they are gathered as one
+    ``(n, k)`` block, returned as ``columns[group_key(group)]`` (the leaves'
+    own columns are views of it), which saves a gather per leaf and a stack.
+    """
+    blocks = data.blocks()
+    if blocks is None:
+        stacked = stack_fixed(data.raws or [])
+        blocks = None if stacked is None else [stacked]
+    if not blocks:
+        return None, {}
+    plan = _fixed_plan(blocks[0][0].tobytes(), data, chains, names_chains, groups)
+    if plan is None:
+        return None, {}
+    layout, head = plan.layout, plan.head
+    total = sum(int(b.shape[0]) for b in blocks)
+    columns = _columns_for(plan, total)
     at = 0
     for block in blocks:
         # Encapsulation and axis names must repeat in every message, and the length prefixes.
-        for a, b in ranges:
+        for a, b in plan.ranges:
             if not np.all(block[:, a:b] == head[a:b]):
                 return None, {}
         if not _same_layout(block, layout):
             return None, {}
         rows_here = int(block.shape[0])
-        for key, offset, name, count in wanted:
+        for key, offset, name, count in plan.wanted:
             columns[key][at : at + rows_here] = _raw_view(block, offset, name, count, layout.little_endian)
         at += rows_here
-    for g, _, _ in runs:
-        whole = columns[group_key(g)]
-        for j, c in enumerate(g):
-            columns[c] = whole[:, j]
+    _split_runs(plan, columns)
     # Check against rosbags on the first, middle and last message.
-    decode = _deserializer(data)
-    n = sum(b.shape[0] for b in blocks)
+    n = total
     for i in sorted({0, n // 2, n - 1}):
-        try:
-            msg = decode(data.raw(i) if data.matrix is not None else blocks[0][i].tobytes())
-            for chain, count in chains.items():
-                want = np.asarray(_float_row(_get(msg, chain), count), dtype=np.float64)
-                got_i = columns[chain][i]
-                if want.shape != np.shape(got_i) or want.tobytes() != np.asarray(got_i).tobytes():
-                    return None, {}
-        except Exception:  # any disagreement means: decode per message
+        if not _agrees(data, data.raw(i) if data.matrix is not None else blocks[0][i].tobytes(), i, chains, columns):
             return None, {}
-    return columns, names
+    return columns, plan.names
+
+
+def _gather(records: bytes, offs: IntArray, width: int) -> npt.NDArray[np.void]:
+    """The ``width`` bytes at each offset of ``records``, one void item each (one copy, aligned after)."""
+    return every_byte(records, np.dtype(f"V{width}"))[offs]
+
+
+class StreamDecoder:
+    """The vectorised path, fed chunk by chunk: messages decoded straight into preallocated columns.
+
+    A container reader that knows how many messages a channel has (a verified
+    index) creates one per channel and calls :meth:`feed` with each chunk's
+    decompressed records and the payload offsets of that channel's messages
+    there; only the bytes of the wanted fields are read (one gather per column
+    out of the chunk), so the messages are never copied or held. The checks are
+    those of the whole-topic path: the layout from the first message, every
+    message of that size with the same length prefixes, encapsulation and
+    array names; rosbags' deserializer must agree on the first, middle and
+    last message (:meth:`finish`). When a check fails the caller reads the
+    channel's raw messages instead (:meth:`feed` and :meth:`finish` return
+    ``False`` / ``None``), so the values are the same either way.
+    """
+
+    def __init__(self, shell: TopicData, plans: Sequence[Plan], total: int) -> None:
+        self.shell = shell
+        self.total = total
+        self.chains, self.names_chains, self.groups = _wanted_chains(shell, plans)
+        self.plan: _FixedPlan | None = None
+        self.columns: dict[tuple[Element, ...], FloatArray] = {}
+        self.log_ns = np.empty(total, np.int64)
+        self.filled = 0
+        self.first: bytes | None = None
+        # Raw messages kept for the check against rosbags: first, middle, last.
+        self._kept: dict[int, bytes] = {}
+        self._check = sorted({0, total // 2, total - 1}) if total else []
+        self._last: tuple[int, bytes] | None = None  # the last message fed (the last one read, if chunks were lost)
+        self._done: Any = False
+
+    def feed(self, records: bytes, starts: IntArray, size: int, log_ns: IntArray) -> bool:
+        """Decode the messages of ``size`` bytes at ``starts`` in ``records``; ``False`` if they do not fit.
+
+        ``starts`` must lie within ``records`` with ``size`` bytes each (the
+        reader verified them).
+        """
+        n = int(starts.shape[0])
+        if not n:
+            return True
+        if self.filled + n > self.total:
+            return False
+        if self.plan is None:
+            self.first = bytes(records[int(starts[0]) : int(starts[0]) + size])
+            self.plan = _fixed_plan(self.first, self.shell, self.chains, self.names_chains, self.groups)
+            if self.plan is None:
+                return False
+            self.columns = _columns_for(self.plan, self.total)
+        plan = self.plan
+        layout = plan.layout
+        if size != layout.size:
+            return False
+        for a, b in plan.ranges:
+            if b <= a:
+                continue
+            got = _gather(records, starts + a, b - a).view(np.uint8).reshape(n, b - a)
+            if not np.all(got == plan.head[None, a:b]):
+                return False
+        order = "<" if layout.little_endian else ">"
+        for offset, value in layout.lengths:
+            if not np.all(_gather(records, starts + offset, 4).view(order + "u4") == value):
+                return False
+        at = self.filled
+        for key, offset, name, count in plan.wanted:
+            if count == 0:
+                continue
+            dtype = np.dtype(order + _DTYPES[name])
+            got = _gather(records, starts + offset, dtype.itemsize * (count or 1)).view(dtype)
+            self.columns[key][at : at + n] = got if count is None else got.reshape(n, count)
+        self.log_ns[at : at + n] = log_ns
+        for i in self._check:
+            if at <= i < at + n:
+                s = int(starts[i - at])
+                self._kept[i] = bytes(records[s : s + size])
+        last = int(starts[-1])
+        self._last = (at + n - 1, bytes(records[last : last + size]))
+        self.filled = at + n
+        return True
+
+    def finish(
+        self,
+    ) -> tuple[IntArray, dict[tuple[Element, ...], FloatArray], dict[tuple[Element, ...], tuple[str, ...]]] | None:
+        """``(log times, columns, array names)`` of the messages fed, or ``None`` if rosbags disagrees.
+
+        The answer is kept: the reader calls it to know whether to read the
+        channel again raw, the pipeline to take the columns.
+        """
+        if self._done is False:
+            self._done = self._finish()
+        return self._done
+
+    def _finish(
+        self,
+    ) -> tuple[IntArray, dict[tuple[Element, ...], FloatArray], dict[tuple[Element, ...], tuple[str, ...]]] | None:
+        if self.plan is None or not self.filled:
+            return None
+        n = self.filled
+        columns = {k: v[:n] for k, v in self.columns.items()} if n < self.total else dict(self.columns)
+        _split_runs(self.plan, columns)
+        kept = dict(self._kept)
+        if self._last is not None:
+            kept[self._last[0]] = self._last[1]
+        for i, raw in sorted(kept.items()):
+            if i < n and not _agrees(self.shell, raw, i, self.chains, columns):
+                return None
+        return self.log_ns[:n], columns, self.plan.names

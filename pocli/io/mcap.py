@@ -61,9 +61,9 @@ import numpy.typing as npt
 
 from pocli.errors import RecordingError
 from pocli.io import ReadOptions
-from pocli.io.buffers import rows
+from pocli.io.buffers import every_byte, rows
 from pocli.io.compression import DEFAULT_MAX_CHUNK_BYTES, ChunkError, decompress
-from pocli.io.pipeline import Channel, RawMessages, build_recording, wants_topic
+from pocli.io.pipeline import Channel, RawMessages, Streamed, build_recording, stream_channel, wants_topic
 from pocli.recording import DataIssue, Recording
 
 __all__ = ["McapContents", "Opcode", "read_mcap", "sample_mcap", "scan_mcap"]
@@ -101,6 +101,11 @@ _IN_CHUNK = (_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE)
 _REC = struct.Struct("<BQ")
 _MSG = struct.Struct("<HIQQ")  # channel, sequence, log_time, publish_time
 _MSG_HEAD = 9 + 22  # record header + message fields before the payload
+# A Message record's header, packed: opcode, record length, then the message fields before the payload.
+_HEAD = np.dtype(
+    [("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"), ("log_time", "<u8"), ("publish", "<u8")]
+)
+_HEAD_BYTES = np.dtype(f"V{_MSG_HEAD}")
 # Decompressed chunks held at once (besides the one being gathered): count and bytes.
 _AHEAD = 4
 _AHEAD_BYTES = 256 << 20
@@ -170,10 +175,20 @@ class McapContents:
     lost_spans: list[tuple[int, int, int]] = field(default_factory=list)
     # A sampled read (``sample_mcap``): per channel id, the log-time spans of the chunks read.
     sampled: dict[int, list[tuple[int, int]]] | None = None
+    # Channels decoded chunk by chunk while read (instead of ``collected``), by channel id.
+    streamed: dict[int, Streamed] = field(default_factory=dict)
 
 
 class _IndexMismatchError(Exception):
     """The summary's indexes disagree with the records: read the data section instead."""
+
+
+class _StreamFallbackError(Exception):
+    """A channel decoded while read turned out not to have one fixed layout: read it again, raw."""
+
+    def __init__(self, cid: int) -> None:
+        super().__init__(cid)
+        self.cid = cid
 
 
 def _string(buf: Any, pos: int, end: int) -> tuple[str, int]:
@@ -256,6 +271,8 @@ class _Scanner:
         self.data_end: tuple[int, int] | None = None
         # Schemas and channels of a summary not used, for channels whose record a bad chunk took.
         self.seed: tuple[dict[int, _Schema], dict[int, _Channel]] = ({}, {})
+        # Channels not to decode while reading (a fixed layout did not hold for them).
+        self.no_stream: set[int] = set()
 
     def wanted(self, cid: int) -> bool:
         known = self._wanted.get(cid)
@@ -618,13 +635,16 @@ class _Scanner:
     def verify_entries(
         self, buf: npt.NDArray[np.uint8], records: bytes, start: int, entries: dict[int, npt.NDArray[np.uint64]]
     ) -> dict[int, tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64]]]:
-        """Check every index entry against the decompressed chunk (numpy over the offsets).
+        """Check every index entry against the decompressed chunk (numpy over all entries at once).
 
-        One gather reads the 31 header bytes of every indexed message; each must
-        be a Message record of the indexed channel and time whose length fits,
-        and the indexed messages plus the Schema/Channel records between them
-        must tile the chunk. Returns ``(offsets, payload lengths, log times)``
-        per channel.
+        The record header of every indexed message is read with one gather per
+        field (opcode, length, channel, log time) over the entries of all
+        channels; each must be a Message record of the indexed channel and time
+        whose length fits, and the indexed messages plus the Schema/Channel
+        records between them must tile the chunk. Returns ``(offsets, payload
+        lengths, log times)`` per channel. On a failure the message names the
+        first channel (in index order) with a failed check, and its first check
+        in the order: offset, record kind and channel, time, length.
 
         Raises
         ------
@@ -632,42 +652,42 @@ class _Scanner:
             On the first disagreement.
         """
         size = buf.shape[0]
-        out = {}
-        starts: list[npt.NDArray[np.int64]] = []
-        stops: list[npt.NDArray[np.int64]] = []
-        for cid, rows_ in entries.items():
-            n = int(rows_.shape[0])
-            if not n:
-                continue
-            if int(rows_[:, 1].max()) > size - _MSG_HEAD:
-                raise _IndexMismatchError(f"an index entry of channel {cid} points past the chunk at byte {start}")
-            offs = rows_[:, 1].astype(np.int64)
-            op, lens, chans, log_ns = _message_heads(records, buf, offs)
-            if not (np.all(op == _OP_MESSAGE) and np.all(chans == cid)):
-                raise _IndexMismatchError(
-                    f"the index of channel {cid} points at messages of another channel, or at no message "
-                    f"(chunk at byte {start})"
-                )
-            if not np.array_equal(log_ns, rows_[:, 0]):
-                raise _IndexMismatchError(
-                    f"an index entry of channel {cid} has another time than its message (chunk at byte {start})"
-                )
-            if int(lens.min()) < 22 or int(lens.max()) > size:
-                raise _IndexMismatchError(
-                    f"an indexed message of channel {cid} has a length that does not fit (chunk at byte {start})"
-                )
-            length = lens.astype(np.int64)
-            out[cid] = (offs, length - 22, log_ns.astype(np.int64))
-            starts.append(offs)
-            stops.append(offs + 9 + length)
-        # The indexed messages and the Schema/Channel records between them must tile the chunk.
-        if not starts:
+        cids = [cid for cid, rows_ in entries.items() if rows_.shape[0]]
+        if not cids:
             self.walk_holes(records, [(0, size)], start)
-            return out
-        first = np.concatenate(starts) if len(starts) > 1 else starts[0]
-        last = np.concatenate(stops) if len(stops) > 1 else stops[0]
-        order = np.argsort(first, kind="stable")
-        first, last = first[order], last[order]
+            return {}
+        parts = [entries[cid] for cid in cids]
+        counts = [int(p.shape[0]) for p in parts]
+        table = np.concatenate(parts) if len(parts) > 1 else parts[0]
+        if size < _MSG_HEAD:
+            raise _IndexMismatchError(f"an index entry of channel {cids[0]} points past the chunk at byte {start}")
+        past = table[:, 1] > size - _MSG_HEAD
+        offs = np.where(past, 0, table[:, 1]).astype(np.int64)  # past ones are reported, not read
+        # One gather of every header (a void copy of 31 bytes each), then its fields as views.
+        head = every_byte(records, _HEAD_BYTES)[offs].view(_HEAD)
+        ops, lens, chans, log_ns = head["op"], head["length"], head["channel"], head["log_time"]
+        expected = np.repeat(np.array(cids, np.uint16), counts) if len(cids) > 1 else cids[0]
+        checks = (
+            past,
+            (ops != _OP_MESSAGE) | (chans != expected),
+            log_ns != table[:, 0],
+            (lens < 22) | (lens > size),
+        )
+        if any(bool(c.any()) for c in checks):
+            self.entry_error(cids, counts, checks, start)
+        length = lens.astype(np.int64)
+        out = {}
+        at = 0
+        for cid, n in zip(cids, counts, strict=True):
+            out[cid] = (offs[at : at + n], length[at : at + n] - 22, log_ns[at : at + n].astype(np.int64))
+            at += n
+        # The indexed messages and the Schema/Channel records between them must tile the chunk.
+        last = offs + 9 + length
+        if len(cids) > 1 or np.any(offs[1:] < offs[:-1]):
+            order = np.argsort(offs, kind="stable")
+            first, last = offs[order], last[order]
+        else:
+            first = offs
         if int(last[-1]) > size or np.any(first[1:] < last[:-1]):
             raise _IndexMismatchError(f"indexed messages overlap or run past the chunk at byte {start}")
         gaps = np.flatnonzero(first[1:] != last[:-1])
@@ -675,6 +695,24 @@ class _Scanner:
         holes.append((int(last[-1]), size))
         self.walk_holes(records, holes, start)
         return out
+
+    @staticmethod
+    def entry_error(cids: list[int], counts: list[int], checks: tuple[npt.NDArray[np.bool_], ...], start: int) -> None:
+        """Raise for the first channel with a failed entry check (see :meth:`verify_entries`)."""
+        texts = (
+            "an index entry of channel {cid} points past the chunk at byte {start}",
+            "the index of channel {cid} points at messages of another channel, or at no message "
+            "(chunk at byte {start})",
+            "an index entry of channel {cid} has another time than its message (chunk at byte {start})",
+            "an indexed message of channel {cid} has a length that does not fit (chunk at byte {start})",
+        )
+        at = 0
+        for cid, n in zip(cids, counts, strict=True):
+            for text, check in zip(texts, checks, strict=True):
+                if bool(check[at : at + n].any()):
+                    raise _IndexMismatchError(text.format(cid=cid, start=start))
+            at += n
+        raise AssertionError("entry_error called without a failed check")
 
     @staticmethod
     def walk_holes(records: bytes, holes: list[tuple[int, int]], start: int) -> None:
@@ -753,6 +791,8 @@ class _Scanner:
                     counts[cid] = counts.get(cid, 0) + n
                     total += n
 
+        streams = self.streams(todo, sizes)
+
         def unpack(item: tuple[int, _ChunkIndex]) -> tuple[bytes | None, str]:
             return self.unpack(mm, heads[item[1].start])
 
@@ -771,11 +811,24 @@ class _Scanner:
                 total += n_chunk
                 for cid, (offs, lens, log_ns) in found.items():
                     if self.wanted(cid):
+                        st = streams.get(cid)
+                        if st is not None:
+                            if _feed(st, records, offs, lens, log_ns):
+                                continue
+                            if st.decoder.filled:  # decoded in bulk so far, but not this chunk: read it again raw
+                                raise _StreamFallbackError(cid)
+                            del streams[cid]
+                            self.no_stream.add(cid)
                         self.gather(cid, buf, records, offs, lens, log_ns)
                         if self.out.sampled is not None and log_ns.shape[0]:
                             self.sampled_span(cid, k, int(log_ns.min()), int(log_ns.max()))
         finally:
             jobs.close()
+        for cid, st in list(streams.items()):
+            if not st.decoder.filled:  # every chunk of it was left out: no messages, as without streaming
+                del streams[cid]
+            elif st.decoder.finish() is None:  # rosbags disagrees with the layout: read it again raw
+                raise _StreamFallbackError(cid)
         lost = sum(i.count for i in self.out.issues if i.code in ("crc_mismatch", "corrupt_chunk"))
         if message_count is not None and message_count != total + lost:
             self.problem(
@@ -783,6 +836,30 @@ class _Scanner:
                 f"{self.where!r}: its statistics count {message_count} messages but its chunks hold "
                 f"{total + lost}; pocli used the messages it found (the statistics are stale)",
             )
+
+    def streams(self, todo: list[tuple[int, _ChunkIndex]], sizes: list[dict[int, int]]) -> dict[int, Streamed]:
+        """Decoders for the wanted channels to decode chunk by chunk (sized from the verified index).
+
+        Not for a sampled read, a topic of several channels (merged by time
+        from raw messages) or a channel that failed to stream before.
+        """
+        if self.sample:
+            return self.out.streamed
+        totals: dict[int, int] = {}
+        for k, _ in todo:
+            for cid, n in sizes[k].items():
+                totals[cid] = totals.get(cid, 0) + n
+        per_topic: dict[str, int] = {}
+        for ch in self.out.channels.values():
+            per_topic[ch.topic] = per_topic.get(ch.topic, 0) + 1
+        for cid, total in totals.items():
+            ch = self.out.channels.get(cid)
+            if ch is None or cid in self.no_stream or not self.wanted(cid) or per_topic[ch.topic] != 1:
+                continue
+            st = stream_channel(_pipeline_channel(self.out, ch), self.wanted_paths, self.where, total)
+            if st is not None:
+                self.out.streamed[cid] = st
+        return self.out.streamed
 
     def sampled_chunks(self, sizes: list[dict[int, int]]) -> set[int]:
         """The chunks a sampled read decompresses: each wanted channel's first, middle and last."""
@@ -831,6 +908,17 @@ class _Scanner:
             msgs: list[bytes | memoryview] = [records[s : s + n] for s, n in pairs]
             got.pieces.append((log_ns, msgs))
 
+    def indexed_streaming(self, mm: Any, size: int) -> bool:
+        """:meth:`indexed`, again with a channel read raw if decoding it while read turned out not to apply."""
+        while True:
+            try:
+                return self.indexed(mm, size)
+            except _StreamFallbackError as err:
+                self.no_stream.add(err.cid)
+                self.out = McapContents()
+                self._wanted.clear()
+                self.data_end = None
+
     def run(self) -> McapContents:
         try:
             size = self.path.stat().st_size
@@ -846,7 +934,7 @@ class _Scanner:
                 )
             try:
                 try:
-                    done = self.indexed(mm, size)
+                    done = self.indexed_streaming(mm, size)
                 except (_IndexMismatchError, struct.error) as err:
                     # What the indexed attempt reported (a bad chunk) the walk finds again. The
                     # summary's schemas and channels stand in for ones lost with a bad chunk.
@@ -877,29 +965,33 @@ class _Scanner:
         return self.out
 
 
-def _message_heads(
-    records: bytes, buf: npt.NDArray[np.uint8], offs: npt.NDArray[np.int64]
-) -> tuple[npt.NDArray[Any], npt.NDArray[Any], npt.NDArray[Any], npt.NDArray[Any]]:
-    """Opcode, length, channel id and log time of the records at ``offs`` (all within ``buf``).
+def _feed(
+    st: Streamed,
+    records: bytes,
+    offs: npt.NDArray[np.int64],
+    lens: npt.NDArray[np.int64],
+    log_ns: npt.NDArray[np.int64],
+) -> bool:
+    """One chunk's messages of a channel into its decoder; ``False`` if they are not all of one size."""
+    if not offs.shape[0]:
+        return True
+    size = int(lens[0])
+    if int(lens.min()) != size or int(lens.max()) != size:
+        return False
+    return st.decoder.feed(records, offs + _MSG_HEAD, size, log_ns)
 
-    Messages of one channel interleaved at a fixed rate sit at a constant stride:
-    then the fields are strided views of the chunk (no copy); else one gather.
-    """
-    n = offs.shape[0]
-    first = int(offs[0])
-    step = (int(offs[-1]) - first) // (n - 1) if n > 1 else 1
-    if step > 0 and (n == 1 or np.array_equal(offs, first + step * np.arange(n))):
 
-        def view(at: int, dtype: str) -> npt.NDArray[Any]:
-            return np.ndarray((n,), dtype, buffer=records, offset=first + at, strides=(step,))
-
-        return view(0, "u1"), view(1, "<u8"), view(9, "<u2"), view(15, "<u8")
-    head = np.lib.stride_tricks.sliding_window_view(buf, _MSG_HEAD)[offs]
-    return (
-        head[:, 0],
-        np.ascontiguousarray(head[:, 1:9]).view("<u8")[:, 0],
-        np.ascontiguousarray(head[:, 9:11]).view("<u2")[:, 0],
-        np.ascontiguousarray(head[:, 15:23]).view("<u8")[:, 0],
+def _pipeline_channel(contents: McapContents, ch: _Channel) -> Channel:
+    """The pipeline's view of a channel: topic, type, encoding, stored definition, messages counted."""
+    schema = contents.schemas.get(ch.schema_id) if ch.schema_id else None
+    return Channel(
+        ch.id,
+        ch.topic,
+        schema.name if schema is not None else "",
+        ch.message_encoding,
+        schema.data.decode("utf-8", "replace") if schema is not None else "",
+        schema.encoding if schema is not None else "",
+        contents.counts.get(ch.id, 0),
     )
 
 
@@ -1074,21 +1166,17 @@ def _recording(path: Path, contents: McapContents, options: ReadOptions) -> Reco
         "profile": contents.profile,
         "container_reader": "pocli (summary indexes, numpy)" if contents.indexed else "pocli (record walk)",
     }
-    channels = []
-    for cid, ch in sorted(contents.channels.items()):
-        schema = contents.schemas.get(ch.schema_id) if ch.schema_id else None
-        channels.append(
-            Channel(
-                cid,
-                ch.topic,
-                schema.name if schema is not None else "",
-                ch.message_encoding,
-                schema.data.decode("utf-8", "replace") if schema is not None else "",
-                schema.encoding if schema is not None else "",
-                contents.counts.get(cid, 0),
-            )
-        )
-    rec = build_recording(where, channels, contents.collected, options, issues=issues, metadata=metadata, release=True)
+    channels = [_pipeline_channel(contents, ch) for _, ch in sorted(contents.channels.items())]
+    rec = build_recording(
+        where,
+        channels,
+        contents.collected,
+        options,
+        issues=issues,
+        metadata=metadata,
+        release=True,
+        streamed=contents.streamed,
+    )
     t0 = int(rec.t0_ns or 0)
     for i, first, last in contents.lost_spans:
         rec.issues[i] = replace(rec.issues[i], times_s=((first - t0) * 1e-9, (last - t0) * 1e-9))

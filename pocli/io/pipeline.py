@@ -35,6 +35,7 @@ from pocli.io.cdr import (
     NAME,
     SEQUENCE,
     Plan,
+    StreamDecoder,
     TopicData,
     decode_topic,
     first_frame_id,
@@ -49,11 +50,13 @@ __all__ = [
     "DECODED_ENCODINGS",
     "Channel",
     "RawMessages",
+    "Streamed",
     "Types",
     "build_recording",
     "error_text",
     "join_recordings",
     "select_topics",
+    "stream_channel",
     "types_for",
     "wants_topic",
 ]
@@ -348,6 +351,36 @@ def types_for(channel: Channel, where: str, sample: bytes | memoryview | None = 
     return Types(typename, typesdict, store, issues)
 
 
+@dataclass
+class Streamed:
+    """A channel decoded while its container was read: its types and the :class:`StreamDecoder` filled."""
+
+    types: Types
+    decoder: StreamDecoder
+
+
+def stream_channel(channel: Channel, wanted: Sequence[str] | None, where: str, total: int) -> Streamed | None:
+    """A decoder to feed a channel's messages chunk by chunk, or ``None`` (collect its raw messages).
+
+    Only for ROS 2 / ROS 1 channels whose types and wanted fields resolve; any
+    error here is left for :func:`build_recording` to raise (or report) from
+    the raw messages, exactly as without streaming.
+    """
+    if channel.encoding not in ("cdr", "ros1") or total <= 0:
+        return None
+    try:
+        types = types_for(channel, where)
+        shell = TopicData(
+            channel.topic, types.typename, channel.encoding, types.typesdict, types.store, np.empty(0, np.int64)
+        )
+        plans = plans_for(shell, wanted, where)
+    except (RecordingError, ValueError, KeyError, TypeError):
+        return None
+    if not plans:
+        return None
+    return Streamed(types, StreamDecoder(shell, plans, total))
+
+
 # --------------------------------------------------------------------------
 # Channels of one topic -> one stream
 
@@ -439,6 +472,7 @@ def build_recording(
     issues: Sequence[DataIssue] = (),
     metadata: Mapping[str, str] | None = None,
     release: bool = False,
+    streamed: Mapping[int, Streamed] | None = None,
 ) -> Recording:
     """Decode the channels' messages into a :class:`Recording` keyed by message path.
 
@@ -463,6 +497,10 @@ def build_recording(
         merged, and drop each topic's merged bytes once it is decoded, so that
         the bytes of one topic are freed before the next is decoded (peak
         memory); for a reader that does not use ``messages`` afterwards.
+    streamed
+        Channels the reader already decoded (:func:`stream_channel`), by
+        channel id; a topic of one such channel is taken from its decoder
+        instead of ``messages`` (with ``release``, taken out of the dict).
 
     Raises
     ------
@@ -487,6 +525,11 @@ def build_recording(
             topic, first.msgtype, first.encoding, first.definition, first.definition_encoding, count, len(chans)
         )
         wanted_here = wanted is not None and wants_topic(topic, wanted)
+        done = _streamed_topic(topic, chans, streamed, release)
+        if done is not None:
+            infos[topic] = replace(infos[topic], time_sources=("header", "log") if has_header(done) else ("log",))
+            datas.append(done)
+            continue
         if not wanted_here and not any(c.id in messages for c in chans):
             continue
         try:
@@ -505,6 +548,33 @@ def build_recording(
     signals, sources = _decode(source, datas, infos, options, all_issues)
     t0 = min((int(s.t_ns.min()) for s in signals.values() if len(s)), default=None)
     return Recording(source, signals, all_issues, dict(metadata or {}), t0, infos, sources)
+
+
+def _streamed_topic(
+    topic: str, chans: Sequence[Channel], streamed: Mapping[int, Streamed] | None, release: bool
+) -> TopicData | None:
+    """The topic as its (one) channel's decoder filled it, or ``None``."""
+    if not streamed or len(chans) != 1 or chans[0].id not in streamed:
+        return None
+    got = streamed[chans[0].id]
+    if release and isinstance(streamed, dict):
+        streamed.pop(chans[0].id, None)
+    done = got.decoder.finish()
+    if done is None:
+        return None
+    log_ns, columns, names = done
+    types = got.types
+    return TopicData(
+        topic,
+        types.typename,
+        chans[0].encoding,
+        types.typesdict,
+        types.store,
+        log_ns,
+        issues=list(types.issues),
+        decoded=(columns, names),
+        first=got.decoder.first,
+    )
 
 
 def _topic_types(
@@ -548,7 +618,8 @@ def _decode(
     for k in range(len(datas)):
         data = datas[k]
         if isinstance(datas, list):
-            datas[k] = replace(data, log_ns=data.log_ns[:0], raws=None, matrix=None)  # decoded below: drop the bytes
+            # Decoded below: drop the bytes (and columns decoded while reading).
+            datas[k] = replace(data, log_ns=data.log_ns[:0], raws=None, matrix=None, decoded=None)
         if wanted is not None and not len(data):
             raise RecordingError(
                 f"{source!r}: topic {data.topic!r} has no messages, so "
