@@ -506,9 +506,9 @@ def decode_topic(data: TopicData, plans: Sequence[Plan], source: str, strict: bo
     names: dict[tuple[Element, ...], tuple[str, ...]] = {}
     if data.decoded is not None:
         columns, names = data.decoded
-        missing = [c for c in chains if c not in columns]
-        if missing:  # a StreamDecoder is built from the same plans: this cannot happen
-            raise AssertionError(f"streamed columns lack {missing[0]!r}")
+        lacking = [c for c in chains if c not in columns]
+        if lacking:  # a StreamDecoder is built from the same plans: this cannot happen
+            raise AssertionError(f"streamed columns lack {lacking[0]!r}")
         decoder = FIXED_DECODER
     elif data.encoding in ("cdr", "ros1") and n:
         columns, names = _try_fixed(data, chains, names_chains, groups)
@@ -805,7 +805,10 @@ class StreamDecoder:
         self._kept: dict[int, bytes] = {}
         self._check = sorted({0, total // 2, total - 1}) if total else []
         self._last: tuple[int, bytes] | None = None  # the last message fed (the last one read, if chunks were lost)
-        self._done: Any = False
+        self._done: (
+            tuple[IntArray, dict[tuple[Element, ...], FloatArray], dict[tuple[Element, ...], tuple[str, ...]]] | None
+        ) = None
+        self._finished = False
 
     def feed(self, records: bytes, starts: IntArray, size: int, log_ns: IntArray) -> bool:
         """Decode the messages of ``size`` bytes at ``starts`` in ``records``; ``False`` if they do not fit.
@@ -863,8 +866,9 @@ class StreamDecoder:
         The answer is kept: the reader calls it to know whether to read the
         channel again raw, the pipeline to take the columns.
         """
-        if self._done is False:
+        if not self._finished:
             self._done = self._finish()
+            self._finished = True
         return self._done
 
     def _finish(

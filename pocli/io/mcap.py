@@ -853,10 +853,10 @@ class _Scanner:
         for ch in self.out.channels.values():
             per_topic[ch.topic] = per_topic.get(ch.topic, 0) + 1
         for cid, total in totals.items():
-            ch = self.out.channels.get(cid)
-            if ch is None or cid in self.no_stream or not self.wanted(cid) or per_topic[ch.topic] != 1:
+            chan = self.out.channels.get(cid)
+            if chan is None or cid in self.no_stream or not self.wanted(cid) or per_topic[chan.topic] != 1:
                 continue
-            st = stream_channel(_pipeline_channel(self.out, ch), self.wanted_paths, self.where, total)
+            st = stream_channel(_pipeline_channel(self.out, chan), self.wanted_paths, self.where, total)
             if st is not None:
                 self.out.streamed[cid] = st
         return self.out.streamed

@@ -1,0 +1,248 @@
+"""MCAP reader: channels decoded chunk by chunk into preallocated columns (cdr.StreamDecoder).
+
+Every array is compared with mcap_ros2's own decoder and with pocli's raw-message
+path (the same file read with streaming turned off), bit for bit; files come from
+mcap_ros2's writer with small chunks, so topics are split across chunks and
+unused channels interleave with the wanted ones.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from pocli.io import ReadOptions
+from pocli.io.mcap import _recording, _Scanner, scan_mcap
+
+T0 = 1_700_000_000_000_000_000
+WRENCH, TWIST, POSE = (
+    "geometry_msgs/msg/WrenchStamped",
+    "geometry_msgs/msg/TwistStamped",
+    "geometry_msgs/msg/PoseStamped",
+)
+WANTED = ("/w.wrench.force", "/w.wrench.torque.z", "/t.twist.angular")
+
+
+def _write(path: Path, plan: list[tuple[str, str, int]], *, chunk_size: int, frames: dict[str, Any]) -> Path:
+    """Write ``(topic, type, index)`` messages in order with mcap_ros2 (random floats from the index)."""
+    from mcap_ros2.writer import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    rng = np.random.default_rng(len(plan))
+    with path.open("wb") as fh:
+        w = Writer(fh, chunk_size=chunk_size)
+        schemas = {}
+        for typ in (WRENCH, TWIST, POSE):
+            text, _ = store.generate_msgdef(typ, ros_version=2)
+            schemas[typ] = w.register_msgdef(typ, text)
+        for k, (topic, typ, i) in enumerate(plan):
+            t = T0 + k * 1_000_000
+            frame = frames[topic](i) if callable(frames.get(topic)) else frames.get(topic, "tool0")
+            header = {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": frame}
+            v = rng.normal(size=6).tolist()
+            if typ == POSE:
+                body: dict[str, Any] = {
+                    "pose": {
+                        "position": dict(zip("xyz", v[:3], strict=True)),
+                        "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+                    }
+                }
+            elif typ == WRENCH:
+                body = {
+                    "wrench": {
+                        "force": dict(zip("xyz", v[:3], strict=True)),
+                        "torque": dict(zip("xyz", v[3:], strict=True)),
+                    }
+                }
+            else:
+                body = {
+                    "twist": {
+                        "linear": dict(zip("xyz", v[:3], strict=True)),
+                        "angular": dict(zip("xyz", v[3:], strict=True)),
+                    }
+                }
+            w.write_message(topic, schemas[typ], {"header": header, **body}, log_time=t, publish_time=t)
+        w.finish()
+    return path
+
+
+def _theirs(path: Path) -> dict[str, np.ndarray[Any, Any]]:
+    """The wanted fields as mcap_ros2's decoder gives them, plus each topic's header stamps."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    out: dict[str, list[Any]] = {k: [] for k in (*WANTED, "/w", "/t")}
+    with path.open("rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        for _, channel, _, m in reader.iter_decoded_messages(topics=["/w", "/t"]):
+            stamp = m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+            out[channel.topic].append(stamp)
+            if channel.topic == "/w":
+                f = m.wrench.force
+                out["/w.wrench.force"].append((f.x, f.y, f.z))
+                out["/w.wrench.torque.z"].append(m.wrench.torque.z)
+            else:
+                a = m.twist.angular
+                out["/t.twist.angular"].append((a.x, a.y, a.z))
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def _read(path: Path, stream: bool) -> tuple[Any, Any]:
+    """The Recording and the scan's contents, with or without decoding while reading."""
+    opts = ReadOptions(wanted=WANTED)
+    scanner = _Scanner(path, WANTED)
+    if not stream:
+        scanner.no_stream = set(range(1 << 16))
+    contents = scanner.run()
+    streamed = set(contents.streamed)
+    return _recording(path, contents, opts), streamed
+
+
+def _check_equal(path: Path) -> set[int]:
+    """Streamed == raw path == mcap_ros2, for every array; returns the channels streamed."""
+    ours, streamed = _read(path, stream=True)
+    raw, none = _read(path, stream=False)
+    assert none == set()
+    theirs = _theirs(path)
+    for name in WANTED:
+        assert ours[name].values.tobytes() == raw[name].values.tobytes() == theirs[name].astype(np.float64).tobytes()
+        np.testing.assert_array_equal(ours[name].t_ns, raw[name].t_ns)
+        np.testing.assert_array_equal(ours[name].t_ns, theirs[name.split(".")[0]])
+    assert [i.code for i in ours.issues] == [i.code for i in raw.issues]
+    assert {t: i.decoder for t, i in ours.topics.items()} == {t: i.decoder for t, i in raw.topics.items()}
+    assert {t: i.count for t, i in ours.topics.items()} == {t: i.count for t, i in raw.topics.items()}
+    return streamed
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    order=st.lists(st.sampled_from(["/w", "/t", "/p", "/p2"]), min_size=1, max_size=400),
+    chunk_size=st.sampled_from([200, 700, 2048, 1 << 20]),
+    frame=st.text(alphabet="ab_/", max_size=7),
+)
+def test_streamed_equals_mcap_ros2_and_raw_path(tmp_path: Path, order: list[str], chunk_size: int, frame: str) -> None:
+    types = {"/w": WRENCH, "/t": TWIST, "/p": POSE, "/p2": WRENCH}
+    order = ["/w", "/t", *order]  # both wanted topics have messages
+    counts: dict[str, int] = {}
+    plan = []
+    for topic in order:
+        plan.append((topic, types[topic], counts.get(topic, 0)))
+        counts[topic] = counts.get(topic, 0) + 1
+    path = _write(tmp_path / "r.mcap", plan, chunk_size=chunk_size, frames={"/w": frame, "/t": frame[::-1]})
+    assert _check_equal(path) == {1, 2}  # /w and /t; /p and /p2 are skipped, never decoded
+
+
+def test_layout_change_in_a_later_chunk_reads_the_channel_again(tmp_path: Path) -> None:
+    # /w's frame_id grows after 300 messages: the first chunks streamed, then one does not fit.
+    plan = [(topic, typ, i) for i in range(600) for topic, typ in (("/w", WRENCH), ("/t", TWIST))]
+    path = _write(
+        tmp_path / "r.mcap", plan, chunk_size=4096, frames={"/w": lambda i: "a" if i < 300 else "bbbbbbbbbbb"}
+    )
+    assert _check_equal(path) == {2}  # /w read raw (per message), /t still streamed
+    rec, _ = _read(path, stream=True)
+    assert rec.topics["/w"].decoder.startswith("per-message")
+    assert rec.topics["/t"].decoder.startswith("vectorised")
+
+
+def test_sizes_varying_within_the_first_chunk_read_raw(tmp_path: Path) -> None:
+    plan = [(topic, typ, i) for i in range(200) for topic, typ in (("/w", WRENCH), ("/t", TWIST))]
+    path = _write(tmp_path / "r.mcap", plan, chunk_size=1 << 20, frames={"/w": lambda i: "a" * (i % 3)})
+    assert _check_equal(path) == {2}
+
+
+def test_a_corrupt_chunk_leaves_a_shorter_stream_like_the_raw_path(tmp_path: Path) -> None:
+    plan = [(topic, typ, i) for i in range(900) for topic, typ in (("/w", WRENCH), ("/t", TWIST), ("/p", POSE))]
+    path = _write(tmp_path / "r.mcap", plan, chunk_size=8192, frames={})
+    contents = scan_mcap(path, WANTED)
+    assert not contents.issues
+    # Flip one byte inside the compressed records of the 3rd chunk (its CRC then fails).
+    from mcap.reader import make_reader
+
+    with path.open("rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None
+    ci = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)[2]
+    data = bytearray(path.read_bytes())
+    data[ci.chunk_start_offset + ci.chunk_length - 5] ^= 0x40
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    ours, streamed = _read(bad, stream=True)
+    raw, _ = _read(bad, stream=False)
+    assert streamed == {1, 2}
+    lost = {i.code for i in ours.issues} & {"crc_mismatch", "corrupt_chunk"}
+    assert lost
+    assert [(i.code, i.count, i.times_s) for i in ours.issues] == [(i.code, i.count, i.times_s) for i in raw.issues]
+    for name in WANTED:
+        assert 0 < len(ours[name]) < 900
+        assert ours[name].values.tobytes() == raw[name].values.tobytes()
+        np.testing.assert_array_equal(ours[name].t_ns, raw[name].t_ns)
+
+
+def test_a_topic_of_two_channels_is_merged_from_raw_messages(tmp_path: Path) -> None:
+    from mcap.writer import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from pocli.io import read
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    T = store.types
+    text, _ = store.generate_msgdef(WRENCH, ros_version=2)
+    path = tmp_path / "two.mcap"
+    forces = []
+    with path.open("wb") as fh:
+        w = Writer(fh, chunk_size=1024)
+        w.start()
+        sid = w.register_schema(name=WRENCH, encoding="ros2msg", data=text.encode())
+        # Two publishers of one topic: two channels, merged by log time.
+        cids = [w.register_channel(topic="/w", message_encoding="cdr", schema_id=sid) for _ in range(2)]
+        v0 = T["geometry_msgs/msg/Vector3"](0.0, 0.0, 0.0)
+        for i in range(100):
+            t = T0 + i * 1_000_000
+            f = (float(i), -float(i), 0.5 * i)
+            forces.append(f)
+            msg = T[WRENCH](
+                T["std_msgs/msg/Header"](T["builtin_interfaces/msg/Time"](t // 10**9, t % 10**9), "a"),
+                T["geometry_msgs/msg/Wrench"](T["geometry_msgs/msg/Vector3"](*f), v0),
+            )
+            data = bytes(store.serialize_cdr(msg, WRENCH))
+            w.add_message(cids[i % 7 == 0], log_time=t, data=data, publish_time=t)
+        w.finish()
+    contents = scan_mcap(path, ("/w.wrench.force",))
+    assert contents.streamed == {}
+    assert sum(len(m) for m in contents.collected.values()) == 100
+    got = read(path, ReadOptions(wanted=("/w.wrench.force",)))
+    np.testing.assert_array_equal(got["/w.wrench.force"].values, np.array(forces))
+
+
+def test_hour_style_interleaving_streams_without_collecting_bytes(tmp_path: Path) -> None:
+    plan = [(topic, typ, i) for i in range(3000) for topic, typ in (("/w", WRENCH), ("/t", TWIST), ("/p", POSE))]
+    path = _write(tmp_path / "r.mcap", plan, chunk_size=64 * 1024, frames={})
+    contents = scan_mcap(path, WANTED)
+    assert set(contents.streamed) == {1, 2}
+    assert contents.collected == {}  # no raw message bytes held for any channel
+    assert contents.counts == {1: 3000, 2: 3000, 3: 3000}
+    _check_equal(path)
+
+
+@pytest.mark.parametrize("total", [1, 2, 5])
+def test_decoder_refuses_more_messages_than_the_index_counts(tmp_path: Path, total: int) -> None:
+    plan = [("/w", WRENCH, i) for i in range(6)] + [("/t", TWIST, 0)]
+    path = _write(tmp_path / "r.mcap", plan, chunk_size=1 << 20, frames={})
+    from pocli.io.pipeline import stream_channel
+
+    scanner = _Scanner(path, WANTED)
+    contents = scanner.run()
+    from pocli.io.mcap import _pipeline_channel
+
+    got = stream_channel(_pipeline_channel(contents, contents.channels[1]), WANTED, str(path), total)
+    assert got is not None
+    records = path.read_bytes()  # any buffer: the count is refused before a byte is read
+    starts = np.arange(6, dtype=np.int64)
+    assert not got.decoder.feed(records, starts, 10, np.zeros(6, np.int64))
+    assert got.decoder.filled == 0
