@@ -35,7 +35,6 @@ import numpy as np
 import numpy.typing as npt
 
 from pocli.errors import RecordingError
-from pocli.io.buffers import every_byte
 from pocli.io.msgpath import (
     Element,
     ResolvedPath,
@@ -771,19 +770,14 @@ def _try_fixed(
     return columns, plan.names
 
 
-def _gather(records: bytes, offs: IntArray, width: int) -> npt.NDArray[np.void]:
-    """The ``width`` bytes at each offset of ``records``, one void item each (one copy, aligned after)."""
-    return every_byte(records, np.dtype(f"V{width}"))[offs]
-
-
 class StreamDecoder:
     """The vectorised path, fed chunk by chunk: messages decoded straight into preallocated columns.
 
     A container reader that knows how many messages a channel has (a verified
     index) creates one per channel and calls :meth:`feed` with each chunk's
     decompressed records and the payload offsets of that channel's messages
-    there; only the bytes of the wanted fields are read (one gather per column
-    out of the chunk), so the messages are never copied or held. The checks are
+    there (one copy of them, dropped once their fields are read), so no
+    message bytes are held beyond the chunk being read. The checks are
     those of the whole-topic path: the layout from the first message, every
     message of that size with the same length prefixes, encapsulation and
     array names; rosbags' deserializer must agree on the first, middle and
@@ -810,51 +804,40 @@ class StreamDecoder:
         ) = None
         self._finished = False
 
-    def feed(self, records: bytes, starts: IntArray, size: int, log_ns: IntArray) -> bool:
-        """Decode the messages of ``size`` bytes at ``starts`` in ``records``; ``False`` if they do not fit.
+    def feed(self, block: ByteMatrix, log_ns: IntArray) -> bool:
+        """Decode one chunk's messages, an ``(n, size)`` byte matrix; ``False`` if they do not fit the layout.
 
-        ``starts`` must lie within ``records`` with ``size`` bytes each (the
-        reader verified them).
+        The matrix is the chunk's messages of this channel gathered in one copy
+        (:func:`pocli.io.buffers.rows`): one pass over the chunk, then every
+        field is read out of that small, cache-resident copy.
         """
-        n = int(starts.shape[0])
+        n = int(block.shape[0])
         if not n:
             return True
         if self.filled + n > self.total:
             return False
         if self.plan is None:
-            self.first = bytes(records[int(starts[0]) : int(starts[0]) + size])
+            self.first = block[0].tobytes()
             self.plan = _fixed_plan(self.first, self.shell, self.chains, self.names_chains, self.groups)
             if self.plan is None:
                 return False
             self.columns = _columns_for(self.plan, self.total)
         plan = self.plan
         layout = plan.layout
-        if size != layout.size:
-            return False
+        # Encapsulation and axis names must repeat in every message, and the length prefixes.
         for a, b in plan.ranges:
-            if b <= a:
-                continue
-            got = _gather(records, starts + a, b - a).view(np.uint8).reshape(n, b - a)
-            if not np.all(got == plan.head[None, a:b]):
+            if not np.all(block[:, a:b] == plan.head[a:b]):
                 return False
-        order = "<" if layout.little_endian else ">"
-        for offset, value in layout.lengths:
-            if not np.all(_gather(records, starts + offset, 4).view(order + "u4") == value):
-                return False
+        if not _same_layout(block, layout):
+            return False
         at = self.filled
         for key, offset, name, count in plan.wanted:
-            if count == 0:
-                continue
-            dtype = np.dtype(order + _DTYPES[name])
-            got = _gather(records, starts + offset, dtype.itemsize * (count or 1)).view(dtype)
-            self.columns[key][at : at + n] = got if count is None else got.reshape(n, count)
+            self.columns[key][at : at + n] = _raw_view(block, offset, name, count, layout.little_endian)
         self.log_ns[at : at + n] = log_ns
         for i in self._check:
             if at <= i < at + n:
-                s = int(starts[i - at])
-                self._kept[i] = bytes(records[s : s + size])
-        last = int(starts[-1])
-        self._last = (at + n - 1, bytes(records[last : last + size]))
+                self._kept[i] = block[i - at].tobytes()
+        self._last = (at + n - 1, block[-1].tobytes())
         self.filled = at + n
         return True
 

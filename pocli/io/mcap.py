@@ -813,7 +813,7 @@ class _Scanner:
                     if self.wanted(cid):
                         st = streams.get(cid)
                         if st is not None:
-                            if _feed(st, records, offs, lens, log_ns):
+                            if _feed(st, buf, offs, lens, log_ns):
                                 continue
                             if st.decoder.filled:  # decoded in bulk so far, but not this chunk: read it again raw
                                 raise _StreamFallbackError(cid)
@@ -967,7 +967,7 @@ class _Scanner:
 
 def _feed(
     st: Streamed,
-    records: bytes,
+    buf: npt.NDArray[np.uint8],
     offs: npt.NDArray[np.int64],
     lens: npt.NDArray[np.int64],
     log_ns: npt.NDArray[np.int64],
@@ -978,7 +978,7 @@ def _feed(
     size = int(lens[0])
     if int(lens.min()) != size or int(lens.max()) != size:
         return False
-    return st.decoder.feed(records, offs + _MSG_HEAD, size, log_ns)
+    return st.decoder.feed(rows(buf, offs + _MSG_HEAD, size), log_ns)
 
 
 def _pipeline_channel(contents: McapContents, ch: _Channel) -> Channel:

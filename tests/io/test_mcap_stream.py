@@ -242,7 +242,6 @@ def test_decoder_refuses_more_messages_than_the_index_counts(tmp_path: Path, tot
 
     got = stream_channel(_pipeline_channel(contents, contents.channels[1]), WANTED, str(path), total)
     assert got is not None
-    records = path.read_bytes()  # any buffer: the count is refused before a byte is read
-    starts = np.arange(6, dtype=np.int64)
-    assert not got.decoder.feed(records, starts, 10, np.zeros(6, np.int64))
+    block = np.zeros((6, 10), np.uint8)  # any bytes: the count is refused before one is read
+    assert not got.decoder.feed(block, np.zeros(6, np.int64))
     assert got.decoder.filled == 0
