@@ -187,7 +187,6 @@ class Network:
         if self.origin is None:
             self.origin = NetworkOrigin(None if self.source.startswith("<") else self.source, "inline")
         _check_derived_graph(f"network {self.source!r}", self.derived)
-
     max_gap_s: float | None = None
 
     # ---- construction -------------------------------------------------

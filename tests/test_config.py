@@ -316,8 +316,9 @@ def test_a_derived_signal_that_shadows_a_message_path_is_exit_2(
     root = Path(__file__).resolve().parents[1] / "sample_logs"
     run = tmp_path / "run.mcap"
     shutil.copy(root / "excalibur-contact-nopc.mcap", run)
-    net = '[signals."/pocli/f_ve.wrench.force.y"]\nfrom = "/pocli/f_ve.wrench.force.x"\nscale = -1.0\n' + one_port(
-        "ve", "/pocli/f_ve.wrench.force.y", "/pocli/v.twist.linear.x"
+    net = (
+        '[signals."/pocli/f_ve.wrench.force.y"]\nfrom = "/pocli/f_ve.wrench.force.x"\nscale = -1.0\n'
+        + one_port("ve", "/pocli/f_ve.wrench.force.y", "/pocli/v.twist.linear.x")
     )
     (tmp_path / "net.toml").write_text(net, encoding="utf-8")
     assert main(["audit", str(run), "--network", str(tmp_path / "net.toml")]) == 2

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["every_byte", "rows", "u32_at", "untyped_module", "values_at"]
+__all__ = ["rows", "u32_at", "untyped_module", "values_at"]
 
 
 def rows(buf: npt.NDArray[np.uint8], starts: npt.NDArray[np.int64], width: int) -> npt.NDArray[np.uint8]:
@@ -40,17 +40,6 @@ def rows(buf: npt.NDArray[np.uint8], starts: npt.NDArray[np.int64], width: int) 
             view = np.lib.stride_tricks.as_strided(buf[first:], shape=(n, width), strides=(step, 1), writeable=False)
             return np.array(view)
     return np.lib.stride_tricks.sliding_window_view(buf, width)[starts]
-
-
-def every_byte(buf: Any, dtype: str | np.dtype[Any]) -> npt.NDArray[Any]:
-    """A ``dtype`` value starting at every byte of ``buf`` (an overlapping view, no copy).
-
-    Indexing it with byte offsets gathers one field of many records at once,
-    e.g. ``every_byte(chunk, "<u8")[offsets + 1]``; offsets must leave room for
-    the value (``offset + itemsize <= len(buf)``), as numpy checks the index.
-    """
-    dt = np.dtype(dtype)
-    return np.ndarray((max(len(buf) - dt.itemsize + 1, 0),), dt, buffer=buf, offset=0, strides=(1,))
 
 
 def values_at(buf: npt.NDArray[np.uint8], offs: npt.NDArray[np.int64], dtype: str) -> npt.NDArray[Any]:

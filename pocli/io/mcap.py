@@ -61,7 +61,7 @@ import numpy.typing as npt
 
 from pocli.errors import RecordingError
 from pocli.io import ReadOptions
-from pocli.io.buffers import every_byte, rows
+from pocli.io.buffers import rows
 from pocli.io.compression import DEFAULT_MAX_CHUNK_BYTES, ChunkError, decompress
 from pocli.io.pipeline import Channel, RawMessages, Streamed, build_recording, stream_channel, wants_topic
 from pocli.recording import DataIssue, Recording
@@ -101,11 +101,6 @@ _IN_CHUNK = (_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE)
 _REC = struct.Struct("<BQ")
 _MSG = struct.Struct("<HIQQ")  # channel, sequence, log_time, publish_time
 _MSG_HEAD = 9 + 22  # record header + message fields before the payload
-# A Message record's header, packed: opcode, record length, then the message fields before the payload.
-_HEAD = np.dtype(
-    [("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"), ("log_time", "<u8"), ("publish", "<u8")]
-)
-_HEAD_BYTES = np.dtype(f"V{_MSG_HEAD}")
 # Decompressed chunks held at once (besides the one being gathered): count and bytes.
 _AHEAD = 4
 _AHEAD_BYTES = 256 << 20
@@ -635,16 +630,13 @@ class _Scanner:
     def verify_entries(
         self, buf: npt.NDArray[np.uint8], records: bytes, start: int, entries: dict[int, npt.NDArray[np.uint64]]
     ) -> dict[int, tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64]]]:
-        """Check every index entry against the decompressed chunk (numpy over all entries at once).
+        """Check every index entry against the decompressed chunk (numpy over the offsets).
 
-        The record header of every indexed message is read with one gather per
-        field (opcode, length, channel, log time) over the entries of all
-        channels; each must be a Message record of the indexed channel and time
-        whose length fits, and the indexed messages plus the Schema/Channel
-        records between them must tile the chunk. Returns ``(offsets, payload
-        lengths, log times)`` per channel. On a failure the message names the
-        first channel (in index order) with a failed check, and its first check
-        in the order: offset, record kind and channel, time, length.
+        One gather reads the 31 header bytes of every indexed message; each must
+        be a Message record of the indexed channel and time whose length fits,
+        and the indexed messages plus the Schema/Channel records between them
+        must tile the chunk. Returns ``(offsets, payload lengths, log times)``
+        per channel.
 
         Raises
         ------
@@ -652,42 +644,42 @@ class _Scanner:
             On the first disagreement.
         """
         size = buf.shape[0]
-        cids = [cid for cid, rows_ in entries.items() if rows_.shape[0]]
-        if not cids:
-            self.walk_holes(records, [(0, size)], start)
-            return {}
-        parts = [entries[cid] for cid in cids]
-        counts = [int(p.shape[0]) for p in parts]
-        table = np.concatenate(parts) if len(parts) > 1 else parts[0]
-        if size < _MSG_HEAD:
-            raise _IndexMismatchError(f"an index entry of channel {cids[0]} points past the chunk at byte {start}")
-        past = table[:, 1] > size - _MSG_HEAD
-        offs = np.where(past, 0, table[:, 1]).astype(np.int64)  # past ones are reported, not read
-        # One gather of every header (a void copy of 31 bytes each), then its fields as views.
-        head = every_byte(records, _HEAD_BYTES)[offs].view(_HEAD)
-        ops, lens, chans, log_ns = head["op"], head["length"], head["channel"], head["log_time"]
-        expected = np.repeat(np.array(cids, np.uint16), counts) if len(cids) > 1 else cids[0]
-        checks = (
-            past,
-            (ops != _OP_MESSAGE) | (chans != expected),
-            log_ns != table[:, 0],
-            (lens < 22) | (lens > size),
-        )
-        if any(bool(c.any()) for c in checks):
-            self.entry_error(cids, counts, checks, start)
-        length = lens.astype(np.int64)
         out = {}
-        at = 0
-        for cid, n in zip(cids, counts, strict=True):
-            out[cid] = (offs[at : at + n], length[at : at + n] - 22, log_ns[at : at + n].astype(np.int64))
-            at += n
+        starts: list[npt.NDArray[np.int64]] = []
+        stops: list[npt.NDArray[np.int64]] = []
+        for cid, rows_ in entries.items():
+            n = int(rows_.shape[0])
+            if not n:
+                continue
+            if int(rows_[:, 1].max()) > size - _MSG_HEAD:
+                raise _IndexMismatchError(f"an index entry of channel {cid} points past the chunk at byte {start}")
+            offs = rows_[:, 1].astype(np.int64)
+            op, lens, chans, log_ns = _message_heads(records, buf, offs)
+            if not (np.all(op == _OP_MESSAGE) and np.all(chans == cid)):
+                raise _IndexMismatchError(
+                    f"the index of channel {cid} points at messages of another channel, or at no message "
+                    f"(chunk at byte {start})"
+                )
+            if not np.array_equal(log_ns, rows_[:, 0]):
+                raise _IndexMismatchError(
+                    f"an index entry of channel {cid} has another time than its message (chunk at byte {start})"
+                )
+            if int(lens.min()) < 22 or int(lens.max()) > size:
+                raise _IndexMismatchError(
+                    f"an indexed message of channel {cid} has a length that does not fit (chunk at byte {start})"
+                )
+            length = lens.astype(np.int64)
+            out[cid] = (offs, length - 22, log_ns.astype(np.int64))
+            starts.append(offs)
+            stops.append(offs + 9 + length)
         # The indexed messages and the Schema/Channel records between them must tile the chunk.
-        last = offs + 9 + length
-        if len(cids) > 1 or np.any(offs[1:] < offs[:-1]):
-            order = np.argsort(offs, kind="stable")
-            first, last = offs[order], last[order]
-        else:
-            first = offs
+        if not starts:
+            self.walk_holes(records, [(0, size)], start)
+            return out
+        first = np.concatenate(starts) if len(starts) > 1 else starts[0]
+        last = np.concatenate(stops) if len(stops) > 1 else stops[0]
+        order = np.argsort(first, kind="stable")
+        first, last = first[order], last[order]
         if int(last[-1]) > size or np.any(first[1:] < last[:-1]):
             raise _IndexMismatchError(f"indexed messages overlap or run past the chunk at byte {start}")
         gaps = np.flatnonzero(first[1:] != last[:-1])
@@ -695,24 +687,6 @@ class _Scanner:
         holes.append((int(last[-1]), size))
         self.walk_holes(records, holes, start)
         return out
-
-    @staticmethod
-    def entry_error(cids: list[int], counts: list[int], checks: tuple[npt.NDArray[np.bool_], ...], start: int) -> None:
-        """Raise for the first channel with a failed entry check (see :meth:`verify_entries`)."""
-        texts = (
-            "an index entry of channel {cid} points past the chunk at byte {start}",
-            "the index of channel {cid} points at messages of another channel, or at no message "
-            "(chunk at byte {start})",
-            "an index entry of channel {cid} has another time than its message (chunk at byte {start})",
-            "an indexed message of channel {cid} has a length that does not fit (chunk at byte {start})",
-        )
-        at = 0
-        for cid, n in zip(cids, counts, strict=True):
-            for text, check in zip(texts, checks, strict=True):
-                if bool(check[at : at + n].any()):
-                    raise _IndexMismatchError(text.format(cid=cid, start=start))
-            at += n
-        raise AssertionError("entry_error called without a failed check")
 
     @staticmethod
     def walk_holes(records: bytes, holes: list[tuple[int, int]], start: int) -> None:
@@ -963,6 +937,32 @@ class _Scanner:
                     "re-record or re-export it"
                 ) from err
         return self.out
+
+
+def _message_heads(
+    records: bytes, buf: npt.NDArray[np.uint8], offs: npt.NDArray[np.int64]
+) -> tuple[npt.NDArray[Any], npt.NDArray[Any], npt.NDArray[Any], npt.NDArray[Any]]:
+    """Opcode, length, channel id and log time of the records at ``offs`` (all within ``buf``).
+
+    Messages of one channel interleaved at a fixed rate sit at a constant stride:
+    then the fields are strided views of the chunk (no copy); else one gather.
+    """
+    n = offs.shape[0]
+    first = int(offs[0])
+    step = (int(offs[-1]) - first) // (n - 1) if n > 1 else 1
+    if step > 0 and (n == 1 or np.array_equal(offs, first + step * np.arange(n))):
+
+        def view(at: int, dtype: str) -> npt.NDArray[Any]:
+            return np.ndarray((n,), dtype, buffer=records, offset=first + at, strides=(step,))
+
+        return view(0, "u1"), view(1, "<u8"), view(9, "<u2"), view(15, "<u8")
+    head = np.lib.stride_tricks.sliding_window_view(buf, _MSG_HEAD)[offs]
+    return (
+        head[:, 0],
+        np.ascontiguousarray(head[:, 1:9]).view("<u8")[:, 0],
+        np.ascontiguousarray(head[:, 9:11]).view("<u2")[:, 0],
+        np.ascontiguousarray(head[:, 15:23]).view("<u8")[:, 0],
+    )
 
 
 def _feed(

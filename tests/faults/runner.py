@@ -53,8 +53,6 @@ MEMORY_PER_INPUT_BYTE = 64
 def memory_limit(ref_rss: int, input_bytes: int) -> int:
     """The peak RSS a case may reach: the clean run's, plus the margin, plus its share for a large input."""
     return ref_rss + MEMORY_MARGIN + MEMORY_PER_INPUT_BYTE * max(0, input_bytes - 1024**2)
-
-
 BAD = ("data-loss", "hang", "memory", "traceback", "silently-wrong", "wrong-error")
 GOOD = ("clean-error", "right")
 CLASSES = ("clean-error", "right", "silently-wrong", "wrong-error", "traceback", "hang", "memory", "data-loss")

@@ -124,7 +124,9 @@ def test_conformance_messages_match_the_upstream_listing(path: Path) -> None:
         if r["type"] == "Message"
         for f in [dict(r["fields"])]
     ]
-    got_channels = {int(dict(r["fields"])["id"]): dict(r["fields"])["topic"] for r in listing if r["type"] == "Channel"}
+    got_channels = {
+        int(dict(r["fields"])["id"]): dict(r["fields"])["topic"] for r in listing if r["type"] == "Channel"
+    }
     contents = scan_mcap(path)
     assert {cid: ch.topic for cid, ch in contents.channels.items()} == got_channels
     found = []
