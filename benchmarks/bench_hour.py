@@ -8,13 +8,20 @@ In the same run, interleaved:
   zstandard library (one thread; the chunk offsets from the summary, read with the
   mcap library);
 - ``pocli audit FILE --port ... -q`` through the CLI in a fresh process, with its
-  peak RSS (``wait4``'s ``ru_maxrss``);
+  peak RSS (``wait4``'s ``ru_maxrss``) and CPU time (user + system, all threads);
 - with ``--base TREE``, the same call of another tree (before/after).
+
+Wall-clock ratios on a shared 2-core machine understate a 2-thread reader (its
+second thread competes with other jobs), so the CPU times are printed too: the
+floor's (one thread) against the audit's.
 
 Usage::
 
     python benchmarks/bench_hour.py --seconds 300               # quick
     python benchmarks/bench_hour.py --base /tmp/base-speed      # the hour, before and after
+    python benchmarks/bench_hour.py --cache /work/bench-mcapspeed   # an existing hour_3600s.mcap there
+
+The file is ``CACHE/hour_{SECONDS}s.mcap``; it is generated only when missing.
 """
 
 from __future__ import annotations
@@ -57,8 +64,8 @@ def floor(path: Path) -> int:
     return total
 
 
-def audit(tree: Path, path: Path) -> tuple[float, float]:
-    """Wall seconds and peak RSS (MB) of ``pocli audit`` in a fresh process."""
+def audit(tree: Path, path: Path) -> tuple[float, float, float]:
+    """Wall seconds, peak RSS (MB) and CPU seconds of ``pocli audit`` in a fresh process."""
     env = {**os.environ, "PYTHONPATH": str(tree)}
     began = time.perf_counter()
     proc = subprocess.Popen(
@@ -74,7 +81,7 @@ def audit(tree: Path, path: Path) -> tuple[float, float]:
     err = proc.stderr.read().decode() if proc.stderr else ""
     if proc.returncode not in (0, 1):
         raise SystemExit(f"pocli audit in {tree} exited {proc.returncode}: {err.strip()}")
-    return seconds, usage.ru_maxrss / 1024
+    return seconds, usage.ru_maxrss / 1024, usage.ru_utime + usage.ru_stime
 
 
 def main() -> None:
@@ -86,22 +93,25 @@ def main() -> None:
     args = ap.parse_args()
     path = generate(args.cache, args.seconds)
     trees = {"this tree": ROOT} | ({"base tree": args.base} if args.base is not None else {})
-    floors: list[float] = []
-    runs: dict[str, list[tuple[float, float]]] = {name: [] for name in trees}
+    floors: list[tuple[float, float]] = []
+    runs: dict[str, list[tuple[float, float, float]]] = {name: [] for name in trees}
     for _ in range(args.rounds):  # interleaved, so load changes hit every case alike
-        began = time.perf_counter()
+        began, cpu = time.perf_counter(), time.process_time()
         size = floor(path)
-        floors.append(time.perf_counter() - began)
+        floors.append((time.perf_counter() - began, time.process_time() - cpu))
         for name, tree in trees.items():
             runs[name].append(audit(tree, path))
-    f = statistics.median(floors)
+    f = statistics.median(t for t, _ in floors)
+    f_cpu = statistics.median(c for _, c in floors)
     print(f"{path}: {path.stat().st_size / 1e6:.0f} MB, {size / 1e6:.0f} MB of records")
-    print(f"  floor: read + zstd-decompress every chunk     {f:8.3f} s median of {len(floors)}")
+    print(f"  floor: read + zstd-decompress every chunk     {f:8.3f} s median of {len(floors)}, CPU {f_cpu:6.3f} s")
     for name, got in runs.items():
-        s = statistics.median(t for t, _ in got)
-        rss = max(m for _, m in got)
+        s = statistics.median(t for t, _, _ in got)
+        cpu = statistics.median(c for _, _, c in got)
+        rss = max(m for _, m, _ in got)
         print(
-            f"  {name}: pocli audit, CLI, fresh process {s:8.3f} s   {s / f:5.2f}x the floor   peak RSS {rss:6.0f} MB"
+            f"  {name}: pocli audit, CLI, fresh process {s:8.3f} s   {s / f:5.2f}x the floor   "
+            f"CPU {cpu:6.3f} s ({cpu / f_cpu:4.2f}x the floor's)   peak RSS {rss:6.0f} MB"
         )
 
 

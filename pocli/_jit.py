@@ -24,7 +24,11 @@ __all__ = ["JIT_MIN_SAMPLES", "compiled", "njit_cached", "use_compiled"]
 # (0.3-0.4 s in a fresh process), measured by benchmarks/bench_coldstart.py --crossover (docs/controller.md):
 # the plain-Python PC takes about 3.5 us a sample, so the compiled one wins from about 0.1 M samples; the
 # observer's numpy path takes about 0.15 us a sample, so its compiled pass wins only from about 4 M.
-JIT_MIN_SAMPLES: dict[str, int] = {"pc": 100_000, "observer": 4_000_000}
+# The observer's zig-zag loop runs in Python over E's turning points (about 0.5 us each); a noisy E (a
+# random walk turns every second sample or so) of an hour at 1 kHz has about 1.8 M of them, 4 axes and the
+# port total ~4 s in Python against ~0.4 s compiled with numba's import: so a run with this many turning
+# points uses the compiled loop too (benchmarks/bench_hour.py; measured on the hour file).
+JIT_MIN_SAMPLES: dict[str, int] = {"pc": 100_000, "observer": 4_000_000, "observer_turns": 500_000}
 
 _CACHE: dict[Callable[..., Any], Callable[..., Any]] = {}
 

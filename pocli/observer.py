@@ -264,14 +264,21 @@ def active_intervals(e: FloatArray, tol_J: float, *, jit: bool = True) -> list[t
     the end of the run). Returns ``(start, end, generated_J)`` with indices into
     ``e`` (start -1 = before the first sample, where E = 0). Long runs (more than
     ``pocli._jit.JIT_MIN_SAMPLES["observer"]`` samples) use the numba-compiled loop over every sample when
-    numba is installed; otherwise the Python loop runs over the turning points
-    (``jit=False``: always the latter, the reference).
+    numba is installed; otherwise the loop runs over the turning points, compiled
+    when there are at least ``JIT_MIN_SAMPLES["observer_turns"]`` of them (a noisy
+    E turns about every second sample), else in Python (``jit=False``: always
+    Python over the turning points, the reference).
     """
     if jit and use_compiled(e.shape[0], "observer"):
         fn = compiled(_zigzag)
         if fn is not _zigzag:
             return _run_zigzag(fn, e, None, tol_J)
-    return _run_zigzag(_zigzag, e, _extrema(e), tol_J)
+    pts = _extrema(e)
+    if jit and use_compiled(pts.shape[0], "observer_turns"):
+        fn = compiled(_zigzag)
+        if fn is not _zigzag:
+            return _run_zigzag(fn, e, pts, tol_J)
+    return _run_zigzag(_zigzag, e, pts, tol_J)
 
 
 def _run_zigzag(

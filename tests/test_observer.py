@@ -326,6 +326,18 @@ def test_active_intervals_of_a_staircase() -> None:
     assert [g for _, _, g in got] == pytest.approx([1.0, 2.6])
 
 
+def test_a_noisy_run_with_many_turning_points_uses_the_compiled_loop_and_agrees() -> None:
+    # A random walk turns about every second sample: 1.2 M samples, over 500 k turning points.
+    from pocli._jit import JIT_MIN_SAMPLES
+    from pocli.observer import _extrema
+
+    e = np.cumsum(np.random.default_rng(3).normal(size=1_200_000))
+    assert JIT_MIN_SAMPLES["observer_turns"] <= _extrema(e).shape[0] and e.shape[0] < JIT_MIN_SAMPLES["observer"]
+    got = active_intervals(e, tol_J=5.0)
+    assert got == active_intervals(e, tol_J=5.0, jit=False)
+    assert len(got) > 1000
+
+
 def test_verdict_flips_when_the_minimum_crosses_the_tolerance() -> None:
     tol = Tolerances(tol_abs_J=1e-3, tol_rel=0.0)
     assert verdict(0.0, 10.0, tol) == "passive"
