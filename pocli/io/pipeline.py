@@ -374,7 +374,7 @@ def stream_channel(channel: Channel, wanted: Sequence[str] | None, where: str, t
             channel.topic, types.typename, channel.encoding, types.typesdict, types.store, np.empty(0, np.int64)
         )
         plans = plans_for(shell, wanted, where)
-    except (RecordingError, ValueError, KeyError, TypeError):
+    except Exception:  # whatever fails here fails the same way later, from the raw messages
         return None
     if not plans:
         return None

@@ -138,6 +138,36 @@ def test_streamed_equals_mcap_ros2_and_raw_path(tmp_path: Path, order: list[str]
     assert _check_equal(path) == {1, 2}  # /w and /t; /p and /p2 are skipped, never decoded
 
 
+def test_every_field_without_wanted_paths_streamed_equals_the_raw_path(tmp_path: Path) -> None:
+    plan = [(topic, typ, i) for i in range(500) for topic, typ in (("/w", WRENCH), ("/t", TWIST), ("/p", POSE))]
+    path = _write(tmp_path / "r.mcap", plan, chunk_size=4096, frames={"/p": "map"})
+    opts = ReadOptions()
+    got = {}
+    for stream in (True, False):
+        scanner = _Scanner(path, None)
+        if not stream:
+            scanner.no_stream = set(range(1 << 16))
+        contents = scanner.run()
+        assert (set(contents.streamed) == {1, 2, 3}) is stream
+        got[stream] = _recording(path, contents, opts)
+    ours, raw = got[True], got[False]
+    assert set(ours.signals) == set(raw.signals) and len(ours.signals) >= 19
+    for name, sig in raw.signals.items():
+        assert ours[name].values.tobytes() == sig.values.tobytes(), name
+        np.testing.assert_array_equal(ours[name].t_ns, sig.t_ns)
+    assert ours.topics == raw.topics
+
+
+def test_a_bad_wanted_path_is_the_same_error_as_without_streaming(tmp_path: Path) -> None:
+    from pocli.errors import RecordingError
+    from pocli.io import read
+
+    plan = [(topic, typ, i) for i in range(50) for topic, typ in (("/w", WRENCH), ("/t", TWIST))]
+    path = _write(tmp_path / "r.mcap", plan, chunk_size=4096, frames={})
+    with pytest.raises(RecordingError, match=r"wrench\.forse"):
+        read(path, ReadOptions(wanted=("/w.wrench.forse",)))
+
+
 def test_layout_change_in_a_later_chunk_reads_the_channel_again(tmp_path: Path) -> None:
     # /w's frame_id grows after 300 messages: the first chunks streamed, then one does not fit.
     plan = [(topic, typ, i) for i in range(600) for topic, typ in (("/w", WRENCH), ("/t", TWIST))]
