@@ -27,7 +27,8 @@ __all__ = ["JIT_MIN_SAMPLES", "compiled", "njit_cached", "use_compiled"]
 # The observer's zig-zag loop runs in Python over E's turning points (about 0.5 us each); a noisy E (a
 # random walk turns every second sample or so) of an hour at 1 kHz has about 1.8 M of them, 4 axes and the
 # port total ~4 s in Python against ~0.4 s compiled with numba's import: so a run with this many turning
-# points uses the compiled loop too (benchmarks/bench_hour.py; measured on the hour file).
+# points (estimated from its start, pocli.observer._compiled_pays) uses the compiled loops too
+# (benchmarks/bench_hour.py: the hour audit's observer 1.9 s -> 0.8 s of CPU).
 JIT_MIN_SAMPLES: dict[str, int] = {"pc": 100_000, "observer": 4_000_000, "observer_turns": 500_000}
 
 _CACHE: dict[Callable[..., Any], Callable[..., Any]] = {}

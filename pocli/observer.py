@@ -264,21 +264,39 @@ def active_intervals(e: FloatArray, tol_J: float, *, jit: bool = True) -> list[t
     the end of the run). Returns ``(start, end, generated_J)`` with indices into
     ``e`` (start -1 = before the first sample, where E = 0). Long runs (more than
     ``pocli._jit.JIT_MIN_SAMPLES["observer"]`` samples) use the numba-compiled loop over every sample when
-    numba is installed; otherwise the loop runs over the turning points, compiled
-    when there are at least ``JIT_MIN_SAMPLES["observer_turns"]`` of them (a noisy
-    E turns about every second sample), else in Python (``jit=False``: always
-    Python over the turning points, the reference).
+    numba is installed, and so do runs estimated to have at least
+    ``JIT_MIN_SAMPLES["observer_turns"]`` turning points (:func:`_compiled_pays`);
+    otherwise the Python loop runs over the turning points (``jit=False``:
+    always the latter, the reference).
     """
-    if jit and use_compiled(e.shape[0], "observer"):
+    if jit and _compiled_pays(e):
         fn = compiled(_zigzag)
         if fn is not _zigzag:
             return _run_zigzag(fn, e, None, tol_J)
-    pts = _extrema(e)
-    if jit and use_compiled(pts.shape[0], "observer_turns"):
-        fn = compiled(_zigzag)
-        if fn is not _zigzag:
-            return _run_zigzag(fn, e, pts, tol_J)
-    return _run_zigzag(_zigzag, e, pts, tol_J)
+    return _run_zigzag(_zigzag, e, _extrema(e), tol_J)
+
+
+# Samples at the start of E whose turning points estimate those of the whole run.
+_PROBE = 1 << 16
+
+
+def _compiled_pays(e: FloatArray) -> bool:
+    """Whether the observer's compiled loops pay for numba's import on ``e``.
+
+    From ``JIT_MIN_SAMPLES["observer"]`` samples, or when E is estimated (from
+    its first ``_PROBE`` samples) to turn at least ``JIT_MIN_SAMPLES["observer_turns"]``
+    times: the Python zig-zag costs per turning point, and a noisy E turns
+    about every second sample.
+    """
+    n = e.shape[0]
+    if use_compiled(n, "observer"):
+        return True
+    if not use_compiled(n, "observer_turns"):
+        return False
+    head = np.diff(e[:_PROBE])
+    steps = head[head != 0.0]
+    turns = int(np.count_nonzero((steps[1:] > 0) != (steps[:-1] > 0)))
+    return use_compiled(turns * n // max(head.shape[0], 1), "observer_turns")
 
 
 def _run_zigzag(
@@ -401,7 +419,7 @@ def scan(e: FloatArray, *, jit: bool = True) -> tuple[int, float, float, int, in
     otherwise (and with ``jit=False``) numpy: ``argmin``, :func:`generated_max`
     and :func:`flow`.
     """
-    if jit and use_compiled(e.shape[0], "observer"):
+    if jit and _compiled_pays(e):
         fn = compiled(_scan)
         if fn is not _scan:
             out = np.empty(6)

@@ -329,10 +329,15 @@ def test_active_intervals_of_a_staircase() -> None:
 def test_a_noisy_run_with_many_turning_points_uses_the_compiled_loop_and_agrees() -> None:
     # A random walk turns about every second sample: 1.2 M samples, over 500 k turning points.
     from pocli._jit import JIT_MIN_SAMPLES
-    from pocli.observer import _extrema
+    from pocli.observer import _compiled_pays, _extrema, scan
 
     e = np.cumsum(np.random.default_rng(3).normal(size=1_200_000))
     assert JIT_MIN_SAMPLES["observer_turns"] <= _extrema(e).shape[0] and e.shape[0] < JIT_MIN_SAMPLES["observer"]
+    assert _compiled_pays(e)
+    assert not _compiled_pays(np.linspace(0.0, 1.0, 1_200_000))  # smooth: few turning points, plain numpy
+    assert not _compiled_pays(e[:400_000])  # under 500 k samples cannot have 500 k turning points
+    fast, plain = scan(e), scan(e, jit=False)
+    assert fast[:5] == plain[:5] and fast[5] == pytest.approx(plain[5], rel=1e-12)  # the flow: a sum's rounding
     got = active_intervals(e, tol_J=5.0)
     assert got == active_intervals(e, tol_J=5.0, jit=False)
     assert len(got) > 1000
