@@ -93,6 +93,19 @@ def _add_verify(p: Any) -> None:
     )
 
 
+# pocli.report.emit_mcap.ENCODINGS, spelled out so that building the parser imports no numpy (a test compares).
+EMIT_MCAP_ENCODINGS = ("cdr", "json")
+
+
+def _add_emit_encoding(p: Any) -> None:
+    p.add_argument(
+        "--emit-mcap-encoding",
+        choices=EMIT_MCAP_ENCODINGS,
+        default=EMIT_MCAP_ENCODINGS[0],
+        help="with --emit-mcap, the per-sample channels as ROS 2 CDR messages (default) or JSON",
+    )
+
+
 def _add_audit(sub: Any) -> None:
     p = sub.add_parser(
         "audit",
@@ -126,12 +139,13 @@ def _add_audit(sub: Any) -> None:
     )
     p.add_argument("--html", metavar="REPORT.html", help="write a self-contained HTML report (one FILE only)")
     p.add_argument("--emit-mcap", metavar="OUT.mcap", help="write energies and findings as MCAP channels (one FILE)")
+    _add_emit_encoding(p)
     p.add_argument(
         "--emit-mcap-every",
         type=_at_least_one,
         default=1,
         metavar="N",
-        help="with --emit-mcap, write every Nth sample (default 1)",
+        help="with --emit-mcap, write every Nth sample (default 1), for a file N times smaller",
     )
     p.add_argument("--quiet", "-q", action="store_true", help="print nothing but errors")
     _add_verify(p)
@@ -210,7 +224,7 @@ def _cmd_audit(args: argparse.Namespace) -> int:
         if args.emit_mcap:
             from pocli.report.emit_mcap import emit_mcap
 
-            emit_mcap(result, args.emit_mcap, every=args.emit_mcap_every)
+            emit_mcap(result, args.emit_mcap, every=args.emit_mcap_every, encoding=args.emit_mcap_encoding)
         if not args.quiet and args.json != "-":
             if len(paths) > 1:
                 print()
@@ -266,6 +280,7 @@ def _add_replay(sub: Any) -> None:
     p.add_argument(
         "--emit-mcap", metavar="OUT.mcap", help="write energies and each variant's PC force as MCAP channels"
     )
+    _add_emit_encoding(p)
     p.add_argument("--quiet", "-q", action="store_true", help="print nothing but errors")
     _add_verify(p)
     p.set_defaults(handler=_cmd_replay)
@@ -294,7 +309,12 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     if args.emit_mcap:
         from pocli.report.emit_mcap import emit_mcap
 
-        emit_mcap(result.audit, args.emit_mcap, pc_forces={v.name: v.pc_force() for v in result.variants})
+        emit_mcap(
+            result.audit,
+            args.emit_mcap,
+            pc_forces={v.name: v.pc_force() for v in result.variants},
+            encoding=args.emit_mcap_encoding,
+        )
     if not args.quiet and args.json != "-":
         print(replay_summary(result))
     return EXIT_OK

@@ -34,7 +34,7 @@ from __future__ import annotations
 import json
 import struct
 import zlib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from fractions import Fraction
 from functools import cache
@@ -51,9 +51,10 @@ if TYPE_CHECKING:
     from pocli.auditing import AuditResult
     from pocli.observer import Figures
 
-__all__ = ["NUMBER_WIDTH", "PROFILE", "emit_mcap", "json_numbers"]
+__all__ = ["ENCODINGS", "NUMBER_WIDTH", "PROFILE", "emit_mcap", "json_numbers"]
 
-PROFILE = ""  # no ROS profile: plain JSON channels
+PROFILE = ""  # no ROS profile: the findings and summary are JSON channels whatever the encoding
+ENCODINGS = ("cdr", "json")  # of the per-sample channels; the first is the default
 FloatArray = npt.NDArray[np.float64]
 U8Array = npt.NDArray[np.uint8]
 _MAGIC = b"\x89MCAP0\r\n"
@@ -122,6 +123,32 @@ _PC_SCHEMA = {
     "type": "object",
     "properties": {"force_N": {"type": "array", "items": {"type": "number"}}},
     "required": ["force_N"],
+}
+
+
+# The ROS 2 message definitions of the per-sample channels with ``encoding="cdr"`` (ROS field names are lower
+# case: energy_j is the JSON schema's energy_J), by the title of their JSON schema.
+_CDR_SCHEMAS = {
+    "pocli.BlockEnergy": (
+        "pocli_msgs/msg/BlockEnergy",
+        "# Passivity observer E(n) of a block or link (Hannaford & Ryu 2002, eqs. 3-4)\n"
+        "float64 energy_j  # E(n), J; > 0 means net energy into the block\n"
+        "bool active  # inside one of the block's active intervals\n",
+    ),
+    "pocli.PortEnergy": (
+        "pocli_msgs/msg/PortEnergy",
+        "# Passivity observer E(n) of one port (eq. 3)\nfloat64 energy_j  # J\n",
+    ),
+    "pocli.TellegenResidual": (
+        "pocli_msgs/msg/TellegenResidual",
+        "# Sum of block and link energies minus the energy through the open ports (eqs. 10-12)\n"
+        "float64 residual_j  # J\n",
+    ),
+    "pocli.PCForce": (
+        "pocli_msgs/msg/PCForce",
+        "# Force of a passivity controller variant replayed on the run (open loop)\n"
+        "float64[] force_n  # N, one per axis\n",
+    ),
 }
 
 
@@ -231,34 +258,35 @@ def json_numbers(x: npt.ArrayLike, out: U8Array | None = None) -> U8Array:
 _PAIRS = np.frombuffer("".join(f"{i:02d}" for i in range(100)).encode(), dtype="<u2")  # "00".."99" as uint16
 
 
+Sel = slice | npt.NDArray[np.intp]  # the kept samples of a chunk: a slice (every sample) or their indices
+Fill = Callable[[Sel, U8Array], None]
+
+
 class _Stream:
-    """One channel written at every kept sample: its payload is ``width`` bytes, made by ``fill(k, out)``."""
+    """One channel written at every kept sample, with a fixed-width payload.
+
+    ``template`` is the payload with its constant bytes in place; ``columns``
+    are ``(offset, dtype, values)`` written as binary numbers straight into the
+    row (CDR), ``fills`` are ``(offset, width, fill)`` that write text into
+    their byte columns (JSON).
+    """
 
     def __init__(
-        self, cid: int, parts: list[bytes | Callable[[npt.NDArray[np.intp], U8Array], None]], widths: list[int]
+        self,
+        cid: int,
+        template: bytes,
+        columns: Sequence[tuple[int, str, npt.NDArray[Any]]] = (),
+        fills: Sequence[tuple[int, int, Fill]] = (),
     ) -> None:
         self.cid = cid
-        self.parts = parts
-        self.widths = widths
-        self.width = sum(widths)
-
-    def template(self) -> bytes:
-        """The payload with its constant parts in place (the numbers and flags blank)."""
-        return b"".join(
-            part if isinstance(part, bytes) else b" " * w for part, w in zip(self.parts, self.widths, strict=True)
-        )
-
-    def fill(self, k: npt.NDArray[np.intp], out: U8Array) -> None:
-        """Write the variable parts of the payloads of the kept samples ``k`` into ``out`` (a template copy)."""
-        at = 0
-        for part, w in zip(self.parts, self.widths, strict=True):
-            if not isinstance(part, bytes):
-                part(k, out[:, at : at + w])
-            at += w
+        self.template = template
+        self.columns = list(columns)
+        self.fills = list(fills)
+        self.width = len(template)
 
 
-def _numbers(e: FloatArray) -> Callable[[npt.NDArray[np.intp], U8Array], None]:
-    def fill(k: npt.NDArray[np.intp], out: U8Array) -> None:
+def _numbers(e: FloatArray) -> Fill:
+    def fill(k: Sel, out: U8Array) -> None:
         json_numbers(e[k], out)
 
     return fill
@@ -267,27 +295,48 @@ def _numbers(e: FloatArray) -> Callable[[npt.NDArray[np.intp], U8Array], None]:
 _FLAGS = np.frombuffer(b"falsetrue ", dtype=np.uint8).reshape(2, 5)
 
 
-def _energy_stream(cid: int, e: FloatArray, active: npt.NDArray[np.bool_]) -> _Stream:
-    def flags(k: npt.NDArray[np.intp], out: U8Array) -> None:
-        out[:] = _FLAGS[active[k].astype(np.intp)]
+def _json_stream(cid: int, keys: list[tuple[str, FloatArray]], active: npt.NDArray[np.bool_] | None) -> _Stream:
+    """``{"key": number, ...}`` (or ``{"key": [numbers]}`` for a vector), with ``"active"`` when given."""
+    template = b"{"
+    fills: list[tuple[int, int, Fill]] = []
+    for i, (key, e) in enumerate(keys):
+        template += (b"," if i else b"") + f'"{key}":'.encode()
+        cols = [e] if e.ndim == 1 else [e[:, j] for j in range(e.shape[1])]
+        template += b"[" if e.ndim == 2 else b""
+        for j, col in enumerate(cols):
+            template += b"," if j else b""
+            fills.append((len(template), NUMBER_WIDTH, _numbers(col)))
+            template += b" " * NUMBER_WIDTH
+        template += b"]" if e.ndim == 2 else b""
+    if active is not None:
+        template += b',"active":'
 
-    head, mid, end = b'{"energy_J":', b',"active":', b"}"
-    return _Stream(cid, [head, _numbers(e), mid, flags, end], [len(head), NUMBER_WIDTH, len(mid), 5, len(end)])
+        def flags(k: Sel, out: U8Array) -> None:
+            out[:] = _FLAGS[active[k].astype(np.intp)]
+
+        fills.append((len(template), 5, flags))
+        template += b" " * 5
+    return _Stream(cid, template + b"}", fills=fills)
 
 
-def _scalar_stream(cid: int, e: FloatArray, key: str) -> _Stream:
-    head = f'{{"{key}":'.encode()
-    return _Stream(cid, [head, _numbers(e), b"}"], [len(head), NUMBER_WIDTH, 1])
+# CDR (little endian, https://design.ros2.org/articles/generated_interfaces_cpp.html): a 4-byte encapsulation
+# header, then the fields aligned to their size counted from after the header.
+_CDR_LE = b"\x00\x01\x00\x00"
 
 
-def _vector_stream(cid: int, f: FloatArray) -> _Stream:
-    parts: list[bytes | Callable[[npt.NDArray[np.intp], U8Array], None]] = [b'{"force_N":[']
-    for j in range(f.shape[1]):
-        if j:
-            parts.append(b",")
-        parts.append(_numbers(f[:, j]))
-    parts.append(b"]}")
-    return _Stream(cid, parts, [NUMBER_WIDTH if callable(x) else len(x) for x in parts])
+def _cdr_stream(cid: int, e: FloatArray, active: npt.NDArray[np.bool_] | None) -> _Stream:
+    """``float64 x`` (and ``bool active``) for an (n,) ``e``; ``float64[] x`` (a length, 4 pad bytes) for (n, d)."""
+    if e.ndim == 1:
+        columns: list[tuple[int, str, npt.NDArray[Any]]] = [(4, "<f8", e)]
+        template = _CDR_LE + bytes(8)
+    else:
+        d = e.shape[1]
+        columns = [(12 + 8 * j, "<f8", e[:, j]) for j in range(d)]
+        template = _CDR_LE + struct.pack("<I", d) + bytes(4 + 8 * d)
+    if active is not None:
+        columns.append((len(template), "u1", active.view(np.uint8)))
+        template += b"\x00"
+    return _Stream(cid, template, columns=columns)
 
 
 def _string(text: str) -> bytes:
@@ -362,15 +411,15 @@ def emit_mcap(
     *,
     every: int = 1,
     pc_forces: Mapping[str, npt.ArrayLike] | None = None,
+    encoding: str = "cdr",
     chunk_size: int = 4 * 1024 * 1024,
     level: int = 1,
 ) -> Path:
-    """Write the energies, findings and summary of an audit as JSON channels of an MCAP file.
+    """Write the energies, findings and summary of an audit as channels of an MCAP file.
 
-    The Message records are built in bulk with numpy (every energy payload
-    has a fixed width, see :func:`json_numbers`) and written in zstd chunks
-    with chunk indexes and statistics, as the mcap library's writer does
-    without message indexes.
+    The Message records are built in bulk with numpy (every per-sample
+    payload has a fixed width) and written in zstd chunks with chunk indexes
+    and statistics, as the mcap library's writer does without message indexes.
 
     Parameters
     ----------
@@ -385,6 +434,11 @@ def emit_mcap(
     pc_forces
         Optional ``{variant name: (n,) or (n, d) PC force}`` on the audited
         clock (from a replay), written as ``/pocli/replay/<variant>/pc_force``.
+    encoding
+        Of the per-sample channels: ``"cdr"`` (ROS 2 messages, ``ros2msg``
+        schemas; the default, the cheaper to write) or ``"json"`` (JSON Schema,
+        every number in the 24 bytes of :func:`json_numbers`). The findings and
+        the summary are JSON in both.
     chunk_size
         MCAP chunk size in bytes (uncompressed, approximately).
     level
@@ -397,6 +451,8 @@ def emit_mcap(
     """
     if every < 1:
         raise UsageError(f"--emit-mcap: every must be >= 1, not {every}")
+    if encoding not in ENCODINGS:
+        raise UsageError(f"--emit-mcap-encoding: {encoding!r} is not one of {', '.join(ENCODINGS)}")
     p = Path(path)
     obs = result.observation
     t_ns = result.bound.t_ns
@@ -417,36 +473,46 @@ def emit_mcap(
     schema_records: list[bytes] = []
     channel_records: list[bytes] = []
 
-    def schema(body: dict[str, Any]) -> int:
-        name = str(body["title"])
+    def schema(body: dict[str, Any], cdr: bool) -> int:
+        name, kind = str(body["title"]), "jsonschema"
+        data = b""
+        if cdr:
+            name, text = _CDR_SCHEMAS[name]
+            kind, data = "ros2msg", text.encode()
         if name not in schemas:
             schemas[name] = len(schemas) + 1
-            data = json.dumps(body).encode()
+            data = data or json.dumps(body).encode()
             rec = _record(
                 _SCHEMA,
-                struct.pack("<H", schemas[name])
-                + _string(name)
-                + _string("jsonschema")
-                + struct.pack("<I", len(data))
-                + data,
+                struct.pack("<H", schemas[name]) + _string(name) + _string(kind) + struct.pack("<I", len(data)) + data,
             )
             schema_records.append(rec)
             setup.append(rec)
         return schemas[name]
 
-    def channel(topic: str, body: dict[str, Any], unit: str) -> int:
-        sid = schema(body)
+    def channel(topic: str, body: dict[str, Any], unit: str, per_sample: bool = True) -> int:
+        cdr = per_sample and encoding == "cdr"
+        sid = schema(body, cdr)
         cid = len(channel_records) + 1
         meta = b"".join(_string(k) + _string(v) for k, v in (("pocli_source", result.source), ("unit", unit)))
         rec = _record(
             _CHANNEL,
-            struct.pack("<HH", cid, sid) + _string(topic) + _string("json") + struct.pack("<I", len(meta)) + meta,
+            struct.pack("<HH", cid, sid)
+            + _string(topic)
+            + _string("cdr" if cdr else "json")
+            + struct.pack("<I", len(meta))
+            + meta,
         )
         channel_records.append(rec)
         setup.append(rec)
         return cid
 
-    # (channel id, payload maker) of the channels written at every kept sample, in the order of today's writer.
+    def stream(cid: int, key: str, e: FloatArray, active: npt.NDArray[np.bool_] | None) -> _Stream:
+        if encoding == "cdr":
+            return _cdr_stream(cid, e, active)
+        return _json_stream(cid, [(key, e)], active)
+
+    # The channels written at every kept sample, in the order of the mcap library's writer before.
     streams: list[_Stream] = []
     for fig in obs.blocks + obs.links:
         role = "link" if fig.kind == "link" else "block"
@@ -454,19 +520,19 @@ def emit_mcap(
         if e is None:
             continue
         cid = channel(f"/pocli/{role}/{fig.name}/energy", _ENERGY_SCHEMA, "J")
-        streams.append(_energy_stream(cid, e, _active_mask(fig, t_s)))
+        streams.append(stream(cid, "energy_J", e, _active_mask(fig, t_s)))
     for key, e in obs.port_energy.items():
         block, _, port = key.partition(".")
         cid = channel(f"/pocli/port/{block}/{port}/energy", _PORT_SCHEMA, "J")
-        streams.append(_scalar_stream(cid, e, "energy_J"))
+        streams.append(stream(cid, "energy_J", e, None))
     cid = channel("/pocli/tellegen_residual", _RESIDUAL_SCHEMA, "J")
-    streams.append(_scalar_stream(cid, obs.residual, "residual_J"))
+    streams.append(stream(cid, "residual_J", obs.residual, None))
     for name, f in forces.items():
         cid = channel(f"/pocli/replay/{name}/pc_force", _PC_SCHEMA, "N")
-        streams.append(_vector_stream(cid, f))
+        streams.append(stream(cid, "force_N", f, None))
 
-    summary_id = channel("/pocli/summary", _SUMMARY_SCHEMA, "")
-    findings_id = channel("/pocli/findings", _FINDING_SCHEMA, "")
+    summary_id = channel("/pocli/summary", _SUMMARY_SCHEMA, "", per_sample=False)
+    findings_id = channel("/pocli/findings", _FINDING_SCHEMA, "", per_sample=False)
     doc = result.to_dict()
     summary = {
         "source": doc["source"],
@@ -507,7 +573,9 @@ def emit_mcap(
         fields[f"seq{c}"] = (np.dtype("<u4"), at + 11)
         fields[f"log{c}"] = (np.dtype("<u8"), at + 15)
         fields[f"pub{c}"] = (np.dtype("<u8"), at + 23)
-        template += struct.pack("<BQHIQQ", _MESSAGE, 22 + st.width, st.cid, 0, 0, 0) + st.template()
+        for i, (off, dt, _) in enumerate(st.columns):
+            fields[f"col{c}_{i}"] = (np.dtype(dt), at + _MSG_HEADER.itemsize + off)
+        template += struct.pack("<BQHIQQ", _MESSAGE, 22 + st.width, st.cid, 0, 0, 0) + st.template
         payload_at.append(at + _MSG_HEADER.itemsize)
     row_bytes = len(template)
     row_dtype = np.dtype(
@@ -523,7 +591,7 @@ def emit_mcap(
 
     def rows_records(a: int, b: int) -> memoryview:
         """The Message records of kept rows a..b: one fixed-width record per stream and row."""
-        k = idx[a:b]
+        k: Sel = slice(a, b) if every == 1 else idx[a:b]
         m = b - a
         g = np.arange(a, b, dtype=np.int64)
         shift = g * n_streams + np.searchsorted(before, g, side="right")
@@ -535,7 +603,10 @@ def emit_mcap(
             rows[f"seq{c}"] = (shift + c) & 0xFFFFFFFF
             rows[f"log{c}"] = log
             rows[f"pub{c}"] = log
-            st.fill(k, mat[:, payload_at[c] : payload_at[c] + st.width])
+            for i, (_, _, values) in enumerate(st.columns):
+                rows[f"col{c}_{i}"] = values[k]
+            for off, w, fill in st.fills:
+                fill(k, mat[:, payload_at[c] + off : payload_at[c] + off + w])
         return mat.reshape(-1).data  # no copy: a new array each chunk, read by the worker only
 
     # A temporary file renamed over ``path`` once the summary is written (pocli.outputs).

@@ -1,4 +1,9 @@
-"""--emit-mcap: energies, findings and PC forces as JSON channels, read back with the mcap library."""
+"""--emit-mcap: energies, findings and PC forces as MCAP channels (CDR or JSON), read back with the mcap library.
+
+Every file is read with the mcap library's reader with CRCs checked, the CDR
+messages decoded by mcap_ros2's decoder, and compared with the audit's arrays
+and with what the mcap library's writer writes.
+"""
 
 from __future__ import annotations
 
@@ -12,13 +17,16 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from mcap.decoder import DecoderFactory
 from mcap.reader import make_reader
+from mcap.records import Schema
+from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from pocli.auditing import audit
 from pocli.errors import UsageError
 from pocli.network import Network
 from pocli.recording import Recording, Signal
-from pocli.report.emit_mcap import NUMBER_WIDTH, emit_mcap, json_numbers
+from pocli.report.emit_mcap import ENCODINGS, NUMBER_WIDTH, emit_mcap, json_numbers
 
 T0_NS = 1_700_000_000_123_456_789  # an absolute clock, as a robot log has
 
@@ -57,24 +65,42 @@ def result() -> Any:
     return _result()
 
 
-def _read(path: Path) -> tuple[dict[str, Any], dict[str, list[tuple[int, dict[str, Any]]]]]:
+class _JsonDecoders(DecoderFactory):
+    """``json.loads`` for the JSON channels (the mcap library has no JSON decoder of its own)."""
+
+    def decoder_for(self, message_encoding: str, schema: Schema | None) -> Any:
+        return json.loads if message_encoding == "json" else None
+
+
+# The ROS 2 field names (lower case) of the CDR channels, by their JSON names.
+_ROS_NAMES = {"energy_J": "energy_j", "residual_J": "residual_j", "force_N": "force_n", "active": "active"}
+_EVENT_TOPICS = ("/pocli/findings", "/pocli/summary")
+
+
+def _read(path: Path, encoding: str = "cdr") -> tuple[dict[str, Any], dict[str, list[tuple[int, dict[str, Any]]]]]:
+    """Schema/channel by topic and (log_time, fields by their JSON names) by topic, decoded, CRCs checked."""
     channels: dict[str, Any] = {}
     messages: dict[str, list[tuple[int, dict[str, Any]]]] = defaultdict(list)
+    json_names = {ros: name for name, ros in _ROS_NAMES.items()}
     with path.open("rb") as fh:
-        reader = make_reader(fh)
+        reader = make_reader(fh, validate_crcs=True, decoder_factories=[Ros2DecoderFactory(), _JsonDecoders()])
         assert reader.get_header().profile == ""
-        for schema, channel, message in reader.iter_messages():
-            assert schema is not None and schema.encoding == "jsonschema"
-            assert channel.message_encoding == "json"
+        for schema, channel, message, decoded in reader.iter_decoded_messages():
+            cdr = encoding == "cdr" and channel.topic not in _EVENT_TOPICS
+            assert schema is not None and schema.encoding == ("ros2msg" if cdr else "jsonschema")
+            assert channel.message_encoding == ("cdr" if cdr else "json")
             channels[channel.topic] = (schema, channel)
             assert message.publish_time == message.log_time
-            messages[channel.topic].append((message.log_time, json.loads(message.data)))
+            if cdr:
+                decoded = {json_names[k]: getattr(decoded, k) for k in decoded.__slots__}
+            messages[channel.topic].append((message.log_time, decoded))
     return channels, messages
 
 
-def test_channels_are_time_aligned_with_the_input(result: Any, tmp_path: Path) -> None:
-    out = emit_mcap(result, tmp_path / "energy.mcap")
-    channels, messages = _read(out)
+@pytest.mark.parametrize("encoding", ENCODINGS)
+def test_channels_are_time_aligned_with_the_input(result: Any, tmp_path: Path, encoding: str) -> None:
+    out = emit_mcap(result, tmp_path / "energy.mcap", encoding=encoding)
+    channels, messages = _read(out, encoding)
     obs = result.observation
     link = obs.links[0].name
     assert set(channels) == {
@@ -97,7 +123,9 @@ def test_channels_are_time_aligned_with_the_input(result: Any, tmp_path: Path) -
     ):
         got = messages[topic]
         assert [t for t, _ in got] == t_ns.tolist()  # log_time = the run's own timestamps
-        assert np.array_equal(np.array([m[key] for _, m in got]), expected)  # exact round trip
+        values = np.array([m[key] for _, m in got])
+        assert values.dtype == np.float64 and np.array_equal(values, expected)  # exact round trip
+        assert np.array_equal(np.signbit(values), np.signbit(expected))  # -0.0 too
     ve = result.block("ve")
     assert ve.active_intervals
     flags = np.array([m["active"] for _, m in messages["/pocli/block/ve/energy"]])
@@ -107,12 +135,18 @@ def test_channels_are_time_aligned_with_the_input(result: Any, tmp_path: Path) -
         inside |= (t_s >= iv.start_s) & (t_s <= iv.end_s)
     assert np.array_equal(flags, inside)
     schema, channel = channels["/pocli/block/ve/energy"]
-    body = json.loads(schema.data)
-    assert body["required"] == ["energy_J", "active"] and channel.metadata["unit"] == "J"
+    assert channel.metadata == {"pocli_source": "wall.mcap", "unit": "J"}
+    if encoding == "json":
+        assert schema.name == "pocli.BlockEnergy" and json.loads(schema.data)["required"] == ["energy_J", "active"]
+    else:
+        assert schema.name == "pocli_msgs/msg/BlockEnergy"
+        fields = [line.split("#")[0].split() for line in schema.data.decode().splitlines()]
+        assert [f for f in fields if f] == [["float64", "energy_j"], ["bool", "active"]]
 
 
-def test_findings_and_summary(result: Any, tmp_path: Path) -> None:
-    _, messages = _read(emit_mcap(result, tmp_path / "e.mcap"))
+@pytest.mark.parametrize("encoding", ENCODINGS)
+def test_findings_and_summary(result: Any, tmp_path: Path, encoding: str) -> None:
+    _, messages = _read(emit_mcap(result, tmp_path / "e.mcap", encoding=encoding), encoding)
     found = messages["/pocli/findings"]
     assert len(found) == len(result.findings) > 0
     assert sorted(m["code"] for _, m in found) == sorted(f.code for f in result.findings)
@@ -130,16 +164,22 @@ def test_findings_and_summary(result: Any, tmp_path: Path) -> None:
     assert {b["name"] for b in summary["blocks"]} == {"ve", "dev"}
 
 
-def test_every_and_pc_force_hook(result: Any, tmp_path: Path) -> None:
+@pytest.mark.parametrize("encoding", ENCODINGS)
+def test_every_and_pc_force_hook(result: Any, tmp_path: Path, encoding: str) -> None:
     n = result.samples
     fpc = np.linspace(0.0, 1.0, n)
-    _, messages = _read(emit_mcap(result, tmp_path / "e.mcap", every=100, pc_forces={"series": fpc}))
+    out = emit_mcap(result, tmp_path / "e.mcap", every=100, pc_forces={"series": fpc}, encoding=encoding)
+    _, messages = _read(out, encoding)
     times = [t for t, _ in messages["/pocli/block/ve/energy"]]
-    expected = result.bound.t_ns[list(range(0, n, 100)) + ([n - 1] if (n - 1) % 100 else [])]
+    kept = list(range(0, n, 100)) + ([n - 1] if (n - 1) % 100 else [])
+    expected = result.bound.t_ns[kept]
     assert times == expected.tolist()
     pc = messages["/pocli/replay/series/pc_force"]
     assert [t for t, _ in pc] == times
     assert pc[-1][1]["force_N"] == [1.0]
+    assert [m["force_N"] for _, m in pc] == [[x] for x in fpc[kept].tolist()]
+    with pytest.raises(UsageError, match=r"--emit-mcap-encoding: 'xml' is not one of cdr, json"):
+        emit_mcap(result, tmp_path / "x.mcap", encoding="xml")
     with pytest.raises(UsageError, match="every must be >= 1"):
         emit_mcap(result, tmp_path / "x.mcap", every=0)
     with pytest.raises(UsageError, match=r"PC force of variant 'bad' has 3 samples"):
@@ -148,9 +188,16 @@ def test_every_and_pc_force_hook(result: Any, tmp_path: Path) -> None:
         emit_mcap(result, tmp_path / "missing" / "x.mcap")
 
 
-def _reference_emit(result: Any, path: Path, every: int = 1, pc_forces: dict[str, Any] | None = None) -> Path:
-    """The writer before issue 10: one ``add_message`` of the mcap library per message, payloads by ``repr``."""
+def _reference_emit(
+    result: Any, path: Path, every: int = 1, pc_forces: dict[str, Any] | None = None, encoding: str = "json"
+) -> Path:
+    """The writer before issue 10: one ``add_message`` of the mcap library per message.
+
+    JSON payloads by ``repr``, CDR payloads by mcap_ros2's encoder from the
+    message definitions.
+    """
     from mcap.writer import CompressionType, IndexType, Writer
+    from mcap_ros2._dynamic import serialize_dynamic
 
     from pocli.report import emit_mcap as em
 
@@ -164,38 +211,58 @@ def _reference_emit(result: Any, path: Path, every: int = 1, pc_forces: dict[str
         w = Writer(fh, chunk_size=64 * 1024, compression=CompressionType.ZSTD, index_types=IndexType.CHUNK)
         w.start(profile="", library="pocli")
         sids: dict[str, int] = {}
+        encoders: dict[str, Any] = {}
 
-        def channel(topic: str, body: dict[str, Any], unit: str) -> int:
-            if body["title"] not in sids:
-                sids[body["title"]] = w.register_schema(body["title"], "jsonschema", json.dumps(body).encode())
-            return w.register_channel(topic, "json", sids[body["title"]], {"pocli_source": result.source, "unit": unit})
+        def channel(topic: str, body: dict[str, Any], unit: str, per_sample: bool = True) -> int:
+            name, kind, data, message_encoding = body["title"], "jsonschema", json.dumps(body).encode(), "json"
+            if per_sample and encoding == "cdr":
+                name, text = em._CDR_SCHEMAS[name]
+                kind, data, message_encoding = "ros2msg", text.encode(), "cdr"
+                encoders[topic] = serialize_dynamic(name, text)[name]
+            if name not in sids:
+                sids[name] = w.register_schema(name, kind, data)
+            return w.register_channel(
+                topic, message_encoding, sids[name], {"pocli_source": result.source, "unit": unit}
+            )
+
+        def payloads(topic: str, key: str, values: Any, active: Any = None) -> list[bytes]:
+            if encoding == "cdr":
+                ros = {k: _ROS_NAMES[k] for k in (key, "active")}
+                if active is None:
+                    return [encoders[topic]({ros[key]: x}) for x in values]
+                return [encoders[topic]({ros[key]: x, "active": a}) for x, a in zip(values, active, strict=True)]
+
+            def number(x: Any) -> str:
+                return "[" + ",".join(map(repr, x)) + "]" if isinstance(x, list) else repr(x)
+
+            if active is None:
+                return [f'{{"{key}":{number(x)}}}'.encode() for x in values]
+            return [
+                f'{{"{key}":{number(x)},"active":{"true" if a else "false"}}}'.encode()
+                for x, a in zip(values, active, strict=True)
+            ]
 
         streams = []
         for fig in obs.blocks + obs.links:
             role = "link" if fig.kind == "link" else "block"
             e = (obs.block_energy if role == "block" else obs.link_energy)[fig.name]
             act = em._active_mask(fig, obs.clock.t_s)
-            streams.append(
-                (
-                    channel(f"/pocli/{role}/{fig.name}/energy", em._ENERGY_SCHEMA, "J"),
-                    [
-                        f'{{"energy_J":{x!r},"active":{"true" if a else "false"}}}'
-                        for x, a in zip(e.tolist(), act.tolist(), strict=True)
-                    ],
-                )
-            )
+            topic = f"/pocli/{role}/{fig.name}/energy"
+            cid = channel(topic, em._ENERGY_SCHEMA, "J")
+            streams.append((cid, payloads(topic, "energy_J", e.tolist(), act.tolist())))
         for key, e in obs.port_energy.items():
             block, _, port = key.partition(".")
-            cid = channel(f"/pocli/port/{block}/{port}/energy", em._PORT_SCHEMA, "J")
-            streams.append((cid, [f'{{"energy_J":{x!r}}}' for x in e.tolist()]))
+            topic = f"/pocli/port/{block}/{port}/energy"
+            cid = channel(topic, em._PORT_SCHEMA, "J")
+            streams.append((cid, payloads(topic, "energy_J", e.tolist())))
         cid = channel("/pocli/tellegen_residual", em._RESIDUAL_SCHEMA, "J")
-        streams.append((cid, [f'{{"residual_J":{x!r}}}' for x in obs.residual.tolist()]))
+        streams.append((cid, payloads("/pocli/tellegen_residual", "residual_J", obs.residual.tolist())))
         for name, f in (pc_forces or {}).items():
-            cid = channel(f"/pocli/replay/{name}/pc_force", em._PC_SCHEMA, "N")
-            rows = np.asarray(f, dtype=float).reshape(n, -1).tolist()
-            streams.append((cid, ['{"force_N":[' + ",".join(map(repr, r)) + "]}" for r in rows]))
-        summary_id = channel("/pocli/summary", em._SUMMARY_SCHEMA, "")
-        findings_id = channel("/pocli/findings", em._FINDING_SCHEMA, "")
+            topic = f"/pocli/replay/{name}/pc_force"
+            cid = channel(topic, em._PC_SCHEMA, "N")
+            streams.append((cid, payloads(topic, "force_N", np.asarray(f, dtype=float).reshape(n, -1).tolist())))
+        summary_id = channel("/pocli/summary", em._SUMMARY_SCHEMA, "", per_sample=False)
+        findings_id = channel("/pocli/findings", em._FINDING_SCHEMA, "", per_sample=False)
         doc = result.to_dict()
         keys = ("source", "verdict", "blocks", "links", "tellegen_residual_rel")
         events = [(int(t_ns[0]), summary_id, json.dumps({k: doc[k] for k in keys}).encode())]
@@ -212,8 +279,8 @@ def _reference_emit(result: Any, path: Path, every: int = 1, pc_forces: dict[str
             while j < len(events) and events[j][0] <= when:
                 w.add_message(events[j][1], events[j][0], events[j][2], events[j][0], seq)
                 seq, j = seq + 1, j + 1
-            for cid, payloads in streams:
-                w.add_message(cid, when, payloads[i].encode(), when, seq)
+            for cid, data in streams:
+                w.add_message(cid, when, bytes(data[i]), when, seq)
                 seq += 1
         for ev_t, ev_c, ev_d in events[j:]:
             w.add_message(ev_c, ev_t, ev_d, ev_t, seq)
@@ -223,30 +290,44 @@ def _reference_emit(result: Any, path: Path, every: int = 1, pc_forces: dict[str
 
 
 def _everything(path: Path) -> tuple[list[Any], list[Any], Any]:
-    """Every message (topic, times, sequence, decoded JSON), the schema/channel metadata and the statistics."""
+    """Every message (topic, times, sequence, payload), the schema/channel metadata and the statistics.
+
+    JSON payloads and schemas are compared decoded (the number formats differ), CDR ones byte for byte.
+    """
+
+    def decoded(encoding: str, data: bytes) -> Any:
+        return json.loads(data) if encoding in ("json", "jsonschema") else data
+
     with path.open("rb") as fh:
         reader = make_reader(fh, validate_crcs=True)
         msgs = [
-            (c.topic, m.log_time, m.publish_time, m.sequence, json.loads(m.data))
+            (c.topic, m.log_time, m.publish_time, m.sequence, decoded(c.message_encoding, m.data))
             for _, c, m in reader.iter_messages(log_time_order=False)
         ]
         summary = reader.get_summary()
         assert summary is not None
         meta = [
-            (c.id, c.topic, c.message_encoding, c.metadata, s.name, s.encoding, json.loads(s.data))
+            (c.id, c.topic, c.message_encoding, c.metadata, s.name, s.encoding, decoded(s.encoding, s.data))
             for c in summary.channels.values()
             for s in [summary.schemas[c.schema_id]]
         ]
         return msgs, meta, summary.statistics
 
 
-@pytest.mark.parametrize(("every", "chunk_size"), [(1, 4 * 1024 * 1024), (1, 2000), (7, 5000)])
-def test_same_messages_as_the_mcap_library_writer(result: Any, tmp_path: Path, every: int, chunk_size: int) -> None:
+@pytest.mark.parametrize(
+    ("encoding", "every", "chunk_size"),
+    [(e, every, size) for e in ENCODINGS for every, size in [(1, 4 * 1024 * 1024), (1, 2000), (7, 5000)]],
+)
+def test_same_messages_as_the_mcap_library_writer(
+    result: Any, tmp_path: Path, encoding: str, every: int, chunk_size: int
+) -> None:
     from pocli.io import read
 
     forces = {"series": np.linspace(-1.0, 1.0, result.samples * 3).reshape(-1, 3) ** 3}
-    ours = emit_mcap(result, tmp_path / "ours.mcap", every=every, pc_forces=forces, chunk_size=chunk_size)
-    ref = _reference_emit(result, tmp_path / "ref.mcap", every=every, pc_forces=forces)
+    ours = emit_mcap(
+        result, tmp_path / "ours.mcap", every=every, pc_forces=forces, chunk_size=chunk_size, encoding=encoding
+    )
+    ref = _reference_emit(result, tmp_path / "ref.mcap", every=every, pc_forces=forces, encoding=encoding)
     got, got_meta, got_stats = _everything(ours)
     want, want_meta, want_stats = _everything(ref)
     assert len(got) == len(want) >= 7 * (result.samples // every)  # 7 channels a sample
