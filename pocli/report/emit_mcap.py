@@ -355,8 +355,9 @@ def _message(channel: int, seq: int, t: int, data: bytes) -> bytes:
 class _Chunks:
     """Writes Chunk records (zstd, with the CRC of the uncompressed records) and keeps their index entries.
 
-    A chunk is compressed on a worker thread (zstd and zlib release the GIL)
-    while the caller builds the next one; records reach the file in order.
+    A chunk is compressed on a worker thread (zstd releases the GIL) while the
+    caller computes its CRC and builds the next one (the two threads take
+    about the same time); records reach the file in order.
     """
 
     def __init__(self, fh: Any, level: int) -> None:
@@ -366,21 +367,22 @@ class _Chunks:
         self.zstd = zstandard.ZstdCompressor(level=level)
         self.index: list[bytes] = []
         self.pool = ThreadPoolExecutor(max_workers=1)
-        self.pending: tuple[Future[tuple[bytes, int]], int, int, int] | None = None
+        self.pending: tuple[Future[bytes], int, int, int, int] | None = None
 
-    def _pack(self, records: bytes | memoryview) -> tuple[bytes, int]:
-        return self.zstd.compress(records), zlib.crc32(records)
+    def _pack(self, records: bytes | memoryview) -> bytes:
+        return self.zstd.compress(records)
 
     def write(self, records: bytes | memoryview, start: int, end: int) -> None:
+        crc = zlib.crc32(records)  # while the worker compresses the previous chunk
         self.flush()
-        self.pending = (self.pool.submit(self._pack, records), len(records), start, end)
+        self.pending = (self.pool.submit(self._pack, records), len(records), crc, start, end)
 
     def flush(self) -> None:
         if self.pending is None:
             return
-        future, size, start, end = self.pending
+        future, size, crc, start, end = self.pending
         self.pending = None
-        packed, crc = future.result()
+        packed = future.result()
         offset = self.fh.tell()
         body = struct.pack("<QQQI", start, end, size, crc) + _string("zstd")
         # The record length covers the body, the byte-array length and the compressed records.
@@ -589,14 +591,13 @@ def emit_mcap(
     row_template = np.frombuffer(template, dtype=np.uint8)
     rows_per_chunk = max(1, chunk_size // max(row_bytes, 1))
 
-    def rows_records(a: int, b: int) -> memoryview:
-        """The Message records of kept rows a..b: one fixed-width record per stream and row."""
+    def rows_records(a: int, b: int, mat: U8Array) -> None:
+        """Write the Message records of kept rows a..b into ``mat`` (m, row_bytes): one record per stream and row."""
         k: Sel = slice(a, b) if every == 1 else idx[a:b]
         m = b - a
         g = np.arange(a, b, dtype=np.int64)
         shift = g * n_streams + np.searchsorted(before, g, side="right")
         log = kept_t[a:b].astype(np.uint64)
-        mat = np.empty((m, row_bytes), dtype=np.uint8)
         mat[:] = row_template
         rows = mat.view(row_dtype).reshape(m)
         for c, st in enumerate(streams):
@@ -607,7 +608,6 @@ def emit_mcap(
                 rows[f"col{c}_{i}"] = values[k]
             for off, w, fill in st.fills:
                 fill(k, mat[:, payload_at[c] + off : payload_at[c] + off + w])
-        return mat.reshape(-1).data  # no copy: a new array each chunk, read by the worker only
 
     # A temporary file renamed over ``path`` once the summary is written (pocli.outputs).
     with atomic_path(p, what="--emit-mcap") as tmp, tmp.open("wb") as fh:
@@ -620,13 +620,14 @@ def emit_mcap(
             for ci, a in enumerate(starts):
                 b = min(a + rows_per_chunk, n_rows)
                 last = ci == len(starts) - 1
-                pieces: list[bytes | memoryview] = [b"".join(setup)] if ci == 0 else []
+                # The chunk's records: bytes as they are, (a, b) the Message records of kept rows a..b.
+                pieces: list[bytes | tuple[int, int]] = [b"".join(setup)] if ci == 0 else []
                 times: list[int] = []  # log_time of the chunk's first and last messages (they are in time order)
                 cut = a
                 while j < len(events) and (before[j] < b or last):
                     r = int(before[j])
                     if r > cut:
-                        pieces.append(rows_records(cut, r))
+                        pieces.append((cut, r))
                         times += [int(kept_t[cut]), int(kept_t[r - 1])]
                         cut = r
                     ev_t, ev_c, ev_d = events[j]
@@ -634,9 +635,18 @@ def emit_mcap(
                     times.append(ev_t)
                     j += 1
                 if b > cut:
-                    pieces.append(rows_records(cut, b))
+                    pieces.append((cut, b))
                     times += [int(kept_t[cut]), int(kept_t[b - 1])]
-                chunks.write(pieces[0] if len(pieces) == 1 else b"".join(pieces), times[0], times[-1])
+                sizes = [len(x) if isinstance(x, bytes) else (x[1] - x[0]) * row_bytes for x in pieces]
+                buf = np.empty(sum(sizes), dtype=np.uint8)  # a new array each chunk, read by the worker only
+                at = 0
+                for x, size in zip(pieces, sizes, strict=True):
+                    if isinstance(x, bytes):
+                        buf[at : at + size] = np.frombuffer(x, dtype=np.uint8)
+                    else:
+                        rows_records(x[0], x[1], buf[at : at + size].reshape(-1, row_bytes))
+                    at += size
+                chunks.write(buf.data, times[0], times[-1])
         finally:
             chunks.close()
         fh.write(_record(_DATA_END, struct.pack("<I", 0)))
