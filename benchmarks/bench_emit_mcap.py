@@ -3,6 +3,11 @@
 The run is bench_observer.py's 1-hour 1 kHz 5-block CSV (``--hours`` scales it).
 Times: ``pocli.audit_file`` of the CSV, then ``emit_mcap`` of that audit (all
 samples), alternated ``--repeat`` times; the medians and their ratio. The goal is emit <= audit (ratio <= 1).
+Also the CPU time of each (all threads: the audit's CSV parser and the
+emitter's compression thread both use the second core), whose ratio moves less
+than the wall-clock one when other jobs share the machine.
+``--encoding cdr|json`` picks the per-sample encoding (default: the tree's default;
+a tree before ``--emit-mcap-encoding`` wrote JSON).
 
 The pocli tree measured is the one on ``sys.path``, so the same script measures
 another checkout::
@@ -34,6 +39,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hours", type=float, default=1.0)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--encoding", choices=("cdr", "json"), help="per-sample encoding (default: the tree's)")
     ap.add_argument("--json", action="store_true", help="print the figures as one JSON line")
     args = ap.parse_args()
 
@@ -43,17 +49,22 @@ def main() -> None:
     path = make_csv(args.hours)
     audits: list[float] = []
     emits: list[float] = []
+    audit_cpu: list[float] = []
+    emit_cpu: list[float] = []
+    options = {"encoding": args.encoding} if args.encoding else {}
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "energy.mcap"
         result = None
         for _ in range(args.repeat):  # alternated, so that a busy machine slows both alike
             result = None  # one audit in memory at a time
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             result = pocli.audit_file(path)
             audits.append(time.perf_counter() - t)
-            t = time.perf_counter()
-            emit_mcap(result, out)
+            audit_cpu.append(time.process_time() - c)
+            t, c = time.perf_counter(), time.process_time()
+            emit_mcap(result, out, **options)
             emits.append(time.perf_counter() - t)
+            emit_cpu.append(time.process_time() - c)
         audit_s, emit_s = statistics.median(audits), statistics.median(emits)
         assert result is not None
         size = out.stat().st_size
@@ -70,6 +81,10 @@ def main() -> None:
         "audit_s": audit_s,
         "emit_s": emit_s,
         "ratio": emit_s / audit_s,
+        "audit_cpu_s": statistics.median(audit_cpu),
+        "emit_cpu_s": statistics.median(emit_cpu),
+        "cpu_ratio": statistics.median(emit_cpu) / statistics.median(audit_cpu),
+        "encoding": args.encoding or "default",
         "us_per_message": emit_s / messages * 1e6,
         "file_MB": size / 1e6,
     }
@@ -79,7 +94,8 @@ def main() -> None:
     print(
         f"{figures['tree']}: {result.samples} samples, {messages} messages: audit {audit_s:.2f} s, "
         f"emit {emit_s:.2f} s ({figures['us_per_message']:.2f} us a message, {size / 1e6:.0f} MB) "
-        f"-> ratio {figures['ratio']:.2f}x (goal <= 1)"
+        f"-> ratio {figures['ratio']:.2f}x (goal <= 1); CPU time {figures['emit_cpu_s']:.2f} s against "
+        f"{figures['audit_cpu_s']:.2f} s, {figures['cpu_ratio']:.2f}x"
     )
 
 

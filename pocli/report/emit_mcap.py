@@ -1,15 +1,18 @@
 """``pocli audit FILE --emit-mcap out.mcap``: the audit's energies as MCAP channels.
 
 Other viewers (Foxglove, PlotJuggler) can then show pocli's observers beside
-the user's own topics. Every message is JSON with a JSON Schema
-(``jsonschema`` schema encoding, ``json`` message encoding), and its
-``log_time`` is the run's own timestamp of that sample (the audited clock,
-int64 ns as recorded), so the channels line up with the input.
+the user's own topics. The per-sample channels are ROS 2 messages
+(``ros2msg`` schemas, ``cdr`` message encoding; the default) or JSON with a
+JSON Schema (``encoding="json"``, ``--emit-mcap-encoding json``); the findings
+and the summary are JSON in both. A message's ``log_time`` is the run's own
+timestamp of that sample (the audited clock, int64 ns as recorded), so the
+channels line up with the input.
 
 Channels (docs/report.md):
 
-- ``/pocli/block/<name>/energy``: ``{"energy_J", "active"}`` per sample: the
-  block's PO E(n) (eq. 4) and whether n is inside one of its active intervals;
+- ``/pocli/block/<name>/energy``: ``{"energy_J", "active"}`` (CDR
+  ``float64 energy_j, bool active``) per sample: the block's PO E(n) (eq. 4)
+  and whether n is inside one of its active intervals;
 - ``/pocli/link/<name>/energy``: the same for an implicit link block;
 - ``/pocli/port/<block>/<port>/energy``: ``{"energy_J"}``, the port's PO (eq. 3);
 - ``/pocli/tellegen_residual``: ``{"residual_J"}`` (eqs. 10-12);
@@ -20,13 +23,15 @@ Channels (docs/report.md):
 - ``/pocli/replay/<variant>/pc_force``: ``{"force_N": [...]}`` per sample, when
   PC forces of a replay are given (the hook for ``pocli replay --emit-mcap``).
 
-The per-sample messages have fixed-width payloads (every number in the 24
-bytes of :func:`json_numbers`), so their Message records are built in bulk with
-numpy, a chunk at a time, and the records of the file (Header, Schema, Channel,
-Chunk, DataEnd, the summary's Schema/Channel/Statistics/ChunkIndex groups,
-SummaryOffset, Footer; https://mcap.dev/spec) are written here, with no
-per-message Python objects. The messages are those the mcap library's writer
-wrote before (tests/report/test_emit_mcap.py compares them one by one).
+The per-sample messages have fixed-width payloads (a CDR message is its
+encapsulation header and the float64/bool fields; a JSON number takes the 24
+bytes of :func:`json_numbers`), so their Message records are built in bulk
+with numpy, a chunk at a time, and the records of the file (Header, Schema,
+Channel, Chunk, DataEnd, the summary's Schema/Channel/Statistics/ChunkIndex
+groups, SummaryOffset, Footer; https://mcap.dev/spec) are written here, with
+no per-message Python objects. The messages are those the mcap library's
+writer writes (tests/report/test_emit_mcap.py compares them one by one, CDR
+payloads with mcap_ros2's encoder).
 """
 
 from __future__ import annotations

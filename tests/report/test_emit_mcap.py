@@ -367,3 +367,52 @@ def test_json_numbers_edges() -> None:
     assert got == xs
     assert out[xs.index(-1.5)].tobytes() == b"-1.5000000000000000e+000"
     assert out[xs.index(0.1)].tobytes() == b" 1.0000000000000001e-001"  # 17 digits, the same float64
+
+
+def _one_port_run(d: Path) -> Path:
+    """A small CSV run with its sidecar: a virtual environment on one port."""
+    n = 600
+    t = np.arange(n) * 1e-3
+    v = 0.2 * np.sin(2 * np.pi * 2 * t)
+    x = np.cumsum(v) * 1e-3
+    f = np.where(x > 0.005, 800.0 * (x - 0.005), 0.0)
+    run = d / "run.csv"
+    lines = ["t,v,f_ve"] + [f"{a!r},{b!r},{c!r}" for a, b, c in zip(t.tolist(), v.tolist(), f.tolist(), strict=True)]
+    run.write_text("\n".join(lines) + "\n")
+    (d / "run.pocli.toml").write_text(
+        '[[block]]\nname = "ve"\nkind = "virtual_environment"\n'
+        '[[block.port]]\nforce = "f_ve"\nvelocity = "v"\ndirection = "into"\n'
+    )
+    return run
+
+
+@pytest.mark.parametrize("encoding", [None, *ENCODINGS])
+def test_cli_emit_mcap_encoding(tmp_path: Path, encoding: str | None) -> None:
+    from pocli.cli import EMIT_MCAP_ENCODINGS, main
+
+    assert EMIT_MCAP_ENCODINGS == ENCODINGS  # the parser's copy (it imports no numpy)
+    run = _one_port_run(tmp_path)
+    out = tmp_path / "energy.mcap"
+    options = [] if encoding is None else ["--emit-mcap-encoding", encoding]
+    assert main(["audit", str(run), "--emit-mcap", str(out), "-q", *options]) == 0
+    expected = encoding or "cdr"  # the default
+    channels, messages = _read(out, expected)
+    assert channels["/pocli/block/ve/energy"][1].message_encoding == expected
+    assert len(messages["/pocli/block/ve/energy"]) == 600
+    replayed = tmp_path / "replay.mcap"
+    args = ["replay", str(run), "--block", "ve", "--variant", "series", "--emit-mcap", str(replayed), "-q", *options]
+    assert main(args) == 0
+    channels, messages = _read(replayed, expected)
+    assert channels["/pocli/replay/series/pc_force"][1].message_encoding == expected
+    assert len(messages["/pocli/replay/series/pc_force"]) == 600
+
+
+def test_cli_rejects_an_unknown_encoding(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from pocli.cli import main
+
+    run = _one_port_run(tmp_path)
+    with pytest.raises(SystemExit) as exc:
+        main(["audit", str(run), "--emit-mcap", str(tmp_path / "o.mcap"), "--emit-mcap-encoding", "xml"])
+    assert exc.value.code == 2
+    assert "--emit-mcap-encoding: invalid choice: 'xml'" in capsys.readouterr().err
+    assert not (tmp_path / "o.mcap").exists()
