@@ -7,7 +7,9 @@ and with what the mcap library's writer writes.
 
 from __future__ import annotations
 
+import functools
 import json
+import tempfile
 from collections import defaultdict
 from dataclasses import replace
 from pathlib import Path
@@ -416,3 +418,29 @@ def test_cli_rejects_an_unknown_encoding(tmp_path: Path, capsys: pytest.CaptureF
     assert exc.value.code == 2
     assert "--emit-mcap-encoding: invalid choice: 'xml'" in capsys.readouterr().err
     assert not (tmp_path / "o.mcap").exists()
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=1, max_size=40),
+    st.integers(min_value=1, max_value=3),
+)
+def test_cdr_values_are_the_float64_bits(values: list[float], axes: int) -> None:
+    # Any float64 (subnormals, -0.0, NaN payloads, the range ends) through a CDR channel and mcap_ros2's decoder.
+    result = _result_once()
+    n = result.samples
+    forces = np.resize(np.array(values), n * axes).reshape(n, axes)
+    with tempfile.TemporaryDirectory() as d:
+        out = emit_mcap(result, Path(d) / "f.mcap", pc_forces={"v": forces})
+        with out.open("rb") as fh:
+            reader = make_reader(fh, validate_crcs=True, decoder_factories=[Ros2DecoderFactory()])
+            got = np.array(
+                [m.force_n for _, _, _, m in reader.iter_decoded_messages(topics=["/pocli/replay/v/pc_force"])]
+            )
+    assert got.shape == (n, axes)
+    assert np.array_equal(got.view(np.int64), forces.view(np.int64))  # bit for bit
+
+
+@functools.cache
+def _result_once() -> Any:
+    return _result()
