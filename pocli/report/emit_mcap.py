@@ -263,8 +263,8 @@ def json_numbers(x: npt.ArrayLike, out: U8Array | None = None) -> U8Array:
 _PAIRS = np.frombuffer("".join(f"{i:02d}" for i in range(100)).encode(), dtype="<u2")  # "00".."99" as uint16
 
 
-Sel = slice | npt.NDArray[np.intp]  # the kept samples of a chunk: a slice (every sample) or their indices
-Fill = Callable[[Sel, U8Array], None]
+_Sel = slice | npt.NDArray[np.intp]  # the kept samples of a chunk: a slice (every sample) or their indices
+_Fill = Callable[[_Sel, U8Array], None]
 
 
 class _Stream:
@@ -281,7 +281,7 @@ class _Stream:
         cid: int,
         template: bytes,
         columns: Sequence[tuple[int, str, npt.NDArray[Any]]] = (),
-        fills: Sequence[tuple[int, int, Fill]] = (),
+        fills: Sequence[tuple[int, int, _Fill]] = (),
     ) -> None:
         self.cid = cid
         self.template = template
@@ -290,8 +290,8 @@ class _Stream:
         self.width = len(template)
 
 
-def _numbers(e: FloatArray) -> Fill:
-    def fill(k: Sel, out: U8Array) -> None:
+def _numbers(e: FloatArray) -> _Fill:
+    def fill(k: _Sel, out: U8Array) -> None:
         json_numbers(e[k], out)
 
     return fill
@@ -300,23 +300,19 @@ def _numbers(e: FloatArray) -> Fill:
 _FLAGS = np.frombuffer(b"falsetrue ", dtype=np.uint8).reshape(2, 5)
 
 
-def _json_stream(cid: int, keys: list[tuple[str, FloatArray]], active: npt.NDArray[np.bool_] | None) -> _Stream:
-    """``{"key": number, ...}`` (or ``{"key": [numbers]}`` for a vector), with ``"active"`` when given."""
-    template = b"{"
-    fills: list[tuple[int, int, Fill]] = []
-    for i, (key, e) in enumerate(keys):
-        template += (b"," if i else b"") + f'"{key}":'.encode()
-        cols = [e] if e.ndim == 1 else [e[:, j] for j in range(e.shape[1])]
-        template += b"[" if e.ndim == 2 else b""
-        for j, col in enumerate(cols):
-            template += b"," if j else b""
-            fills.append((len(template), NUMBER_WIDTH, _numbers(col)))
-            template += b" " * NUMBER_WIDTH
-        template += b"]" if e.ndim == 2 else b""
+def _json_stream(cid: int, key: str, e: FloatArray, active: npt.NDArray[np.bool_] | None) -> _Stream:
+    """``{"key": number}`` for an (n,) ``e``, ``{"key": [numbers]}`` for (n, d), with ``"active"`` when given."""
+    template = f'{{"{key}":'.encode() + (b"[" if e.ndim == 2 else b"")
+    fills: list[tuple[int, int, _Fill]] = []
+    for j, col in enumerate([e] if e.ndim == 1 else [e[:, j] for j in range(e.shape[1])]):
+        template += b"," if j else b""
+        fills.append((len(template), NUMBER_WIDTH, _numbers(col)))
+        template += b" " * NUMBER_WIDTH
+    template += b"]" if e.ndim == 2 else b""
     if active is not None:
         template += b',"active":'
 
-        def flags(k: Sel, out: U8Array) -> None:
+        def flags(k: _Sel, out: U8Array) -> None:
             out[:] = _FLAGS[active[k].astype(np.intp)]
 
         fills.append((len(template), 5, flags))
@@ -324,8 +320,8 @@ def _json_stream(cid: int, keys: list[tuple[str, FloatArray]], active: npt.NDArr
     return _Stream(cid, template + b"}", fills=fills)
 
 
-# CDR (little endian, https://design.ros2.org/articles/generated_interfaces_cpp.html): a 4-byte encapsulation
-# header, then the fields aligned to their size counted from after the header.
+# CDR as ROS 2 writes it (OMG CDR, little endian): a 4-byte encapsulation header (0x0001 = CDR_LE), then the
+# fields, each aligned to its size counted from after the header.
 _CDR_LE = b"\x00\x01\x00\x00"
 
 
@@ -517,7 +513,7 @@ def emit_mcap(
     def stream(cid: int, key: str, e: FloatArray, active: npt.NDArray[np.bool_] | None) -> _Stream:
         if encoding == "cdr":
             return _cdr_stream(cid, e, active)
-        return _json_stream(cid, [(key, e)], active)
+        return _json_stream(cid, key, e, active)
 
     # The channels written at every kept sample, in the order of the mcap library's writer before.
     streams: list[_Stream] = []
@@ -598,7 +594,7 @@ def emit_mcap(
 
     def rows_records(a: int, b: int, mat: U8Array) -> None:
         """Write the Message records of kept rows a..b into ``mat`` (m, row_bytes): one record per stream and row."""
-        k: Sel = slice(a, b) if every == 1 else idx[a:b]
+        k: _Sel = slice(a, b) if every == 1 else idx[a:b]
         m = b - a
         g = np.arange(a, b, dtype=np.int64)
         shift = g * n_streams + np.searchsorted(before, g, side="right")
