@@ -83,9 +83,17 @@ class CandidatePort:
     velocity: str
     dim: int
     why: str
+    kind: str = "device"
+    """``robot`` for an arm's joints (one block, the joints its axes: docs/robots.md), else ``device``."""
+    position: str = ""
+    """The joint angles of a ``robot`` candidate, when the log has them (what a URDF storage needs)."""
 
     def to_dict(self) -> dict[str, Any]:
-        return {"name": self.name, "force": self.force, "velocity": self.velocity, "dim": self.dim, "why": self.why}
+        d = {"name": self.name, "force": self.force, "velocity": self.velocity, "dim": self.dim, "why": self.why}
+        d["kind"] = self.kind
+        if self.position:
+            d["position"] = self.position
+        return d
 
 
 @dataclass
@@ -159,8 +167,17 @@ class InspectResult:
             "",
         ]
         for p in self.ports:
-            out += ["[[block]]", *body({"name": p.name, "kind": "device"}), "", "[[block.port]]"]
-            out += body({"name": p.name, "force": p.force, "velocity": p.velocity})
+            out += ["[[block]]", *body({"name": p.name, "kind": p.kind})]
+            if p.kind == "robot":
+                out += [
+                    "# one block for the whole arm: its verdict is on the sum of the joints (docs/robots.md);",
+                    '# storage = { urdf = "arm.urdf" }   # audit E - (S - S0) with the rigid-body model',
+                ]
+            out += ["", "[[block.port]]"]
+            port = {"name": JOINT_PORT if p.kind == "robot" else p.name, "force": p.force, "velocity": p.velocity}
+            if p.position:
+                port["position"] = p.position
+            out += body(port)
             out += ['direction = "into"   # CHECK', ""]
         if not self.ports:
             out.append("# (no candidate ports: see the notes of `pocli inspect`)")
@@ -296,7 +313,12 @@ def _ports(rec: Recording, topics: list[TopicSummary]) -> tuple[list[CandidatePo
         for force, velocity in pairs:
             f, v = rec.signals.get(force), rec.signals.get(velocity)
             if f is not None and v is not None and f.dim == v.dim and f.dim > 0:
-                ports.append(CandidatePort(_slug(t.topic), force, velocity, f.dim, "joint effort and velocity"))
+                joints = t.msgtype in (_JOINTS, "sensor_msgs/JointState")
+                at = f"{t.topic}.position" if joints else ""
+                q = rec.signals.get(at) if at else None
+                position = at if q is not None and q.dim == v.dim else ""
+                why = "joint effort and velocity"
+                ports.append(CandidatePort(_slug(t.topic), force, velocity, f.dim, why, "robot", position))
             elif v is not None and f is None:
                 notes.append(f"{t.topic} has joint velocities without efforts ({force} is empty): no port")
             elif f is not None and v is None:
@@ -325,7 +347,7 @@ def _table_ports(rec: Recording, topics: list[TopicSummary]) -> list[CandidatePo
             if f.dim == v.dim:
                 name = _slug(parent) if parent.strip("/") else "joints"
                 why = "effort and velocity columns" + (f" of {parent}" if parent else "")
-                out.append(CandidatePort(name, found["f"], found["v"], f.dim, why))
+                out.append(CandidatePort(name, found["f"], found["v"], f.dim, why, "robot"))
     return out
 
 

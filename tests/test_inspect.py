@@ -263,3 +263,18 @@ def test_a_real_gap_inside_a_sampled_chunk_is_still_reported(tmp_path: Path) -> 
     gaps = [i for i in res.issues if i.code == "time_gap"]
     assert gaps and all(i.count == 1 for i in gaps)  # the 50 ms gap, once per signal; no gap between samples
     assert "the longest 0.051 s" in gaps[0].message
+
+
+def test_joint_state_candidates_are_one_robot_block(log: Path) -> None:
+    """--emit-network writes a JointState topic as the block --joint-ports makes: kind robot, port joints."""
+    from pocli.network import Network
+
+    res = inspect(log)
+    (arm,) = [p for p in res.ports if p.name == "joint_states"]
+    assert arm.kind == "robot" and arm.to_dict()["kind"] == "robot"
+    assert all(p.kind == "device" for p in res.ports if p is not arm)
+    data = tomllib.loads(res.network_snippet())
+    (block,) = [b for b in data["block"] if b["name"] == "joint_states"]
+    assert block["kind"] == "robot" and [p["name"] for p in block["port"]] == ["joints"]
+    net = Network.from_dict(data)
+    assert [b.kind for b in net.blocks if b.name == "joint_states"] == ["robot"]
