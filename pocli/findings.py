@@ -29,6 +29,9 @@ R2_GOOD = 0.9
 FIT_SAMPLES = 20_000
 # A force is "constant" when its spread is below this fraction of its mean.
 CONSTANT_SPREAD = 0.02
+# The Coulomb law -A sgn(v) is preferred to a viscous -b v when its residual is smaller by at least this
+# fraction of the gap between the two exact hypotheses (_sign_versus_viscous).
+SIGN_MODEL_MARGIN = 0.5
 
 
 @dataclass
@@ -97,6 +100,9 @@ def _coulomb(bound: BoundNetwork, obs: Observation, fig: Figures, tol: Tolerance
     r2 = _r2(g[moving], (-amp * sgn)[moving], centered=False)
     if r2 < R2_GOOD:
         return None
+    versus = _sign_versus_viscous(g, v, sgn, moving, amp)
+    if not versus["sign_model_wins"]:
+        return None
     dt = obs.clock.dt_s
     path = np.einsum("ij,i->j", np.abs(bp.velocity), dt)
     predicted = float(np.dot(amp, path))
@@ -116,8 +122,45 @@ def _coulomb(bound: BoundNetwork, obs: Observation, fig: Figures, tol: Tolerance
             "path_length": [float(x) for x in path],
             "predicted_generated_J": predicted,
             "energy_final_J": fig.energy_final_J,
+            "r2_viscous": versus["r2_viscous"],
+            "speed_levels": versus["speed_levels"],
         },
     )
+
+
+def _sign_versus_viscous(
+    g: FloatArray, v: FloatArray, sgn: FloatArray, moving: npt.NDArray[np.bool_], amp: FloatArray
+) -> dict[str, Any]:
+    """Which one-parameter law explains the moving samples better: ``-A sgn(v)`` or ``-b v``?
+
+    Both are functions of the velocity alone, so on a quantised velocity with few
+    levels either fits the other's data well (with speeds 0.1, 0.2, 0.3 a square
+    wave fits a pure damper with R^2 0.9). Both have one parameter per axis, so an
+    information criterion reduces to their residual sums, and the sign law must
+    beat the viscous one by at least ``SIGN_MODEL_MARGIN`` of the gap between the
+    two exact hypotheses: ``(1 - rho^2) sum g^2`` per axis, where ``rho^2`` is the
+    uncentred R^2 of one regressor on the other. That gap shrinks to zero as the
+    speed takes fewer levels (one level: the laws coincide), so the margin is the
+    penalty on few levels; a tie goes to the viscous law (docs/method.md).
+    """
+    rss_sign = rss_visc = gap = 0.0
+    levels = 0
+    for j in range(g.shape[1]):
+        m = moving[:, j]
+        gj, vj, sj = g[m, j], v[m, j], sgn[m, j]
+        vv = float(np.dot(vj, vj))
+        if vv <= 0.0:
+            return {"sign_model_wins": False, "r2_viscous": 0.0, "speed_levels": 0}
+        b = -float(np.dot(gj, vj)) / vv
+        rss_visc += float(np.sum((gj + b * vj) ** 2))
+        rss_sign += float(np.sum((gj + amp[j] * sj) ** 2))
+        rho2 = float(np.sum(np.abs(vj))) ** 2 / (sj.size * vv)
+        gap += (1.0 - rho2) * float(np.dot(gj, gj))
+        levels = max(levels, int(np.unique(np.abs(vj)).size))
+    total = float(np.sum(np.where(moving, g, 0.0) ** 2))
+    r2_visc = 1.0 - rss_visc / total if total > 0 else 0.0
+    wins = rss_visc - rss_sign > SIGN_MODEL_MARGIN * gap and gap > 0.0
+    return {"sign_model_wins": bool(wins), "r2_viscous": r2_visc, "speed_levels": levels}
 
 
 def _constant_force(bound: BoundNetwork, obs: Observation, fig: Figures, tol: Tolerances) -> Finding | None:
