@@ -32,6 +32,9 @@ CONSTANT_SPREAD = 0.02
 # The Coulomb law -A sgn(v) is preferred to a viscous -b v when its residual is smaller by at least this
 # fraction of the gap between the two exact hypotheses (_sign_versus_viscous).
 SIGN_MODEL_MARGIN = 0.5
+# Two ends of a connection with different signal names carry "the same" force (velocity) when the two series
+# differ at no sample by more than this fraction of their largest magnitude (docs/network.md).
+SIGNAL_MATCH_RTOL = 1e-5
 
 
 @dataclass
@@ -438,28 +441,60 @@ def _compare_reference(
     return {"reference_pc_force_peak_N": float(np.max(np.abs(ref2))), "force_ratio_to_reference": ratio}
 
 
+def _nearly_equal(x: FloatArray, y: FloatArray) -> bool:
+    """``x`` and ``y`` agree sample by sample within ``SIGNAL_MATCH_RTOL`` of their largest magnitude."""
+    if x.shape != y.shape or x.size == 0:
+        return False
+    scale = max(float(np.max(np.abs(x))), float(np.max(np.abs(y))))
+    if not np.isfinite(scale):
+        return False
+    return bool(np.all(np.abs(x - y) <= SIGNAL_MATCH_RTOL * scale))
+
+
 def _connection_signs(bound: BoundNetwork, obs: Observation, tol: Tolerances) -> list[Finding]:
-    """Two ends of a connection computed from the same signals must cancel (eqs. 10-12)."""
+    """Two ends of a connection that carry the same signals must cancel (eqs. 10-12).
+
+    The same signal names at both ends, or different names whose force and
+    velocity series agree sample by sample within ``SIGNAL_MATCH_RTOL`` (each side
+    logged its own copy of one signal). Such a pair is still a link for the
+    observer; with the ends' directions right its energy is about zero, and with a
+    flipped direction the two ends' energies add (about twice either) instead of
+    cancelling, which is what the check below tells apart.
+    """
     out = []
     for c in bound.network.connections:
         a, b = bound.port(c.a), bound.port(c.b)
-        if a.port.force != b.port.force or a.port.velocity != b.port.velocity:
+        shared = a.port.force == b.port.force and a.port.velocity == b.port.velocity
+        copied = not shared and _nearly_equal(a.force, b.force) and _nearly_equal(a.velocity, b.velocity)
+        if not (shared or copied):
             continue
         s = obs.port_energy[c.a] + obs.port_energy[c.b]
         worst = float(np.max(np.abs(s)))
         scale = float(np.max(np.abs(obs.port_energy[c.a])))
-        if worst > max(tol.tol_abs_J, tol.tol_residual_rel * obs.total_flow_J) and worst > 1e-6 * scale:
-            out.append(
-                Finding(
-                    "connection_sign",
-                    c.name,
-                    "high",
-                    f"the connection {c.a} ~ {c.b} uses the same force and velocity at both ends but both count "
-                    f"the power with the same sign (their energies add to {worst:.4g} J instead of cancelling); "
-                    f'one end should be direction = "{"out" if a.port.direction == "into" else "into"}"',
-                    {"directions": [a.port.direction, b.port.direction], "sum_max_abs_J": worst},
-                )
+        if worst <= max(tol.tol_abs_J, tol.tol_residual_rel * obs.total_flow_J) or worst <= 1e-6 * scale:
+            continue
+        if copied and worst <= scale:  # copies within the tolerance: the ends cancel up to their difference
+            continue
+        what = (
+            "uses the same force and velocity at both ends"
+            if shared
+            else f"carries equal force and velocity at both ends (within {SIGNAL_MATCH_RTOL:g} of their peaks)"
+        )
+        out.append(
+            Finding(
+                "connection_sign",
+                c.name,
+                "high",
+                f"the connection {c.a} ~ {c.b} {what} but both count "
+                f"the power with the same sign (their energies add to {worst:.4g} J instead of cancelling); "
+                f'one end should be direction = "{"out" if a.port.direction == "into" else "into"}"',
+                {
+                    "directions": [a.port.direction, b.port.direction],
+                    "sum_max_abs_J": worst,
+                    "shared_signals": shared,
+                },
             )
+        )
     return out
 
 
