@@ -67,9 +67,9 @@ def _positive(text: str) -> float:
 AUDIT_EPILOG = """\
 examples:
   pocli audit sample_logs/excalibur-contact-nopc.csv
-  pocli audit run.csv --network run.toml --json run.audit.json
-  pocli audit run.csv --port ve=f_ve,v --port fc:out=f_fc,v
-  pocli audit logs/            (every run in the directory, each with its sidecar)
+  pocli audit sample_logs/wall-sine-nopc.csv --network sample_logs/wall-sine-nopc.pocli.toml --json wall.audit.json
+  pocli audit sample_logs/wall-sine-nopc.csv --port ve:out=f_ve_N,v_m_s --port pc:out=f_pc_N,v_m_s
+  pocli audit sample_logs/            (every run in the directory, each with its sidecar)
 
 The network comes from --network, else from --port specs (one single-port block
 each, direction "into" unless NAME:out=...; axes joined by ';'), else from the
@@ -232,9 +232,10 @@ def _cmd_audit(args: argparse.Namespace) -> int:
 
 REPLAY_EPILOG = """\
 examples:
-  pocli replay sample_logs/wall-sine-nopc.csv --block wall --variant series --variant series:f_max=5
-  pocli replay run.csv --block ve --variants variants.toml --json replay.json --series
-  pocli replay run.csv --block ve,pc --variant series:beta=35,f_max=20,name=limited
+  pocli replay sample_logs/wall-sine-nopc.csv --block ve --variant series --variant series:f_max=5
+  pocli replay sample_logs/wall-sine-nopc.csv --block ve --variant parallel --json replay.json --series
+  pocli replay sample_logs/excalibur-contact-nopc.csv --block ve,pc,fc,gc,interface \\
+      --variant series:beta=35,f_max=20,name=limited
 
 The PC sits at the one open port of the chosen block (or of the sub-network of
 several blocks, --block a,b). A variant is CAUSALITY[:key=value,...] with
@@ -307,6 +308,19 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _data_on_stdout(**targets: str | None) -> bool:
+    """Whether one of the output options is ``-``; two of them on stdout would interleave, so that is an error."""
+    on = [f"--{name.replace('_', '-')}" for name, value in targets.items() if value == "-"]
+    if len(on) > 1:
+        raise UsageError(f"{' and '.join(on)} cannot both write to stdout ('-'); send one of them to a file")
+    return bool(on)
+
+
+def _note(text: str, data_on_stdout: bool) -> None:
+    """A message for the user: on stdout, or on stderr when stdout carries data (JSON, Markdown, ...)."""
+    print(text, file=sys.stderr if data_on_stdout else sys.stdout)
+
+
 def _write_text(target: str, text: str, option: str) -> None:
     """``text`` and a newline to ``target`` atomically (pocli.outputs), or to stdout for ``-``."""
     if target == "-":
@@ -320,6 +334,7 @@ examples:
   pocli simulate excalibur-contact --no-pc --out contact.csv     (then: pocli audit contact.csv)
   pocli simulate haptic-delay --plot haptic-delay.png
   pocli simulate excalibur-contact --pc series:beta=35,f_max=20 --duration 2 --out limited.csv
+  pocli simulate wall-sine --duration 1 --out wall.csv --json -      (the summary as JSON on stdout, messages on stderr)
 
 Scenarios (docs/simulation.md): {scenarios}.
 --out writes the log and its sidecar network file FILE-stem.pocli.toml, so that
@@ -372,11 +387,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     pc = None if args.no_pc else (args.pc or SCENARIO_DEFAULT)
     result = simulate(args.scenario, pc=pc, duration_s=args.duration, seed=args.seed)
     summary = result.summary()
+    piped = _data_on_stdout(json=args.json)
     if args.out:
         path = result.to_log(args.out, args.format)
-        print(f"wrote {path} and {log_sidecar_path(path, args.format).name}")
+        _note(f"wrote {path} and {log_sidecar_path(path, args.format).name}", piped)
     if args.plot:
-        print(f"wrote {result.plot(args.plot)}")
+        _note(f"wrote {result.plot(args.plot)}", piped)
     if args.json:
         _write_text(args.json, json.dumps(summary, indent=2, allow_nan=False), "--json")
     if args.json != "-":
@@ -387,15 +403,23 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 GATE_EPILOG = """\
 examples:
-  pocli gate sample_logs/excalibur-contact-pc.csv --budget budget.toml --junit gate.xml
-  pocli gate runs/ --budget budget.toml --baseline main.audit.json --markdown "$GITHUB_STEP_SUMMARY"
-  pocli gate run.audit.json run.replay.json --budget budget.toml
-  pocli gate run.csv --port ve=f_ve,v --time-unit ms --budget budget.toml
+  pocli gate sample_logs/excalibur-contact-pc.csv --budget sample_logs/budget.toml --junit gate.xml
+  pocli audit sample_logs/excalibur-contact-pc.csv --json prev.json      (a baseline: last week's audit)
+  pocli gate sample_logs/excalibur-contact-pc.csv --budget sample_logs/budget.toml \\
+      --baseline prev.json --markdown summary.md
+  pocli gate sample_logs/excalibur-contact-pc.csv --budget sample_logs/budget.toml --markdown -    (to stdout)
+  pocli audit sample_logs/excalibur-contact-nopc.csv --json nopc.audit.json
+  pocli replay sample_logs/excalibur-contact-nopc.csv --block ve --variant series --json nopc.replay.json
+  pocli gate nopc.audit.json nopc.replay.json --budget sample_logs/budget.toml      (exits 1: fc generates 2.74 J)
+  pocli gate sample_logs/excalibur-contact-nopc.csv --network sample_logs/excalibur-contact-nopc.pocli.toml \\
+      --time-unit s --budget sample_logs/budget.toml      (exits 1)
 
 FILE... are runs (audited as pocli audit does: --network, else --port or
 --joint-ports specs, else their sidecar networks), audit JSON from
 `pocli audit --json`, or replay JSON from `pocli replay --json` (for
-pc_force_peak_N). The budget file is described in docs/gate.md. Exit status: 0
+pc_force_peak_N). The budget file is described in docs/gate.md (sample_logs/budget.toml
+is its example). An output given as '-' goes to stdout (a CI step summary:
+--markdown - >> "$GITHUB_STEP_SUMMARY") and the summary line then to stderr. Exit status: 0
 every budget holds, 1 a budget is exceeded or a figure regressed against the
 baseline, 2 bad input (a missing file, a budget naming a block no run has, a
 JSON figure that is missing, null, not a number or not finite, an unknown
@@ -456,6 +480,7 @@ def _cmd_gate(args: argparse.Namespace) -> int:
     from pocli.gate import gate_files
 
     _refuse_gate_outputs(args)
+    piped = _data_on_stdout(junit=args.junit, markdown=args.markdown)
     files: list[str | Path] = []
     for name in args.files:
         path = Path(name)
@@ -466,15 +491,15 @@ def _cmd_gate(args: argparse.Namespace) -> int:
     if args.markdown:
         _write_text(args.markdown, result.to_markdown(), "--markdown")
     if not args.quiet:
-        print(result.summary())
+        _note(result.summary(), piped)
     return result.exit_code
 
 
 INSPECT_EPILOG = """\
 examples:
   pocli inspect sample_logs/excalibur-contact-nopc.mcap
-  pocli inspect run.bag --emit-network run.bag.pocli.toml     (then edit the directions and audit)
-  pocli inspect run_ros2/ --json inspect.json
+  pocli inspect sample_logs/haptic-delay-pc.bag --emit-network haptic.pocli.toml    (then edit its directions)
+  pocli inspect sample_logs/excalibur-delay-nopc-ros2/ --json inspect.json
 
 Lists topics, types, message counts, rates (median and jitter), duration, which
 time sources exist, and the candidate ports pocli sees (Wrench + Twist in the same
@@ -509,13 +534,14 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
     )
     if args.emit_network and Path(args.emit_network).exists():
         raise UsageError(f"--emit-network {args.emit_network!r} exists; pocli does not overwrite it")
+    piped = _data_on_stdout(emit_network=args.emit_network, json=args.json)
     result = inspect(args.file, time_source=args.time_source)
     if args.emit_network:
         _write_text(args.emit_network, result.network_snippet().rstrip("\n"), "--emit-network")
     if args.json:
         _write_text(args.json, json.dumps(result.to_dict(), indent=2, allow_nan=False), "--json")
     if args.json != "-":
-        print(result.to_text())
+        _note(result.to_text(), piped)
     return EXIT_OK
 
 
