@@ -80,3 +80,13 @@ def test_every_help_example_runs_as_printed(
         captured = capsys.readouterr()
         assert status == expected, f"pocli {shlex.join(argv)} exited {status}: {captured.err}"
         assert "error" not in captured.err or expected != 0, captured.err
+
+
+def test_the_shipped_budget_is_the_one_docs_gate_md_shows() -> None:
+    import tomllib
+
+    text = (ROOT / "docs" / "gate.md").read_text()
+    (block,) = [b.split("```", 1)[0] for b in text.split("```toml\n") if b.startswith("# sample_logs/budget.toml")]
+    shipped = tomllib.loads((ROOT / "sample_logs" / "budget.toml").read_text())
+    assert tomllib.loads(block) == shipped
+    assert shipped["block"][0]["name"] == "fc"
