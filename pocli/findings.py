@@ -501,22 +501,34 @@ RETURN_MIN = 2
 RETURN_SAMPLES = 1500
 
 
-def _state(bound: BoundNetwork, obs: Observation, fig: Figures) -> FloatArray | None:
-    """The block's configuration and speed per sample: positions (or integrated velocities) and velocities."""
+def _state(bound: BoundNetwork, obs: Observation, fig: Figures, idx: npt.NDArray[np.intp]) -> FloatArray | None:
+    """The block's configuration and speed at the samples ``idx``: positions (or integrated velocities) and velocities.
+
+    Each coordinate is scaled to [0, 1] by its range over every sample; ``None``
+    if a coordinate is not finite somewhere or none varies. Computed column by
+    column (the range of a column is its max - min, as ``np.ptp`` takes it), so
+    only the rows ``idx`` are scaled and no full-length copy of the state is made.
+    """
     cols: list[FloatArray] = []
     dt = obs.clock.dt_s
     for key in fig.ports:
         bp = bound.port(key)
         x = bp.position if bp.position is not None else np.cumsum(bp.velocity * dt[:, None], axis=0)
         cols.extend((x, bp.velocity))
-    z = np.column_stack(cols)
-    if not np.isfinite(z).all():
+    picked: list[FloatArray] = []
+    for block in cols:
+        block2 = np.asarray(block, dtype=np.float64).reshape(block.shape[0], -1)
+        hi = block2.max(axis=0)
+        lo = block2.min(axis=0)
+        if not (np.isfinite(hi).all() and np.isfinite(lo).all()):  # max and min carry any NaN or infinity
+            return None
+        span = hi - lo
+        keep = span > 0
+        if np.any(keep):
+            picked.append((block2[idx][:, keep] - lo[keep]) / span[keep])
+    if not picked:
         return None
-    span = np.ptp(z, axis=0)
-    keep = span > 0
-    if not np.any(keep):
-        return None
-    return np.asarray((z[:, keep] - z[:, keep].min(axis=0)) / span[keep], dtype=np.float64)
+    return np.asarray(np.column_stack(picked), dtype=np.float64)
 
 
 def _stored_energy(bound: BoundNetwork, obs: Observation, fig: Figures, tol: Tolerances) -> Finding | None:
@@ -532,13 +544,12 @@ def _stored_energy(bound: BoundNetwork, obs: Observation, fig: Figures, tol: Tol
     """
     if fig.storage is not None or fig.verdict not in ("active", "marginal") or fig.name not in obs.block_energy:
         return None
-    z_all = _state(bound, obs, fig)
-    if z_all is None:
-        return None
-    n = z_all.shape[0]
+    n = obs.clock.t_s.shape[0]
     stride = max(1, -(-n // RETURN_SAMPLES))
     idx = np.arange(0, n, stride)
-    z = z_all[idx]
+    z = _state(bound, obs, fig, idx)
+    if z is None:
+        return None
     e = obs.block_energy[fig.name][idx]
     t = obs.clock.t_s[idx]
     g0 = int(np.searchsorted(t, fig.generated_max_start_s, side="right")) - 1

@@ -258,9 +258,15 @@ MAX_LOCATIONS = 5
 GAP_FACTOR = 5.0
 
 
-def _locations(idx: npt.NDArray[np.intp], t_s: FloatArray) -> tuple[tuple[int, ...], tuple[float, ...]]:
+def _locations(idx: npt.NDArray[np.intp], t_ns: IntArray, t0_ns: int) -> tuple[tuple[int, ...], tuple[float, ...]]:
+    """The first rows of an issue and their times in seconds from ``t0_ns``.
+
+    The times are converted for these rows only, with the same operations the
+    whole clock would take (``(t_ns - t0_ns) * 1e-9``), so they are the same floats.
+    """
     first = idx[:MAX_LOCATIONS]
-    return tuple(int(i) for i in first), tuple(float(t_s[i]) for i in first)
+    t_s = np.asarray((t_ns[first] - t0_ns) * 1e-9, dtype=np.float64)
+    return tuple(int(i) for i in first), tuple(float(x) for x in t_s)
 
 
 def clean_clock(t_ns: IntArray, name: str, t0_ns: int) -> tuple[npt.NDArray[np.intp], list[DataIssue]]:
@@ -271,12 +277,74 @@ def clean_clock(t_ns: IntArray, name: str, t0_ns: int) -> tuple[npt.NDArray[np.i
     and one :class:`DataIssue` per kind of problem: rows out of order (sorted),
     duplicate timestamps (later copies dropped), and gaps larger than
     ``GAP_FACTOR`` times the median step (kept, reported).
+
+    A clean clock costs one ``diff``, its minimum and maximum and the median
+    step: no copy of the clock and no conversion to seconds (only an issue's
+    first rows are converted).
     """
     issues: list[DataIssue] = []
     n = t_ns.shape[0]
     rows = np.arange(n)
     if n < 2:
         return rows, issues
+    steps = np.diff(t_ns)
+    ts_sorted = t_ns
+    if steps.min() <= 0:
+        back = np.flatnonzero(steps < 0) + 1
+        if back.size:
+            r, ts = _locations(back, t_ns, t0_ns)
+            issues.append(
+                DataIssue(
+                    "timestamps_unsorted",
+                    f"{back.size} rows have a timestamp earlier than the row before; pocli sorted the rows by time",
+                    name,
+                    int(back.size),
+                    r,
+                    ts,
+                )
+            )
+            rows = np.argsort(t_ns, kind="stable")
+            ts_sorted = t_ns[rows]
+            steps = np.diff(ts_sorted)
+        dup = np.flatnonzero(steps == 0) + 1
+        if dup.size:
+            r, ts = _locations(rows[dup], t_ns, t0_ns)
+            issues.append(
+                DataIssue(
+                    "timestamps_duplicate",
+                    f"{dup.size} rows repeat the timestamp of the row before; pocli kept the first and dropped "
+                    "the repeats",
+                    name,
+                    int(dup.size),
+                    r,
+                    ts,
+                )
+            )
+            keep = np.ones(rows.shape[0], dtype=bool)
+            keep[dup] = False
+            rows = rows[keep]
+            ts_sorted = ts_sorted[keep]
+            steps = np.diff(ts_sorted)
+    if ts_sorted.shape[0] >= 2:
+        median = float(np.median(steps))  # int64 steps: no numpy.ma
+        if float(steps.max()) > GAP_FACTOR * median:
+            gaps = np.flatnonzero(steps > GAP_FACTOR * median) + 1
+            r, ts = _locations(rows[gaps], t_ns, t0_ns)
+            longest = float(steps.max()) * 1e-9
+            issues.append(
+                DataIssue(
+                    "time_gap",
+                    f"{gaps.size} gaps longer than {GAP_FACTOR:g}x the median step "
+                    f"({median * 1e-9:.6g} s), the longest {longest:.6g} s; "
+                    "the audit integrates across a gap only when it is shorter than [audit] max_gap_s "
+                    "(default 10x the median step); longer gaps are split (time_gap_split)",
+                    name,
+                    int(gaps.size),
+                    r,
+                    ts,
+                )
+            )
+    return rows, issues
     t_s = np.asarray((t_ns - t0_ns) * 1e-9, dtype=np.float64)
     back = np.flatnonzero(np.diff(t_ns) < 0) + 1
     if back.size:
