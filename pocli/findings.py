@@ -501,31 +501,64 @@ RETURN_MIN = 2
 RETURN_SAMPLES = 1500
 
 
+_PIECE = 1 << 16  # rows of an integrated velocity computed at a time (bounded memory)
+
+
+def _integrated(v: FloatArray, dt: FloatArray, idx: npt.NDArray[np.intp]) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Max, min and rows ``idx`` of ``np.cumsum(v * dt[:, None], axis=0)``, computed piece by piece.
+
+    The same floats as the whole-array expression: ``cumsum`` adds in order, and
+    each piece's first row is added to the previous piece's last sum before the
+    piece is summed, exactly the sum the whole-array ``cumsum`` takes there.
+    """
+    n = v.shape[0]
+    rows: list[FloatArray] = []
+    hi = lo = None
+    carry = None
+    for a in range(0, n, _PIECE):
+        b = min(a + _PIECE, n)
+        piece = v[a:b] * dt[a:b, None]
+        if carry is not None:
+            piece[0] += carry
+        np.cumsum(piece, axis=0, out=piece)
+        carry = piece[-1].copy()
+        p_hi, p_lo = piece.max(axis=0), piece.min(axis=0)
+        hi = p_hi if hi is None else np.maximum(hi, p_hi)
+        lo = p_lo if lo is None else np.minimum(lo, p_lo)
+        sel = idx[(idx >= a) & (idx < b)]
+        rows.append(piece[sel - a])
+    assert hi is not None and lo is not None
+    return hi, lo, np.concatenate(rows)
+
+
 def _state(bound: BoundNetwork, obs: Observation, fig: Figures, idx: npt.NDArray[np.intp]) -> FloatArray | None:
     """The block's configuration and speed at the samples ``idx``: positions (or integrated velocities) and velocities.
 
     Each coordinate is scaled to [0, 1] by its range over every sample; ``None``
-    if a coordinate is not finite somewhere or none varies. Computed column by
-    column (the range of a column is its max - min, as ``np.ptp`` takes it), so
-    only the rows ``idx`` are scaled and no full-length copy of the state is made.
+    if a coordinate is not finite somewhere or none varies. Computed block by
+    block (the range of a column is its max - min, as ``np.ptp`` takes it), so
+    only the rows ``idx`` are scaled and no full-length copy of the state is made
+    (an integrated velocity is summed in pieces: :func:`_integrated`).
     """
-    cols: list[FloatArray] = []
     dt = obs.clock.dt_s
+    parts: list[tuple[FloatArray, FloatArray, FloatArray]] = []
     for key in fig.ports:
         bp = bound.port(key)
-        x = bp.position if bp.position is not None else np.cumsum(bp.velocity * dt[:, None], axis=0)
-        cols.extend((x, bp.velocity))
+        if bp.position is not None:
+            x = np.asarray(bp.position, dtype=np.float64).reshape(bp.position.shape[0], -1)
+            parts.append((x.max(axis=0), x.min(axis=0), x[idx]))
+        else:
+            parts.append(_integrated(bp.velocity, dt, idx))
+        v = np.asarray(bp.velocity, dtype=np.float64).reshape(bp.velocity.shape[0], -1)
+        parts.append((v.max(axis=0), v.min(axis=0), v[idx]))
     picked: list[FloatArray] = []
-    for block in cols:
-        block2 = np.asarray(block, dtype=np.float64).reshape(block.shape[0], -1)
-        hi = block2.max(axis=0)
-        lo = block2.min(axis=0)
+    for hi, lo, rows in parts:
         if not (np.isfinite(hi).all() and np.isfinite(lo).all()):  # max and min carry any NaN or infinity
             return None
         span = hi - lo
         keep = span > 0
         if np.any(keep):
-            picked.append((block2[idx][:, keep] - lo[keep]) / span[keep])
+            picked.append((rows[:, keep] - lo[keep]) / span[keep])
     if not picked:
         return None
     return np.asarray(np.column_stack(picked), dtype=np.float64)

@@ -192,3 +192,18 @@ def test_stored_energy_state_with_positions_and_bad_values(tmp_path: Path, bad: 
     got = _compare_state(res)  # equal (or both None) whatever the reader and binder made of the bad values
     if bad == "none":
         assert got == 1
+
+
+@pytest.mark.parametrize("piece", [1, 2, 7, 1000, 1 << 16])
+def test_integrated_velocity_in_pieces_equals_one_cumsum(monkeypatch: pytest.MonkeyPatch, piece: int) -> None:
+    rng = np.random.default_rng(piece)
+    n = 10_007
+    v = rng.standard_normal((n, 3)) * 10.0 ** rng.integers(-6, 6, (n, 1))
+    dt = rng.uniform(0.5e-3, 1.5e-3, n)
+    idx = np.arange(0, n, 37)
+    monkeypatch.setattr(findings, "_PIECE", piece)
+    hi, lo, rows = findings._integrated(v, dt, idx)
+    whole = np.cumsum(v * dt[:, None], axis=0)
+    # bit for bit, not within a tolerance
+    assert rows.tobytes() == whole[idx].tobytes()
+    assert hi.tobytes() == whole.max(axis=0).tobytes() and lo.tobytes() == whole.min(axis=0).tobytes()
