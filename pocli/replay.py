@@ -15,18 +15,20 @@ the closed loop would then have moved; closed-loop effects come from
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 
+from pocli._jit import compiled, use_compiled
 from pocli._toml import read_toml
 from pocli.auditing import SCHEMA_VERSION, AuditResult, audit_file, network_origin
-from pocli.controller import PCTrace, PCVariant, run
+from pocli.controller import PCTrace, PCVariant, _huge_empty, run
 from pocli.errors import UsageError
-from pocli.observer import Figures, figures, flow
+from pocli.observer import Figures, figures, flow, verdict
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -209,45 +211,233 @@ def replay(result: AuditResult, blocks: list[str], variants: list[PCVariant]) ->
     obs = result.observation
     clock = obs.clock
     dt = clock.dt_s
-    f2 = (bp.force * sign) if bp.dim > 1 else bp.force[:, 0] * sign
+    f2 = bp.force if bp.dim > 1 else bp.force[:, 0]
+    if sign != 1.0:  # x * 1.0 == x exactly: no copy for an "into" port
+        f2 = f2 * sign
     v = bp.velocity if bp.dim > 1 else bp.velocity[:, 0]
     e_sub = obs.port_energy[key]
-    before = figures(",".join(blocks), "subnetwork", e_sub, None, clock.t_s, result.tolerances)
+    before = _before(result, key, ",".join(blocks), e_sub)
     # Over a time gap the clock's dt is 0 (docs/method.md): the kernel takes it as "no step" (no energy, no PC
     # action), but run's own dt > 0 check would refuse it, so the finiteness half of that check is made here.
     gapped = clock.gaps.size > 0
     if gapped and not (np.isfinite(f2).all() and np.isfinite(v).all()):
         raise UsageError("f2 and v must be finite; clean the recording (NaN or inf found)")
     live = dt > 0.0 if gapped else None
+    scratch = _Scratch()
     out = []
     for variant in variants:
         tr = run(variant, f2, v, dt, check=not gapped)
-        fpc = tr.fpc if tr.fpc.ndim == 1 else np.linalg.norm(tr.fpc, axis=1)
-        vpc = tr.vpc if tr.vpc.ndim == 1 else np.linalg.norm(tr.vpc, axis=1)
-        controlled = tr.controlled_energy_J
-        threshold = tr.threshold_J
-        if controlled.ndim > 1:  # per-axis POs: the port's total against the summed thresholds
-            controlled = controlled.sum(axis=1)
-            threshold = threshold.sum(axis=1)
-        margin = controlled - threshold
-        after = figures(variant.name, "controlled", margin, flow(controlled), clock.t_s, result.tolerances)
+        fast = _figures_fused(variant, tr, dt, gapped, scratch)
+        if fast is None:
+            fast = _figures_numpy(tr, dt, live)
+        margin, flow_J, peak_f, rms_f, peak_v, power, n_acting, sat_s = fast
+        after = figures(variant.name, "controlled", margin, flow_J, clock.t_s, result.tolerances)
+        del margin, fast
         out.append(
             VariantResult(
                 variant=variant,
                 trace=tr,
                 sign=sign,
-                pc_force_peak_N=float(np.max(np.abs(fpc))) if fpc.size else 0.0,
-                pc_force_rms_N=float(np.sqrt(np.mean(fpc**2))) if fpc.size else 0.0,
-                pc_velocity_peak=float(np.max(np.abs(vpc))) if vpc.size else 0.0,
-                pc_power_peak_W=_peak_power(tr.dissipated_J, dt, live),
+                pc_force_peak_N=peak_f,
+                pc_force_rms_N=rms_f,
+                pc_velocity_peak=peak_v,
+                pc_power_peak_W=power,
                 pc_energy_dissipated_J=float(np.sum(tr.dissipated_J)),
-                active_fraction=float(np.count_nonzero(tr.mode)) / max(len(tr), 1),
-                saturation_time_s=float(np.dot(tr.saturated.astype(np.float64), dt)),
+                active_fraction=float(n_acting) / max(len(tr), 1),
+                saturation_time_s=sat_s,
                 undissipated_J=tr.carried_final_J,
                 after=after,
             )
         )
     return ReplayResult(result, list(blocks), key, before, out)
+
+
+def _before(result: AuditResult, key: str, name: str, e_sub: FloatArray) -> Figures:
+    """The sub-network's figures before control: the audit's own figures of port ``key`` when they apply.
+
+    The sub-network's PO is the energy through its one open port, which the
+    audit has already scanned (``figures(key, "port", e_sub, ...)``); those
+    figures depend on the tolerances only through ``tol_J`` and the verdict, so
+    they are reused, renamed, when both agree with ``result.tolerances`` (the
+    same numbers as computing them again, without two passes over the run).
+    """
+    tol = result.tolerances
+    fig = next((f for f in result.observation.ports if f.name == key), None)
+    if (
+        fig is not None
+        and fig.storage is None
+        and fig.tol_J == tol.tol_J(fig.flow_J)
+        and fig.verdict == verdict(fig.energy_min_J, fig.flow_J, tol)
+    ):
+        intervals = list(fig.active_intervals)
+        return replace(fig, name=name, kind="subnetwork", active_intervals=intervals, axes=[], ports=[])
+    return figures(name, "subnetwork", e_sub, None, result.observation.clock.t_s, tol)
+
+
+# The figures of one variant: (margin E + d - Eth, flow of E + d, peak |fpc|, RMS fpc, peak |vpc|,
+# peak PC power, samples acting, saturated time).
+_Fig = tuple[FloatArray, float, float, float, float, float, int, float]
+
+
+def _figures_numpy(tr: PCTrace, dt: FloatArray, live: npt.NDArray[np.bool_] | None) -> _Fig:
+    """A variant's figures from the trace's arrays with numpy (any shape; the reference for the fused pass)."""
+    fpc = tr.fpc if tr.fpc.ndim == 1 else np.linalg.norm(tr.fpc, axis=1)
+    vpc = tr.vpc if tr.vpc.ndim == 1 else np.linalg.norm(tr.vpc, axis=1)
+    controlled = tr.controlled_energy_J
+    threshold = tr.threshold_J
+    if controlled.ndim > 1:  # per-axis POs: the port's total against the summed thresholds
+        controlled = controlled.sum(axis=1)
+        threshold = threshold.sum(axis=1)
+    margin = controlled - threshold
+    return (
+        margin,
+        flow(controlled),
+        float(np.max(np.abs(fpc))) if fpc.size else 0.0,
+        float(np.sqrt(np.mean(fpc**2))) if fpc.size else 0.0,
+        float(np.max(np.abs(vpc))) if vpc.size else 0.0,
+        _peak_power(tr.dissipated_J, dt, live),
+        int(np.count_nonzero(tr.mode)),
+        float(np.dot(tr.saturated.astype(np.float64), dt)),
+    )
+
+
+class _Scratch:
+    """Work arrays of n floats, allocated once per replay and shared by its variants."""
+
+    def __init__(self) -> None:
+        self.arrays: dict[str, FloatArray] = {}
+
+    def get(self, name: str, n: int) -> FloatArray:
+        a = self.arrays.get(name)
+        if a is None or a.shape[0] != n:
+            a = _huge_empty((n, 1), np.float64)[:, 0]
+            self.arrays[name] = a
+        return a
+
+
+def _figures_fused(variant: PCVariant, tr: PCTrace, dt: FloatArray, gapped: bool, scratch: _Scratch) -> _Fig | None:
+    """:func:`_figures_numpy` in one compiled pass over a one-PO, one-axis trace (None: not that case).
+
+    Every per-sample number is the same float operation as numpy's, and each
+    sum that numpy computes pairwise (the RMS, the flow) is still numpy's, over
+    an array of the same numbers: the result is bit for bit the reference's.
+    A maximum is exact in any order except for the sign of a zero, so a peak
+    power of 0 (or a non-finite one) is recomputed with numpy.
+    """
+    n = len(tr)
+    if tr.v.ndim != 1 or tr.gain.ndim != 1 or n < 2 or not use_compiled(n, "pc"):
+        return None
+    fn = compiled(_fused_pass)
+    if fn is _fused_pass:
+        return None
+    series = variant.causality != "parallel"
+    para = variant.causality != "series"
+    has_thr = variant.beta > 0
+    inf = math.inf
+    margin = scratch.get("margin", n)
+    sq = scratch.get("sq", n)
+    absd = scratch.get("absd", n)[: n - 1]
+    res = np.empty(8)
+    fn(
+        tr.gain, tr.energy_J, tr.threshold_J, tr.dissipated_po_J, tr.flags, tr.f2, tr.v, dt,
+        series, para, has_thr, gapped,
+        inf if variant.f_max is None else float(variant.f_max),
+        inf if variant.v_max is None else float(variant.v_max),
+        margin, sq, absd, res,
+    )  # fmt: skip
+    peak_f, peak_v, c0, power, n_live, n_acting, n_sat = (float(x) for x in res[:7])
+    flow_J = float(abs(np.float64(c0)) + absd.sum())
+    rms_f = float(np.sqrt(np.mean(sq))) if series else 0.0
+    if n_live == 0.0:
+        power = 0.0
+    elif not (power != 0.0 and math.isfinite(power)):
+        live = dt > 0.0 if gapped else None
+        power = _peak_power(tr.dissipated_J, dt, live)
+    sat_s = 0.0
+    if n_sat > 0.0:
+        compiled(_saturated_as_float)(tr.flags, sq)
+        sat_s = float(np.dot(sq, dt))
+    return margin, flow_J, peak_f, rms_f, peak_v, power, int(n_acting), sat_s
+
+
+def _fused_pass(
+    gain: FloatArray,
+    energy: FloatArray,
+    thr: FloatArray,
+    diss: FloatArray,
+    flags: npt.NDArray[np.int8],
+    f2: FloatArray,
+    v: FloatArray,
+    dt: FloatArray,
+    series: bool,
+    para: bool,
+    has_thr: bool,
+    gapped: bool,
+    f_max: float,
+    v_max: float,
+    margin: FloatArray,
+    sq: FloatArray,
+    absd: FloatArray,
+    res: FloatArray,
+) -> None:
+    """The per-sample work of :func:`_figures_numpy` for one PO and one axis (numba-compilable).
+
+    Writes ``margin = (E + d) - Eth``, ``sq = fpc**2`` and ``absd = |diff(E + d)|``;
+    ``res = [max |fpc|, max |vpc|, E(0) + d(0), max d/dt over live steps, live steps, acting, saturated]``.
+    """
+    n = energy.shape[0]
+    peak_f = 0.0
+    peak_v = 0.0
+    power = -math.inf
+    n_live = 0
+    n_acting = 0
+    n_sat = 0
+    prev = 0.0
+    for i in range(n):
+        code = flags[i]
+        mode = code & 3
+        if mode != 0:
+            n_acting += 1
+        if code >= 4:
+            n_sat += 1
+        if series:
+            a = gain[i] if mode == 1 else 0.0
+            x = a * v[i]
+            x = max(x, -f_max)
+            x = min(x, f_max)
+            sq[i] = x * x
+            ax = abs(x)
+            peak_f = max(peak_f, ax)
+        if para:
+            g = gain[i] if mode == 2 else 0.0
+            y = g * f2[i]
+            ay = abs(y)
+            ay = min(ay, v_max)
+            peak_v = max(peak_v, ay)
+        c = energy[i] + diss[i]
+        margin[i] = c - thr[i] if has_thr else c - 0.0
+        if i > 0:
+            absd[i - 1] = abs(c - prev)
+        prev = c
+        h = dt[i]
+        if not gapped or h > 0.0:
+            p = diss[i] / h
+            n_live += 1
+            if p > power or math.isnan(p):
+                power = p
+    res[0] = peak_f
+    res[1] = peak_v
+    res[2] = energy[0] + diss[0]
+    res[3] = power
+    res[4] = n_live
+    res[5] = n_acting
+    res[6] = n_sat
+
+
+def _saturated_as_float(flags: npt.NDArray[np.int8], out: FloatArray) -> None:
+    """``out = (flags >= 4) as float64``: ``PCTrace.saturated.astype(np.float64)`` (numba-compilable)."""
+    for i in range(flags.shape[0]):
+        out[i] = 1.0 if flags[i] >= 4 else 0.0
 
 
 def _peak_power(dissipated_J: FloatArray, dt: FloatArray, live: npt.NDArray[np.bool_] | None) -> float:
