@@ -289,6 +289,7 @@ def _figures_numpy(tr: PCTrace, dt: FloatArray, live: npt.NDArray[np.bool_] | No
         controlled = controlled.sum(axis=1)
         threshold = threshold.sum(axis=1)
     margin = controlled - threshold
+    saturated = tr.saturated if tr.saturated.ndim == 1 else tr.saturated.any(axis=1)  # per axis: any clamped
     return (
         margin,
         flow(controlled),
@@ -297,7 +298,7 @@ def _figures_numpy(tr: PCTrace, dt: FloatArray, live: npt.NDArray[np.bool_] | No
         float(np.max(np.abs(vpc))) if vpc.size else 0.0,
         _peak_power(tr.dissipated_J, dt, live),
         int(np.count_nonzero(tr.mode)),
-        float(np.dot(tr.saturated.astype(np.float64), dt)),
+        float(np.dot(saturated.astype(np.float64), dt)),
     )
 
 
