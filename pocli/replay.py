@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -230,7 +232,7 @@ def replay(result: AuditResult, blocks: list[str], variants: list[PCVariant]) ->
         fast = _figures_fused(variant, tr, dt, gapped, scratch)
         if fast is None:
             fast = _figures_numpy(tr, dt, live)
-        margin, flow_J, peak_f, rms_f, peak_v, power, n_acting, sat_s = fast
+        margin, flow_J, peak_f, rms_f, peak_v, power, n_acting, sat_s, dissipated = fast
         after = figures(variant.name, "controlled", margin, flow_J, clock.t_s, result.tolerances)
         del margin, fast
         out.append(
@@ -242,7 +244,7 @@ def replay(result: AuditResult, blocks: list[str], variants: list[PCVariant]) ->
                 pc_force_rms_N=rms_f,
                 pc_velocity_peak=peak_v,
                 pc_power_peak_W=power,
-                pc_energy_dissipated_J=float(np.sum(tr.dissipated_J)),
+                pc_energy_dissipated_J=dissipated,
                 active_fraction=float(n_acting) / max(len(tr), 1),
                 saturation_time_s=sat_s,
                 undissipated_J=tr.carried_final_J,
@@ -275,8 +277,8 @@ def _before(result: AuditResult, key: str, name: str, e_sub: FloatArray) -> Figu
 
 
 # The figures of one variant: (margin E + d - Eth, flow of E + d, peak |fpc|, RMS fpc, peak |vpc|,
-# peak PC power, samples acting, saturated time).
-_Fig = tuple[FloatArray, float, float, float, float, float, int, float]
+# peak PC power, samples acting, saturated time, energy dissipated).
+_Fig = tuple[FloatArray, float, float, float, float, float, int, float, float]
 
 
 def _figures_numpy(tr: PCTrace, dt: FloatArray, live: npt.NDArray[np.bool_] | None) -> _Fig:
@@ -299,6 +301,7 @@ def _figures_numpy(tr: PCTrace, dt: FloatArray, live: npt.NDArray[np.bool_] | No
         _peak_power(tr.dissipated_J, dt, live),
         int(np.count_nonzero(tr.mode)),
         float(np.dot(saturated.astype(np.float64), dt)),
+        float(np.sum(tr.dissipated_J)),
     )
 
 
@@ -317,38 +320,47 @@ class _Scratch:
 
 
 def _figures_fused(variant: PCVariant, tr: PCTrace, dt: FloatArray, gapped: bool, scratch: _Scratch) -> _Fig | None:
-    """:func:`_figures_numpy` in one compiled pass over a one-PO, one-axis trace (None: not that case).
+    """:func:`_figures_numpy` in two compiled passes over a one-PO, one-axis trace (None: not that case).
 
     Every per-sample number is the same float operation as numpy's, and each
-    sum that numpy computes pairwise (the RMS, the flow) is still numpy's, over
-    an array of the same numbers: the result is bit for bit the reference's.
-    A maximum is exact in any order except for the sign of a zero, so a peak
-    power of 0 (or a non-finite one) is recomputed with numpy.
+    sum that numpy computes pairwise (the RMS, the energy dissipated, the flow)
+    is numpy's pairwise summation of the same numbers in the same tree
+    (:func:`_leaf_sum`): the result is bit for bit the reference's, without
+    the arrays of squares and differences. A maximum is exact in any order
+    except for the sign of a zero, so a peak power of 0 (or a non-finite one)
+    is recomputed with numpy.
     """
     n = len(tr)
     if tr.v.ndim != 1 or tr.gain.ndim != 1 or n < 2 or not use_compiled(n, "pc"):
         return None
-    fn = compiled(_fused_pass)
-    if fn is _fused_pass:
+    fns = _compiled_passes()
+    if fns is None:
         return None
+    first, flow_pass, sat_pass = fns
     series = variant.causality != "parallel"
     para = variant.causality != "series"
     has_thr = variant.beta > 0
     inf = math.inf
     margin = scratch.get("margin", n)
-    sq = scratch.get("sq", n)
-    absd = scratch.get("absd", n)[: n - 1]
-    res = np.empty(8)
-    fn(
-        tr.gain, tr.energy_J, tr.threshold_J, tr.dissipated_po_J, tr.flags, tr.f2, tr.v, dt,
-        series, para, has_thr, gapped,
-        inf if variant.f_max is None else float(variant.f_max),
-        inf if variant.v_max is None else float(variant.v_max),
-        margin, sq, absd, res,
-    )  # fmt: skip
-    peak_f, peak_v, c0, power, n_live, n_acting, n_sat = (float(x) for x in res[:7])
-    flow_J = float(abs(np.float64(c0)) + absd.sum())
-    rms_f = float(np.sqrt(np.mean(sq))) if series else 0.0
+    controlled = scratch.get("controlled", n) if has_thr else margin  # E + d; the margin itself when Eth = 0
+    res = np.empty(10)
+    # The first call compiles (or loads the cache); numba's IR inlining of _leaf_sum warns and changes
+    # nothing (NumbaIRAssumptionWarning, as for the PC kernel): keep it out of the user's output.
+    from numba.core.errors import NumbaIRAssumptionWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", NumbaIRAssumptionWarning)
+        first(
+            tr.gain, tr.energy_J, tr.threshold_J, tr.dissipated_po_J, tr.flags, tr.f2, tr.v, dt,
+            series, para, has_thr, gapped,
+            inf if variant.f_max is None else float(variant.f_max),
+            inf if variant.v_max is None else float(variant.v_max),
+            margin, controlled, res,
+        )  # fmt: skip
+        sum_absd = flow_pass(controlled)
+    peak_f, peak_v, c0, power, n_live, n_acting, n_sat, sum_sq, sum_d = (float(x) for x in res[:9])
+    flow_J = float(abs(np.float64(c0)) + sum_absd)
+    rms_f = math.sqrt(sum_sq / n) if series else 0.0
     if n_live == 0.0:
         power = 0.0
     elif not (power != 0.0 and math.isfinite(power)):
@@ -356,12 +368,61 @@ def _figures_fused(variant: PCVariant, tr: PCTrace, dt: FloatArray, gapped: bool
         power = _peak_power(tr.dissipated_J, dt, live)
     sat_s = 0.0
     if n_sat > 0.0:
-        compiled(_saturated_as_float)(tr.flags, sq)
-        sat_s = float(np.dot(sq, dt))
-    return margin, flow_J, peak_f, rms_f, peak_v, power, int(n_acting), sat_s
+        ones = controlled if has_thr else scratch.get("controlled", n)
+        sat_pass(tr.flags, ones)
+        sat_s = float(np.dot(ones, dt))
+    return margin, flow_J, peak_f, rms_f, peak_v, power, int(n_acting), sat_s, sum_d
 
 
-def _fused_pass(
+_PASSES: list[tuple[Callable[..., Any], ...]] = []
+
+
+def _compiled_passes() -> tuple[Callable[..., Any], ...] | None:
+    """The compiled :func:`_first_pass`, :func:`_flow_pass`, :func:`_saturated_as_float` (None without numba)."""
+    if _PASSES:
+        return _PASSES[0]
+    first = compiled(_first_pass)
+    if first is _first_pass:
+        return None
+    from numba.extending import register_jitable
+
+    register_jitable(inline="always")(_leaf_sum)
+    fns = (first, compiled(_flow_pass), compiled(_saturated_as_float))
+    _PASSES.append(fns)
+    return fns
+
+
+_BLOCK = 128  # numpy's PW_BLOCKSIZE: its pairwise sum adds runs of at most 128 numbers with 8 accumulators
+
+
+def _leaf_sum(t: FloatArray, m: int) -> float:
+    """numpy's pairwise sum of ``t[:m]``, ``m <= 128`` (its leaf: 8 accumulators, then the rest in order)."""
+    if m < 8:
+        res = 0.0
+        for k in range(m):
+            res += t[k]
+        return res
+    r0, r1, r2, r3, r4, r5, r6, r7 = t[0], t[1], t[2], t[3], t[4], t[5], t[6], t[7]
+    k = 8
+    top = m - m % 8
+    while k < top:
+        r0 += t[k]
+        r1 += t[k + 1]
+        r2 += t[k + 2]
+        r3 += t[k + 3]
+        r4 += t[k + 4]
+        r5 += t[k + 5]
+        r6 += t[k + 6]
+        r7 += t[k + 7]
+        k += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while k < m:
+        res += t[k]
+        k += 1
+    return float(res)
+
+
+def _first_pass(
     gain: FloatArray,
     energy: FloatArray,
     thr: FloatArray,
@@ -377,14 +438,17 @@ def _fused_pass(
     f_max: float,
     v_max: float,
     margin: FloatArray,
-    sq: FloatArray,
-    absd: FloatArray,
+    controlled: FloatArray,
     res: FloatArray,
 ) -> None:
     """The per-sample work of :func:`_figures_numpy` for one PO and one axis (numba-compilable).
 
-    Writes ``margin = (E + d) - Eth``, ``sq = fpc**2`` and ``absd = |diff(E + d)|``;
-    ``res = [max |fpc|, max |vpc|, E(0) + d(0), max d/dt over live steps, live steps, acting, saturated]``.
+    Writes ``controlled = E + d`` and ``margin = (E + d) - Eth`` (they may be
+    one array when there is no threshold); ``res = [max |fpc|, max |vpc|,
+    E(0) + d(0), max d/dt over live steps, live steps, acting, saturated,
+    sum fpc**2, sum d]``, the sums in numpy's pairwise order: the samples are
+    visited leaf by leaf of its recursion (halves rounded down to a multiple
+    of 8, leaves of at most 128), with an explicit stack.
     """
     n = energy.shape[0]
     peak_f = 0.0
@@ -393,39 +457,71 @@ def _fused_pass(
     n_live = 0
     n_acting = 0
     n_sat = 0
-    prev = 0.0
-    for i in range(n):
-        code = flags[i]
-        mode = code & 3
-        if mode != 0:
-            n_acting += 1
-        if code >= 4:
-            n_sat += 1
-        if series:
-            a = gain[i] if mode == 1 else 0.0
-            x = a * v[i]
-            x = max(x, -f_max)
-            x = min(x, f_max)
-            sq[i] = x * x
-            ax = abs(x)
-            peak_f = max(peak_f, ax)
-        if para:
-            g = gain[i] if mode == 2 else 0.0
-            y = g * f2[i]
-            ay = abs(y)
-            ay = min(ay, v_max)
-            peak_v = max(peak_v, ay)
-        c = energy[i] + diss[i]
-        margin[i] = c - thr[i] if has_thr else c - 0.0
-        if i > 0:
-            absd[i - 1] = abs(c - prev)
-        prev = c
-        h = dt[i]
-        if not gapped or h > 0.0:
-            p = diss[i] / h
-            n_live += 1
-            if p > power or math.isnan(p):
-                power = p
+    t_sq = np.empty(_BLOCK)
+    t_d = np.empty(_BLOCK)
+    st_lo = np.empty(64, np.int64)
+    st_n = np.empty(64, np.int64)
+    st_stage = np.empty(64, np.int64)
+    v_sq = np.empty(64)
+    v_d = np.empty(64)
+    sp = 1
+    vp = 0
+    st_lo[0], st_n[0], st_stage[0] = 0, n, 0
+    while sp > 0:
+        lo = st_lo[sp - 1]
+        m = st_n[sp - 1]
+        stage = st_stage[sp - 1]
+        if m <= _BLOCK:
+            for k in range(m):
+                i = lo + k
+                code = flags[i]
+                mode = code & 3
+                if mode != 0:
+                    n_acting += 1
+                if code >= 4:
+                    n_sat += 1
+                if series:
+                    a = gain[i] if mode == 1 else 0.0
+                    x = a * v[i]
+                    x = max(x, -f_max)
+                    x = min(x, f_max)
+                    t_sq[k] = x * x
+                    peak_f = max(peak_f, abs(x))
+                if para:
+                    g = gain[i] if mode == 2 else 0.0
+                    peak_v = max(peak_v, min(abs(g * f2[i]), v_max))
+                d = diss[i]
+                t_d[k] = d
+                c = energy[i] + d
+                controlled[i] = c
+                if has_thr:
+                    margin[i] = c - thr[i]
+                h = dt[i]
+                if not gapped or h > 0.0:
+                    p = d / h
+                    n_live += 1
+                    if p > power or math.isnan(p):
+                        power = p
+            v_sq[vp] = _leaf_sum(t_sq, m) if series else 0.0
+            v_d[vp] = _leaf_sum(t_d, m)
+            vp += 1
+            sp -= 1
+        else:
+            half = m // 2
+            half -= half % 8
+            if stage == 0:
+                st_stage[sp - 1] = 1
+                st_lo[sp], st_n[sp], st_stage[sp] = lo, half, 0
+                sp += 1
+            elif stage == 1:
+                st_stage[sp - 1] = 2
+                st_lo[sp], st_n[sp], st_stage[sp] = lo + half, m - half, 0
+                sp += 1
+            else:
+                v_sq[vp - 2] = v_sq[vp - 2] + v_sq[vp - 1]
+                v_d[vp - 2] = v_d[vp - 2] + v_d[vp - 1]
+                vp -= 1
+                sp -= 1
     res[0] = peak_f
     res[1] = peak_v
     res[2] = energy[0] + diss[0]
@@ -433,6 +529,47 @@ def _fused_pass(
     res[4] = n_live
     res[5] = n_acting
     res[6] = n_sat
+    res[7] = v_sq[0]
+    res[8] = v_d[0]
+
+
+def _flow_pass(c: FloatArray) -> float:
+    """numpy's ``np.abs(np.diff(c)).sum()`` (pairwise, as :func:`_first_pass`) without the array (numba-compilable)."""
+    n = c.shape[0] - 1
+    t = np.empty(_BLOCK)
+    st_lo = np.empty(64, np.int64)
+    st_n = np.empty(64, np.int64)
+    st_stage = np.empty(64, np.int64)
+    vals = np.empty(64)
+    sp = 1
+    vp = 0
+    st_lo[0], st_n[0], st_stage[0] = 0, n, 0
+    while sp > 0:
+        lo = st_lo[sp - 1]
+        m = st_n[sp - 1]
+        stage = st_stage[sp - 1]
+        if m <= _BLOCK:
+            for k in range(m):
+                t[k] = abs(c[lo + k + 1] - c[lo + k])
+            vals[vp] = _leaf_sum(t, m)
+            vp += 1
+            sp -= 1
+        else:
+            half = m // 2
+            half -= half % 8
+            if stage == 0:
+                st_stage[sp - 1] = 1
+                st_lo[sp], st_n[sp], st_stage[sp] = lo, half, 0
+                sp += 1
+            elif stage == 1:
+                st_stage[sp - 1] = 2
+                st_lo[sp], st_n[sp], st_stage[sp] = lo + half, m - half, 0
+                sp += 1
+            else:
+                vals[vp - 2] = vals[vp - 2] + vals[vp - 1]
+                vp -= 1
+                sp -= 1
+    return float(vals[0])
 
 
 def _saturated_as_float(flags: npt.NDArray[np.int8], out: FloatArray) -> None:
