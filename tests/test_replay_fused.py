@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import math
+import warnings
 from dataclasses import replace
 from typing import Any
 
@@ -12,7 +14,7 @@ import pytest
 import pocli
 from pocli.controller import PCVariant
 from pocli.observer import figures, flow
-from pocli.replay import ReplayResult, VariantResult, replay
+from pocli.replay import ReplayResult, VariantResult, _compiled_passes, replay
 
 from .conftest import WriteRun
 
@@ -133,3 +135,34 @@ def test_per_axis_saturation_time_counts_a_sample_once(write_run: WriteRun) -> N
     per_sample = v.trace.saturated.any(axis=1)
     assert v.trace.saturated.sum() > per_sample.sum() > 0  # several axes clamp at once
     assert v.saturation_time_s == pytest.approx(per_sample.sum() * 1e-3, rel=1e-9)
+
+
+@pytest.mark.parametrize("n", [2, 7, 8, 9, 127, 128, 129, 136, 255, 1000, 4097, 100_003])
+def test_compiled_sums_are_numpy_pairwise_sums(n: int) -> None:
+    """Numbers over 16 decades, where any other order of summation gives other bits."""
+    passes = _compiled_passes()
+    if passes is None:
+        pytest.skip("numba not installed")
+    first, flow_pass, _ = passes
+    rng = np.random.default_rng(n)
+
+    def wild() -> np.ndarray:
+        return rng.standard_normal(n) * 10.0 ** rng.integers(-8, 8, n)
+
+    gain, v, energy, diss, thr = np.abs(wild()), wild(), wild(), wild(), wild()
+    flags = np.ones(n, np.int8)  # the series element acts everywhere: fpc = gain * v
+    margin, controlled, res = np.empty(n), np.empty(n), np.empty(10)
+    dt = np.full(n, 1e-3)
+    inf = np.inf
+    from numba.core.errors import NumbaIRAssumptionWarning  # inlining _leaf_sum warns once, harmlessly
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", NumbaIRAssumptionWarning)
+        first(gain, energy, thr, diss, flags, v, v, dt, True, False, True, False, inf, inf, margin, controlled, res)
+    assert res[7] == np.add.reduce((gain * v) ** 2)
+    assert res[8] == np.add.reduce(diss)
+    assert np.array_equal(controlled, energy + diss) and np.array_equal(margin, (energy + diss) - thr)
+    assert flow_pass(controlled) == np.abs(np.diff(energy + diss)).sum()
+    # The orders differ on these numbers: a sequential sum is another number (the test can fail).
+    if n >= 1000:
+        assert float(res[8]) != math.fsum(diss) or float(res[8]) != sum(diss.tolist())
