@@ -187,6 +187,7 @@ def measure(n: int, repeat: int, with_replay: bool) -> dict[str, Any]:
         if result is not None:
             from pocli.replay import replay
 
+            replay(result, ["ve"], [variant])  # untimed: the first call loads (or compiles) the figures' passes
             whole = _median(lambda variant=variant: replay(result, ["ve"], [variant]), max(1, repeat // 2))[0]
             row["replay"] = n / whole
         rows.append(row)
