@@ -14,18 +14,22 @@ the closed loop would then have moved; closed-loop effects come from
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 
+from pocli._jit import compiled, use_compiled
 from pocli._toml import read_toml
 from pocli.auditing import SCHEMA_VERSION, AuditResult, audit_file, network_origin
-from pocli.controller import PCTrace, PCVariant, run
+from pocli.controller import PCTrace, PCVariant, _huge_empty, run
 from pocli.errors import UsageError
-from pocli.observer import Figures, figures, flow
+from pocli.observer import Figures, figures, flow, verdict
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -210,45 +214,369 @@ def replay(result: AuditResult, blocks: list[str], variants: list[PCVariant]) ->
     obs = result.observation
     clock = obs.clock
     dt = clock.dt_s
-    f2 = (bp.force * sign) if bp.dim > 1 else bp.force[:, 0] * sign
+    f2 = bp.force if bp.dim > 1 else bp.force[:, 0]
+    if sign != 1.0:  # x * 1.0 == x exactly: no copy for an "into" port
+        f2 = f2 * sign
     v = bp.velocity if bp.dim > 1 else bp.velocity[:, 0]
     e_sub = obs.port_energy[key]
-    before = figures(",".join(blocks), "subnetwork", e_sub, None, clock.t_s, result.tolerances)
+    before = _before(result, key, ",".join(blocks), e_sub)
     # Over a time gap the clock's dt is 0 (docs/method.md): the kernel takes it as "no step" (no energy, no PC
     # action), but run's own dt > 0 check would refuse it, so the finiteness half of that check is made here.
     gapped = clock.gaps.size > 0
     if gapped and not (np.isfinite(f2).all() and np.isfinite(v).all()):
         raise UsageError("f2 and v must be finite; clean the recording (NaN or inf found)")
     live = dt > 0.0 if gapped else None
+    scratch = _Scratch()
     out = []
     for variant in variants:
         tr = run(variant, f2, v, dt, check=not gapped)
-        fpc = tr.fpc if tr.fpc.ndim == 1 else np.linalg.norm(tr.fpc, axis=1)
-        vpc = tr.vpc if tr.vpc.ndim == 1 else np.linalg.norm(tr.vpc, axis=1)
-        controlled = tr.controlled_energy_J
-        threshold = tr.threshold_J
-        if controlled.ndim > 1:  # per-axis POs: the port's total against the summed thresholds
-            controlled = controlled.sum(axis=1)
-            threshold = threshold.sum(axis=1)
-        margin = controlled - threshold
-        after = figures(variant.name, "controlled", margin, flow(controlled), clock.t_s, result.tolerances)
+        fast = _figures_fused(variant, tr, dt, gapped, scratch)
+        if fast is None:
+            fast = _figures_numpy(tr, dt, live)
+        margin, flow_J, peak_f, rms_f, peak_v, power, n_acting, sat_s, dissipated = fast
+        after = figures(variant.name, "controlled", margin, flow_J, clock.t_s, result.tolerances)
+        del margin, fast
         out.append(
             VariantResult(
                 variant=variant,
                 trace=tr,
                 sign=sign,
-                pc_force_peak_N=float(np.max(np.abs(fpc))) if fpc.size else 0.0,
-                pc_force_rms_N=float(np.sqrt(np.mean(fpc**2))) if fpc.size else 0.0,
-                pc_velocity_peak=float(np.max(np.abs(vpc))) if vpc.size else 0.0,
-                pc_power_peak_W=_peak_power(tr.dissipated_J, dt, live),
-                pc_energy_dissipated_J=float(np.sum(tr.dissipated_J)),
-                active_fraction=float(np.count_nonzero(tr.mode)) / max(len(tr), 1),
-                saturation_time_s=float(np.dot(tr.saturated.astype(np.float64), dt)),
+                pc_force_peak_N=peak_f,
+                pc_force_rms_N=rms_f,
+                pc_velocity_peak=peak_v,
+                pc_power_peak_W=power,
+                pc_energy_dissipated_J=dissipated,
+                active_fraction=float(n_acting) / max(len(tr), 1),
+                saturation_time_s=sat_s,
                 undissipated_J=tr.carried_final_J,
                 after=after,
             )
         )
     return ReplayResult(result, list(blocks), key, before, out)
+
+
+def _before(result: AuditResult, key: str, name: str, e_sub: FloatArray) -> Figures:
+    """The sub-network's figures before control: the audit's own figures of port ``key`` when they apply.
+
+    The sub-network's PO is the energy through its one open port, which the
+    audit has already scanned (``figures(key, "port", e_sub, ...)``); those
+    figures depend on the tolerances only through ``tol_J`` and the verdict, so
+    they are reused, renamed, when both agree with ``result.tolerances`` (the
+    same numbers as computing them again, without two passes over the run).
+    """
+    tol = result.tolerances
+    fig = next((f for f in result.observation.ports if f.name == key), None)
+    if (
+        fig is not None
+        and fig.storage is None
+        and fig.tol_J == tol.tol_J(fig.flow_J)
+        and fig.verdict == verdict(fig.energy_min_J, fig.flow_J, tol)
+    ):
+        intervals = list(fig.active_intervals)
+        return replace(fig, name=name, kind="subnetwork", active_intervals=intervals, axes=[], ports=[])
+    return figures(name, "subnetwork", e_sub, None, result.observation.clock.t_s, tol)
+
+
+# The figures of one variant: (margin E + d - Eth, flow of E + d, peak |fpc|, RMS fpc, peak |vpc|,
+# peak PC power, samples acting, saturated time, energy dissipated).
+_Fig = tuple[FloatArray, float, float, float, float, float, int, float, float]
+
+
+def _figures_numpy(tr: PCTrace, dt: FloatArray, live: npt.NDArray[np.bool_] | None) -> _Fig:
+    """A variant's figures from the trace's arrays with numpy (any shape; the reference for the fused pass)."""
+    fpc = tr.fpc if tr.fpc.ndim == 1 else np.linalg.norm(tr.fpc, axis=1)
+    vpc = tr.vpc if tr.vpc.ndim == 1 else np.linalg.norm(tr.vpc, axis=1)
+    controlled = tr.controlled_energy_J
+    threshold = tr.threshold_J
+    if controlled.ndim > 1:  # per-axis POs: the port's total against the summed thresholds
+        controlled = controlled.sum(axis=1)
+        threshold = threshold.sum(axis=1)
+    margin = controlled - threshold
+    saturated = tr.saturated if tr.saturated.ndim == 1 else tr.saturated.any(axis=1)  # per axis: any clamped
+    return (
+        margin,
+        flow(controlled),
+        float(np.max(np.abs(fpc))) if fpc.size else 0.0,
+        float(np.sqrt(np.mean(fpc**2))) if fpc.size else 0.0,
+        float(np.max(np.abs(vpc))) if vpc.size else 0.0,
+        _peak_power(tr.dissipated_J, dt, live),
+        int(np.count_nonzero(tr.mode)),
+        float(np.dot(saturated.astype(np.float64), dt)),
+        float(np.sum(tr.dissipated_J)),
+    )
+
+
+class _Scratch:
+    """Work arrays of n floats, allocated once per replay and shared by its variants."""
+
+    def __init__(self) -> None:
+        self.arrays: dict[str, FloatArray] = {}
+
+    def get(self, name: str, n: int) -> FloatArray:
+        a = self.arrays.get(name)
+        if a is None or a.shape[0] != n:
+            a = _huge_empty((n, 1), np.float64)[:, 0]
+            self.arrays[name] = a
+        return a
+
+
+def _figures_fused(variant: PCVariant, tr: PCTrace, dt: FloatArray, gapped: bool, scratch: _Scratch) -> _Fig | None:
+    """:func:`_figures_numpy` in two compiled passes over a one-PO, one-axis trace (None: not that case).
+
+    Every per-sample number is the same float operation as numpy's, and each
+    sum that numpy computes pairwise (the RMS, the energy dissipated, the flow)
+    is numpy's pairwise summation of the same numbers in the same tree
+    (:func:`_leaf_sum`): the result is bit for bit the reference's, without
+    the arrays of squares and differences. A maximum is exact in any order
+    except for the sign of a zero, so a peak power of 0 (or a non-finite one)
+    is recomputed with numpy.
+    """
+    n = len(tr)
+    if tr.v.ndim != 1 or tr.gain.ndim != 1 or n < 2 or not use_compiled(n, "pc"):
+        return None
+    fns = _compiled_passes()
+    if fns is None:
+        return None
+    first, flow_pass, sat_pass = fns
+    series = variant.causality != "parallel"
+    para = variant.causality != "series"
+    has_thr = variant.beta > 0
+    inf = math.inf
+    margin = scratch.get("margin", n)
+    controlled = scratch.get("controlled", n) if has_thr else margin  # E + d; the margin itself when Eth = 0
+    res = np.empty(10)
+    # The first call compiles (or loads the cache); numba's IR inlining of _leaf_sum warns and changes
+    # nothing (NumbaIRAssumptionWarning, as for the PC kernel): keep it out of the user's output.
+    from numba.core.errors import NumbaIRAssumptionWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", NumbaIRAssumptionWarning)
+        first(
+            tr.gain, tr.energy_J, tr.threshold_J, tr.dissipated_po_J, tr.flags, tr.f2, tr.v, dt,
+            series, para, has_thr, gapped,
+            inf if variant.f_max is None else float(variant.f_max),
+            inf if variant.v_max is None else float(variant.v_max),
+            margin, controlled, res,
+        )  # fmt: skip
+        sum_absd = flow_pass(controlled)
+    peak_f, peak_v, c0, power, n_live, n_acting, n_sat, sum_sq, sum_d = (float(x) for x in res[:9])
+    flow_J = float(abs(np.float64(c0)) + sum_absd)
+    rms_f = math.sqrt(sum_sq / n) if series else 0.0
+    if n_live == 0.0:
+        power = 0.0
+    elif not (power != 0.0 and math.isfinite(power)):
+        live = dt > 0.0 if gapped else None
+        power = _peak_power(tr.dissipated_J, dt, live)
+    sat_s = 0.0
+    if n_sat > 0.0:
+        ones = controlled if has_thr else scratch.get("controlled", n)
+        sat_pass(tr.flags, ones)
+        sat_s = float(np.dot(ones, dt))
+    return margin, flow_J, peak_f, rms_f, peak_v, power, int(n_acting), sat_s, sum_d
+
+
+_PASSES: list[tuple[Callable[..., Any], ...]] = []
+
+
+def _compiled_passes() -> tuple[Callable[..., Any], ...] | None:
+    """The compiled :func:`_first_pass`, :func:`_flow_pass`, :func:`_saturated_as_float` (None without numba)."""
+    if _PASSES:
+        return _PASSES[0]
+    first = compiled(_first_pass)
+    if first is _first_pass:
+        return None
+    from numba.extending import register_jitable
+
+    register_jitable(inline="always")(_leaf_sum)
+    fns = (first, compiled(_flow_pass), compiled(_saturated_as_float))
+    _PASSES.append(fns)
+    return fns
+
+
+_BLOCK = 128  # numpy's PW_BLOCKSIZE: its pairwise sum adds runs of at most 128 numbers with 8 accumulators
+
+
+def _leaf_sum(t: FloatArray, m: int) -> float:
+    """numpy's pairwise sum of ``t[:m]``, ``m <= 128`` (its leaf: 8 accumulators, then the rest in order)."""
+    if m < 8:
+        res = 0.0
+        for k in range(m):
+            res += t[k]
+        return res
+    r0, r1, r2, r3, r4, r5, r6, r7 = t[0], t[1], t[2], t[3], t[4], t[5], t[6], t[7]
+    k = 8
+    top = m - m % 8
+    while k < top:
+        r0 += t[k]
+        r1 += t[k + 1]
+        r2 += t[k + 2]
+        r3 += t[k + 3]
+        r4 += t[k + 4]
+        r5 += t[k + 5]
+        r6 += t[k + 6]
+        r7 += t[k + 7]
+        k += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while k < m:
+        res += t[k]
+        k += 1
+    return float(res)
+
+
+def _first_pass(
+    gain: FloatArray,
+    energy: FloatArray,
+    thr: FloatArray,
+    diss: FloatArray,
+    flags: npt.NDArray[np.int8],
+    f2: FloatArray,
+    v: FloatArray,
+    dt: FloatArray,
+    series: bool,
+    para: bool,
+    has_thr: bool,
+    gapped: bool,
+    f_max: float,
+    v_max: float,
+    margin: FloatArray,
+    controlled: FloatArray,
+    res: FloatArray,
+) -> None:
+    """The per-sample work of :func:`_figures_numpy` for one PO and one axis (numba-compilable).
+
+    Writes ``controlled = E + d`` and ``margin = (E + d) - Eth`` (they may be
+    one array when there is no threshold); ``res = [max |fpc|, max |vpc|,
+    E(0) + d(0), max d/dt over live steps, live steps, acting, saturated,
+    sum fpc**2, sum d]``, the sums in numpy's pairwise order: the samples are
+    visited leaf by leaf of its recursion (halves rounded down to a multiple
+    of 8, leaves of at most 128), with an explicit stack.
+    """
+    n = energy.shape[0]
+    peak_f = 0.0
+    peak_v = 0.0
+    power = -math.inf
+    n_live = 0
+    n_acting = 0
+    n_sat = 0
+    t_sq = np.empty(_BLOCK)
+    t_d = np.empty(_BLOCK)
+    st_lo = np.empty(64, np.int64)
+    st_n = np.empty(64, np.int64)
+    st_stage = np.empty(64, np.int64)
+    v_sq = np.empty(64)
+    v_d = np.empty(64)
+    sp = 1
+    vp = 0
+    st_lo[0], st_n[0], st_stage[0] = 0, n, 0
+    while sp > 0:
+        lo = st_lo[sp - 1]
+        m = st_n[sp - 1]
+        stage = st_stage[sp - 1]
+        if m <= _BLOCK:
+            for k in range(m):
+                i = lo + k
+                code = flags[i]
+                mode = code & 3
+                if mode != 0:
+                    n_acting += 1
+                if code >= 4:
+                    n_sat += 1
+                if series:
+                    a = gain[i] if mode == 1 else 0.0
+                    x = a * v[i]
+                    x = max(x, -f_max)
+                    x = min(x, f_max)
+                    t_sq[k] = x * x
+                    peak_f = max(peak_f, abs(x))
+                if para:
+                    g = gain[i] if mode == 2 else 0.0
+                    peak_v = max(peak_v, min(abs(g * f2[i]), v_max))
+                d = diss[i]
+                t_d[k] = d
+                c = energy[i] + d
+                controlled[i] = c
+                if has_thr:
+                    margin[i] = c - thr[i]
+                h = dt[i]
+                if not gapped or h > 0.0:
+                    p = d / h
+                    n_live += 1
+                    if p > power or math.isnan(p):
+                        power = p
+            v_sq[vp] = _leaf_sum(t_sq, m) if series else 0.0
+            v_d[vp] = _leaf_sum(t_d, m)
+            vp += 1
+            sp -= 1
+        else:
+            half = m // 2
+            half -= half % 8
+            if stage == 0:
+                st_stage[sp - 1] = 1
+                st_lo[sp], st_n[sp], st_stage[sp] = lo, half, 0
+                sp += 1
+            elif stage == 1:
+                st_stage[sp - 1] = 2
+                st_lo[sp], st_n[sp], st_stage[sp] = lo + half, m - half, 0
+                sp += 1
+            else:
+                v_sq[vp - 2] = v_sq[vp - 2] + v_sq[vp - 1]
+                v_d[vp - 2] = v_d[vp - 2] + v_d[vp - 1]
+                vp -= 1
+                sp -= 1
+    res[0] = peak_f
+    res[1] = peak_v
+    res[2] = energy[0] + diss[0]
+    res[3] = power
+    res[4] = n_live
+    res[5] = n_acting
+    res[6] = n_sat
+    res[7] = v_sq[0]
+    res[8] = v_d[0]
+
+
+def _flow_pass(c: FloatArray) -> float:
+    """numpy's ``np.abs(np.diff(c)).sum()`` (pairwise, as :func:`_first_pass`) without the array (numba-compilable)."""
+    n = c.shape[0] - 1
+    t = np.empty(_BLOCK)
+    st_lo = np.empty(64, np.int64)
+    st_n = np.empty(64, np.int64)
+    st_stage = np.empty(64, np.int64)
+    vals = np.empty(64)
+    sp = 1
+    vp = 0
+    st_lo[0], st_n[0], st_stage[0] = 0, n, 0
+    while sp > 0:
+        lo = st_lo[sp - 1]
+        m = st_n[sp - 1]
+        stage = st_stage[sp - 1]
+        if m <= _BLOCK:
+            for k in range(m):
+                t[k] = abs(c[lo + k + 1] - c[lo + k])
+            vals[vp] = _leaf_sum(t, m)
+            vp += 1
+            sp -= 1
+        else:
+            half = m // 2
+            half -= half % 8
+            if stage == 0:
+                st_stage[sp - 1] = 1
+                st_lo[sp], st_n[sp], st_stage[sp] = lo, half, 0
+                sp += 1
+            elif stage == 1:
+                st_stage[sp - 1] = 2
+                st_lo[sp], st_n[sp], st_stage[sp] = lo + half, m - half, 0
+                sp += 1
+            else:
+                vals[vp - 2] = vals[vp - 2] + vals[vp - 1]
+                vp -= 1
+                sp -= 1
+    return float(vals[0])
+
+
+def _saturated_as_float(flags: npt.NDArray[np.int8], out: FloatArray) -> None:
+    """``out = (flags >= 4) as float64``: ``PCTrace.saturated.astype(np.float64)`` (numba-compilable)."""
+    for i in range(flags.shape[0]):
+        out[i] = 1.0 if flags[i] >= 4 else 0.0
 
 
 def _peak_power(dissipated_J: FloatArray, dt: FloatArray, live: npt.NDArray[np.bool_] | None) -> float:
