@@ -712,6 +712,50 @@ def diagnose(bound: BoundNetwork, obs: Observation, issues: list[DataIssue], tol
     if gaps is not None:
         found.append(gaps)
     found.extend(_issue_finding(i) for i in issues)
+    found.extend(_sampling_activity(obs))
     order = {s: i for i, s in enumerate(SEVERITIES)}
     found.sort(key=lambda f: order[f.severity])
     return found
+
+
+def _sampling_activity(obs: Observation) -> list[Finding]:
+    """``[audit] observer = "both"``: a port, block or link the two POs disagree on (one passive, one active).
+
+    The eq. (3) PO reads a held force with a backward-difference velocity as a
+    spring plus a damper of ``K*T/2``; the position-based PO reads the exact
+    work of the held force (docs/method.md). When one says passive and the other
+    active, the sampling itself (hold, differencing) made or hid the energy.
+    """
+    out = []
+    alone = {b.ports[0] for b in obs.blocks if len(b.ports) == 1}  # the block's finding covers its one port
+    for fig in [*(p for p in obs.ports if p.name not in alone), *obs.blocks, *obs.links]:
+        vel, pos = fig.observers.get("velocity"), fig.observers.get("position")
+        if vel is None or pos is None or {vel.verdict, pos.verdict} != {"passive", "active"}:
+            continue
+        active = "position" if pos.verdict == "active" else "velocity"
+        hides = (
+            "the held force generated energy that the backward-difference velocity hides"
+            if active == "position"
+            else "the eq. 3 PO sees energy generated that the held force's work does not"
+        )
+        out.append(
+            Finding(
+                "sampling_activity",
+                fig.name,
+                "high" if active == "position" else "warning",
+                f"{fig.kind} {fig.name!r}: the eq. 3 PO reads {vel.verdict} (min {vel.energy_min_J:.4g} J, final "
+                f"{vel.energy_final_J:.4g} J) but the position-based PO reads {pos.verdict} (min "
+                f"{pos.energy_min_J:.4g} J, final {pos.energy_final_J:.4g} J): {hides} (docs/method.md)",
+                {
+                    "velocity_verdict": vel.verdict,
+                    "position_verdict": pos.verdict,
+                    "velocity_energy_min_J": vel.energy_min_J,
+                    "position_energy_min_J": pos.energy_min_J,
+                    "velocity_energy_final_J": vel.energy_final_J,
+                    "position_energy_final_J": pos.energy_final_J,
+                },
+                pos.energy_min_time_s if active == "position" else vel.energy_min_time_s,
+                None,
+            )
+        )
+    return out

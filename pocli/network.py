@@ -40,6 +40,7 @@ __all__ = [
     "NetworkOrigin",
     "Port",
     "Storage",
+    "Window",
     "parse_port_spec",
     "sidecar_for",
     "sidecars_for",
@@ -71,7 +72,10 @@ AUDIT_NUMBERS: dict[str, dict[str, Any]] = {
     "tol_residual_rel": {"minimum": 0.0},
     "max_gap_s": {"positive": True},
 }
-_AUDIT_KEYS = ("clock", *AUDIT_NUMBERS)
+_WINDOW_KEYS = ("window_s", "reset", "f_free", "t_free")
+_AUDIT_KEYS = ("clock", *AUDIT_NUMBERS, "observer", *_WINDOW_KEYS)
+OBSERVERS = ("velocity", "position")
+"""A port's passivity observer: eq. (3) on ``force * velocity``, or the position-based PO (docs/method.md)."""
 _RECORDING_KEYS = ("time_column", "time_unit", "units")
 
 
@@ -97,7 +101,10 @@ class Port:
     """A (force, velocity) pair; ``direction`` is ``into`` or ``out`` of its block.
 
     ``force`` and ``velocity`` are signal names; a tuple of names stacks 1-D
-    signals into axes. ``position`` is optional (plots, spring fits).
+    signals into axes. ``position`` is optional (plots, spring fits, and the
+    position-based PO). ``observer`` is the port's PO: ``"velocity"`` (eq. 3)
+    or ``"position"`` (the exact work of the held force, ``sum f(k-1) (x(k) -
+    x(k-1))``, Ryu, Kim & Hannaford 2004; needs ``position``).
     """
 
     block: str
@@ -106,6 +113,7 @@ class Port:
     velocity: tuple[str, ...]
     direction: str
     position: tuple[str, ...] = ()
+    observer: str = "velocity"
 
     @property
     def key(self) -> str:
@@ -145,6 +153,26 @@ class Storage:
 
 
 @dataclass(frozen=True)
+class Window:
+    """The windowed and/or resetting PO of the audit (``[audit]`` or a block's ``window_s``/``reset``).
+
+    The same observer as the PC's ``window_s`` and ``reset="free_motion"``
+    (:class:`pocli.controller.PCVariant`): ``E_W(n)`` sums ``p dt`` over the
+    samples with ``t_n - window_s < t_k <= t_n`` (integrated time, as the PC
+    counts it) and after the last reset, a reset being every sample where the
+    force has stayed below ``f_free`` N for at least ``t_free`` s.
+    """
+
+    window_s: float | None = None
+    reset: str = "none"
+    f_free: float | None = None
+    t_free: float | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"window_s": self.window_s, "reset": self.reset, "f_free": self.f_free, "t_free": self.t_free}
+
+
+@dataclass(frozen=True)
 class Block:
     """A network element with its ports (eq. 4 sums their powers).
 
@@ -160,6 +188,8 @@ class Block:
     controls: tuple[str, ...] = ()
     beta: float = 0.0
     storage: Storage | None = None
+    window: Window | None = None
+    """The block's own windowed/resetting PO; None: the network's ``[audit]`` one (if any)."""
 
 
 @dataclass(frozen=True)
@@ -215,6 +245,10 @@ class Network:
     recording_options: dict[str, Any] = field(default_factory=dict)
     source: str = "<inline>"
     origin: NetworkOrigin | None = None
+    observer: str = "port"
+    """``[audit] observer``: ``"port"`` (each port's own PO) or ``"both"`` (both POs side by side)."""
+    window: Window | None = None
+    """``[audit] window_s``/``reset``: the windowed/resetting PO of every block and link (None: none)."""
 
     def __post_init__(self) -> None:
         if self.origin is None:
@@ -305,12 +339,30 @@ class Network:
                 raise NetworkFileError(
                     f"{where}: unknown key {key!r} in [audit]{_near(key, _AUDIT_KEYS)}; known: {', '.join(_AUDIT_KEYS)}"
                 )
-            if key != "clock":
+            if key in AUDIT_NUMBERS:
                 settings[key] = _audit_number(where, key, value)
+        observer = audit.get("observer", "port")
+        if observer not in ("port", "both"):
+            raise NetworkFileError(
+                f'{where}: [audit] observer = {observer!r}; use "both" (the eq. 3 and the position-based PO side '
+                'by side) or "port" (each port\'s own, the default); a port chooses with observer = "position"'
+            )
+        window = _window(f"{where}: [audit]", audit)
         # seconds; a step longer than this is not integrated across (docs/method.md)
         max_gap = settings.pop("max_gap_s", None)
         recording = _recording(where, _table(where, data, "recording"))
-        return cls(blocks, connections, derived, clock, settings, recording, source, max_gap_s=max_gap)
+        return cls(
+            blocks,
+            connections,
+            derived,
+            clock,
+            settings,
+            recording,
+            source,
+            observer=str(observer),
+            window=window,
+            max_gap_s=max_gap,
+        )
 
     @classmethod
     def from_port_specs(cls, specs: list[str], blocks: list[Block] | None = None) -> Network:
@@ -785,7 +837,7 @@ def _block(where: str, i: int, raw: Any, base: Path | None = None) -> Block:
         raise NetworkFileError(
             f"{where}: block {name!r} has kind {kind!r}{_near(str(kind), BLOCK_KINDS)}; kinds: {', '.join(BLOCK_KINDS)}"
         )
-    unknown = set(raw) - {"name", "kind", "port", "controls", "beta", "storage", "initial_energy_J"}
+    unknown = set(raw) - {"name", "kind", "port", "controls", "beta", "storage", "initial_energy_J", *_WINDOW_KEYS}
     if unknown:
         raise NetworkFileError(f"{where}: block {name!r} has unknown key(s) {', '.join(sorted(unknown))}")
     controls: tuple[str, ...] = ()
@@ -809,7 +861,7 @@ def _block(where: str, i: int, raw: Any, base: Path | None = None) -> Block:
         ctx = f"{where}: block {name!r}, port #{j + 1}"
         if not isinstance(pr, dict):
             raise NetworkFileError(f"{ctx} must be a table")
-        unknown = set(pr) - {"name", "force", "velocity", "direction", "position"}
+        unknown = set(pr) - {"name", "force", "velocity", "direction", "position", "observer"}
         if unknown:
             raise NetworkFileError(f"{ctx} has unknown key(s) {', '.join(sorted(unknown))}")
         pname = pr.get("name", f"p{j + 1}")
@@ -826,6 +878,17 @@ def _block(where: str, i: int, raw: Any, base: Path | None = None) -> Block:
                 'the block, "out" when the force is what the block applies (power out)'
             )
         position = _names(ctx, "position", pr["position"]) if "position" in pr else ()
+        observer = pr.get("observer", "velocity")
+        if observer not in OBSERVERS:
+            raise NetworkFileError(
+                f'{ctx}: observer = {observer!r}; use "velocity" (eq. 3, the default) or "position" '
+                "(the work of the held force, needs position = ...)"
+            )
+        if observer == "position" and not position:
+            raise NetworkFileError(
+                f'{ctx}: observer = "position" needs the port\'s position: add position = "x" '
+                "(the signal the force was computed from, in m or rad)"
+            )
         ports.append(
             Port(
                 name,
@@ -834,6 +897,7 @@ def _block(where: str, i: int, raw: Any, base: Path | None = None) -> Block:
                 _names(ctx, "velocity", pr["velocity"]),
                 direction,
                 position,
+                str(observer),
             )
         )
     pnames = [p.name for p in ports]
@@ -847,7 +911,31 @@ def _block(where: str, i: int, raw: Any, base: Path | None = None) -> Block:
                 f"{where}: block {name!r}: a passivity_controller stores no energy; remove storage/initial_energy_J"
             )
         _check_storage_port(f"{where}: block {name!r}", storage, ports)
-    return Block(name, kind, tuple(ports), controls, beta, storage)
+    return Block(name, kind, tuple(ports), controls, beta, storage, _window(f"{where}: block {name!r}", raw))
+
+
+def _window(ctx: str, table: dict[str, Any]) -> Window | None:
+    """The ``window_s``/``reset``/``f_free``/``t_free`` keys of ``table`` as a :class:`Window` (None when none)."""
+    if not any(k in table for k in _WINDOW_KEYS):
+        return None
+    window_s = None
+    if "window_s" in table:
+        window_s = finite_number(table["window_s"], f"{ctx} window_s", NetworkFileError, positive=True)
+    reset = table.get("reset", "none")
+    if reset not in ("none", "free_motion"):
+        raise NetworkFileError(f'{ctx} reset = {reset!r}; use "free_motion" (with f_free and t_free) or "none"')
+    free = {
+        k: finite_number(table[k], f"{ctx} {k}", NetworkFileError, minimum=0.0)
+        for k in ("f_free", "t_free")
+        if k in table
+    }
+    if reset == "free_motion" and len(free) != 2:
+        raise NetworkFileError(f'{ctx} reset = "free_motion" needs f_free (N) and t_free (s)')
+    if reset != "free_motion" and free:
+        raise NetworkFileError(f'{ctx} f_free and t_free apply to reset = "free_motion" only; set it or remove them')
+    if window_s is None and reset == "none":
+        raise NetworkFileError(f'{ctx}: give window_s = SECONDS or reset = "free_motion" (or neither)')
+    return Window(window_s, str(reset), free.get("f_free"), free.get("t_free"))
 
 
 def _check_storage_port(ctx: str, storage: Storage, ports: list[Port] | tuple[Port, ...]) -> Port | None:

@@ -17,7 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pocli._jit import compiled, use_compiled
-from pocli.network import BoundNetwork, BoundPort
+from pocli.network import BoundNetwork, BoundPort, Window
 from pocli.recording import median
 
 __all__ = [
@@ -28,6 +28,7 @@ __all__ = [
     "Observation",
     "StorageFigures",
     "Tolerances",
+    "WindowFigures",
     "active_intervals",
     "energy",
     "figures",
@@ -35,9 +36,12 @@ __all__ = [
     "generated_max",
     "observe",
     "port_power",
+    "position_energy",
     "scan",
     "storage_verdict",
     "verdict",
+    "window_refs",
+    "windowed",
     "with_storage",
 ]
 
@@ -157,6 +161,70 @@ def energy(power: FloatArray, clock: Clock, *, overwrite: bool = False) -> Float
     e *= clock.dt_s if power.ndim == 1 else clock.dt_s[:, None]
     np.cumsum(e, axis=0, out=e)
     return e
+
+
+def position_energy(force: FloatArray, position: FloatArray, clock: Clock, sign: float = 1.0) -> FloatArray:
+    """Position-based PO (Ryu, Kim & Hannaford 2004): ``E(n) = sign * sum_{k=1..n} f(k-1) . (x(k) - x(k-1))``.
+
+    The exact work of a force held (zero-order hold) over each tick while the
+    position moves from ``x(k-1)`` to ``x(k)``; ``E(0) = 0``. ``force`` and
+    ``position`` are ``(n,)`` or ``(n, d)``: ``(n, d)`` gives each axis's share
+    (sum them for the port). A step the clock split as a gap is not integrated
+    (the force over it is unknown), as in :func:`energy`.
+    """
+    inc = np.zeros(force.shape, dtype=np.float64)
+    inc[1:] = force[:-1] * (position[1:] - position[:-1])
+    if clock.gaps.size:
+        inc[clock.gaps] = 0.0
+    if sign != 1.0:
+        inc *= sign
+    np.cumsum(inc, axis=0, out=inc)
+    return inc
+
+
+def window_refs(clock: Clock, window: Window, force_sq: FloatArray | None = None) -> npt.NDArray[np.intp]:
+    """For each sample ``n``, the row the windowed/resetting PO starts after (-1: the start of the run).
+
+    The PC's definitions (:class:`pocli.controller.PCVariant`, ``window_s`` and
+    ``reset="free_motion"``), shared with it: time is the integrated time
+    ``cumsum(dt)`` (a split gap does not count); the window of ``W`` seconds at
+    ``n`` starts after the last row ``k < n`` with ``time_k <= time_n - W``
+    (``pocli.controller._window_start``, here by a sorted search); a reset at
+    ``n`` (``pocli.controller._free_motion`` on ``force_sq``, the squared norm of
+    the force: it has stayed below ``f_free`` for ``t_free``) makes ``n`` itself
+    the start, so ``E_W(n) = 0`` there.
+    """
+    dt = clock.dt_s
+    n = dt.shape[0]
+    rows = np.arange(n, dtype=np.intp)
+    refs = np.full(n, -1, dtype=np.intp)
+    if window.window_s is not None:
+        time = np.cumsum(dt)
+        refs = np.searchsorted(time, time - window.window_s, side="right").astype(np.intp) - 1
+        np.minimum(refs, rows - 1, out=refs)
+    if window.reset == "free_motion":
+        from pocli.controller import _free_motion
+
+        if force_sq is None:
+            raise ValueError("a free-motion reset needs the squared force norm")
+        f_free = float(window.f_free or 0.0)
+        t_free = float(window.t_free or 0.0)
+        last = np.full(n, -1, dtype=np.intp)
+        quiet = 0.0
+        mark = -1
+        for k in range(n):
+            quiet, now = _free_motion(float(force_sq[k]), float(dt[k]), quiet, f_free, t_free)
+            if now:
+                mark = k
+            last[k] = mark
+        np.maximum(refs, last, out=refs)
+    return refs
+
+
+def windowed(e: FloatArray, refs: npt.NDArray[np.intp]) -> FloatArray:
+    """``E_W(n) = E(n) - E(refs[n])`` with ``E(-1) = 0``: the PO over the window (and since the last reset)."""
+    base = np.concatenate(([0.0], e))
+    return e - base[refs + 1]
 
 
 def generated_max(e: FloatArray) -> tuple[float, int, int]:
@@ -327,6 +395,11 @@ class Figures:
     ports: list[str] = field(default_factory=list)
     axes: list[Figures] = field(default_factory=list)
     storage: StorageFigures | None = None
+    observer: str | None = None
+    """A port's PO: ``"velocity"`` (eq. 3) or ``"position"`` (None for blocks and links)."""
+    observers: dict[str, Figures] = field(default_factory=dict)
+    """``[audit] observer = "both"``: ``{"velocity": ..., "position": ...}``, the figures of each PO."""
+    window: WindowFigures | None = None
 
     def to_dict(self) -> dict[str, object]:
         d: dict[str, object] = {
@@ -349,7 +422,36 @@ class Figures:
             d["axes"] = [a.to_dict() for a in self.axes]
         if self.storage is not None:
             d.update(self.storage.to_dict())
+        if self.observer is not None:
+            d["observer"] = self.observer
+        for which, fig in self.observers.items():
+            d[f"{which}_observer"] = fig.to_dict()
+        if self.window is not None:
+            d.update(self.window.to_dict())
         return d
+
+
+@dataclass(frozen=True)
+class WindowFigures:
+    """The windowed/resetting PO of a block or link (``[audit] window_s``/``reset``, docs/schema.md)."""
+
+    window: Window
+    energy_min_J: float
+    energy_min_time_s: float
+    verdict: str
+    resets: int
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "window_s": self.window.window_s,
+            "window_reset": self.window.reset,
+            "window_f_free": self.window.f_free,
+            "window_t_free": self.window.t_free,
+            "window_energy_min_J": self.energy_min_J,
+            "window_energy_min_time_s": self.energy_min_time_s,
+            "window_verdict": self.verdict,
+            "window_resets": self.resets,
+        }
 
 
 @dataclass(frozen=True)
@@ -572,6 +674,8 @@ class Observation:
     storage_notes: list[tuple[str, str, str, dict[str, object]]] = field(default_factory=list)
     """``(block, code, message, evidence)`` from computing the storages (findings)."""
     axis_energy: dict[str, FloatArray] = field(default_factory=dict)
+    window_energy: dict[str, FloatArray] = field(default_factory=dict)
+    """Block or link name -> its windowed/resetting PO ``E_W(n)`` (``[audit] window_s``/``reset``)."""
 
 
 def _same_signals(a: BoundPort, b: BoundPort) -> bool:
@@ -581,33 +685,58 @@ def _same_signals(a: BoundPort, b: BoundPort) -> bool:
 def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
     """Run the passivity observer over every port and block of ``bound``.
 
-    Block energy is eq. (4): the sum of its ports' energies with their signs.
+    A port's PO is eq. (3) or, with ``observer = "position"``, the
+    position-based PO (:func:`position_energy`); ``[audit] observer = "both"``
+    adds both POs' figures side by side (``Figures.observers``). Block energy is
+    eq. (4): the sum of its ports' energies with their signs.
     A connection whose two ends are computed from different signals is an
     implicit two-port *link* block with ``E_link = -(E_a + E_b)``: the energy the
     connection itself absorbed (positive) or created (negative: sample-and-hold,
     delay, quantization). The Tellegen residual (eqs. 10-12) is computed
-    literally, as ``sum(blocks) + sum(links) - sum(open ports)``.
+    literally, as ``sum(blocks) + sum(links) - sum(open ports)``. A block or link
+    with a window (``[audit] window_s``/``reset``) gets its windowed PO's figures.
     """
     tol = tol or Tolerances()
     clock = Clock.from_bound(bound)
     t_s = clock.t_s
+    both = bound.network.observer == "both"
     port_e: dict[str, FloatArray] = {}
     axis_e: dict[str, FloatArray] = {}
     port_figs: list[Figures] = []
     flows: dict[str, float] = {}
+    sets: dict[str, dict[str, FloatArray]] = {"velocity": {}, "position": {}}
+    with_position: set[str] = set()
     for bp in bound.ports:
         key = bp.port.key
         f = bp.force[:, 0] if bp.dim == 1 else bp.force
         v = bp.velocity[:, 0] if bp.dim == 1 else bp.velocity
         e = energy(port_power(f, v, bp.port.sign), clock, overwrite=True)
-        port_e[key] = e
-        fig = figures(key, "port", e, None, t_s, tol)
+        e_pos = ea_pos = None
+        if bp.position is not None and (both or bp.port.observer == "position"):
+            x = bp.position[:, 0] if bp.dim == 1 else bp.position
+            ea_pos = position_energy(f, x, clock, bp.port.sign)
+            e_pos = ea_pos if bp.dim == 1 else ea_pos.sum(axis=1)
+            with_position.add(key)
+        sets["velocity"][key] = e
+        sets["position"][key] = e if e_pos is None else e_pos
+        primary = e_pos if bp.port.observer == "position" and e_pos is not None else e
+        port_e[key] = primary
+        fig = figures(key, "port", primary, None, t_s, tol)
+        fig.observer = bp.port.observer
+        if both and e_pos is not None:
+            fig.observers = {
+                "velocity": replace(figures(key, "port", e, None, t_s, tol), observer="velocity"),
+                "position": replace(figures(key, "port", e_pos, None, t_s, tol), observer="position"),
+            }
         flows[key] = fig.flow_J
         if bp.dim > 1:
-            pa = bp.force * bp.velocity
-            if bp.port.sign != 1.0:
-                pa *= bp.port.sign
-            ea = energy(pa, clock, overwrite=True)
+            if bp.port.observer == "position" and ea_pos is not None:
+                ea = ea_pos
+            else:
+                pa = bp.force * bp.velocity
+                if bp.port.sign != 1.0:
+                    pa *= bp.port.sign
+                ea = energy(pa, clock, overwrite=True)
             axis_e[key] = ea
             labels = bp.axes or tuple(str(i) for i in range(bp.dim))
             fig.axes = [
@@ -616,6 +745,39 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
             ]
         port_figs.append(fig)
 
+    def both_sets(name: str, kind: str, keys: list[str]) -> dict[str, Figures]:
+        """The figures of the sum over ``keys`` with each PO (``[audit] observer = "both"``)."""
+        if not both or not with_position.intersection(keys):
+            return {}
+        out = {}
+        for which, energies in sets.items():
+            total = energies[keys[0]].copy()
+            for k in keys[1:]:
+                total += energies[k]
+            out[which] = figures(name, kind, -total if kind == "link" else total, None, t_s, tol)
+        return out
+
+    window_e: dict[str, FloatArray] = {}
+
+    def window_figures(name: str, e: FloatArray, keys: list[str], window: Window | None, flow_J: float) -> None:
+        if window is None:
+            return
+        force_sq = None
+        if window.reset == "free_motion":
+            force_sq = np.zeros_like(t_s)
+            for k in keys:
+                fk = bound.port(k).force
+                force_sq += np.einsum("ij,ij->i", fk, fk)
+        refs = window_refs(clock, window, force_sq)
+        ew = windowed(e, refs)
+        window_e[name] = ew
+        i = int(np.argmin(ew))
+        rows = np.arange(refs.size)
+        at = refs == rows
+        resets = int(np.count_nonzero(at[1:] & ~at[:-1]) + (1 if at.size and at[0] else 0))
+        win_figs[name] = WindowFigures(window, float(ew[i]), float(t_s[i]), verdict(float(ew[i]), flow_J, tol), resets)
+
+    win_figs: dict[str, WindowFigures] = {}
     block_e: dict[str, FloatArray] = {}
     block_figs: list[Figures] = []
     stored: dict[str, FloatArray] = {}
@@ -626,7 +788,7 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
         if len(keys) == 1:  # the block's observer is its port's: reuse the figures
             e = port_e[keys[0]]
             port_fig = next(f for f in port_figs if f.name == keys[0])
-            fig = replace(port_fig, name=block.name, kind=block.kind, axes=[])
+            fig = replace(port_fig, name=block.name, kind=block.kind, axes=[], observer=None, observers={})
         else:
             e = port_e[keys[0]].copy()
             for k in keys[1:]:
@@ -634,6 +796,7 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
             fig = figures(block.name, block.kind, e, None, t_s, tol)
         block_e[block.name] = e
         fig.ports = keys
+        observers = both_sets(block.name, block.kind, keys)
         if block.storage is not None:
             from pocli.storage import block_storage
 
@@ -652,6 +815,9 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
             stored[block.name] = series.delta
             dissipated[block.name] = d
             notes.extend((block.name, code, msg, ev) for code, msg, ev in series.notes)
+        fig.observers = observers
+        window_figures(block.name, e, keys, block.window or bound.network.window, fig.flow_J)
+        fig.window = win_figs.get(block.name)
         block_figs.append(fig)
 
     link_e: dict[str, FloatArray] = {}
@@ -666,6 +832,9 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
         link_e[c.name] = e
         fig = figures(c.name, "link", e, None, t_s, tol)
         fig.ports = [c.a, c.b]
+        fig.observers = both_sets(c.name, "link", [c.a, c.b])
+        window_figures(c.name, e, [c.a, c.b], bound.network.window, fig.flow_J)
+        fig.window = win_figs.get(c.name)
         link_figs.append(fig)
 
     open_ports = [bp.port.key for bp in bound.ports if bp.port.key not in connected]
@@ -697,4 +866,5 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
         block_dissipated=dissipated,
         storage_notes=notes,
         axis_energy=axis_e,
+        window_energy=window_e,
     )
