@@ -152,7 +152,8 @@ class AuditResult:
     def energy_frame(self) -> pd.DataFrame:
         """The observers' E(n) over time, one column per port, block and link (pandas).
 
-        A block with a storage adds ``storage:NAME`` (S(n) - S(0)) and ``dissipated:NAME`` (D(n)).
+        A block with a storage adds ``storage:NAME`` (S(n) - S(0)) and ``dissipated:NAME`` (D(n)); a block
+        or link with a window or reset (``[audit] window_s``) ``window:NAME`` (its windowed PO E_W(n)).
         """
         import pandas as pd
 
@@ -163,6 +164,7 @@ class AuditResult:
         cols.update({f"link:{k}": v for k, v in obs.link_energy.items()})
         cols.update({f"storage:{k}": v for k, v in obs.block_storage.items()})  # S(n) - S(0)
         cols.update({f"dissipated:{k}": v for k, v in obs.block_dissipated.items()})  # D(n)
+        cols.update({f"window:{k}": v for k, v in obs.window_energy.items()})  # E_W(n), [audit] window_s/reset
         cols["tellegen_residual"] = obs.residual
         return pd.DataFrame(cols, index=pd.Index(obs.clock.t_s, name="time_s"))
 

@@ -324,6 +324,13 @@ class Network:
                     f"{where}: [[connection]] #{i + 1} joins two ports of the block "
                     f"{between[0].split('.')[0]!r}; a connection joins ports of two blocks"
                 )
+            pa, pb = (next(p for bl in blocks for p in bl.ports if p.key == end) for end in between)
+            if pa.force == pb.force and pa.velocity == pb.velocity and pa.observer != pb.observer:
+                raise NetworkFileError(
+                    f"{where}: [[connection]] #{i + 1} joins {between[0]!r} (observer {pa.observer!r}) and "
+                    f"{between[1]!r} (observer {pb.observer!r}), which use the same signals: they are one physical "
+                    "port, whose energy must cancel between its two ends; give both the same observer"
+                )
             connections.append(Connection(between[0], between[1]))
         used = [e for c in connections for e in (c.a, c.b)]
         for e in used:

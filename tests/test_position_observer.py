@@ -224,3 +224,76 @@ def test_position_po_equals_the_held_force_work_on_random_data(forces: list[floa
     ref = _held_force_work(f, x) * (1.0 if direction == "into" else -1.0)
     scale = float(np.sum(np.abs(f[:-1] * np.diff(x)))) + 1e-300
     assert np.max(np.abs(e - ref)) <= 1e-12 * scale
+
+
+def test_a_connection_of_shared_signals_needs_one_observer() -> None:
+    text = """
+[[block]]
+name = "ve"
+[[block.port]]
+name = "p"
+force = "f"
+velocity = "v"
+position = "x"
+observer = "position"
+direction = "out"
+[[block]]
+name = "io"
+[[block.port]]
+name = "p"
+force = "f"
+velocity = "v"
+position = "x"
+direction = "into"
+[[connection]]
+between = ["ve.p", "io.p"]
+"""
+    with pytest.raises(NetworkFileError, match=r"use the same signals: they are one physical port.*same observer"):
+        _net(text)
+    # with the same observer at both ends the two cancel: no link, Tellegen exact
+    net = _net(text.replace('direction = "into"', 'observer = "position"\ndirection = "into"'))
+    t = np.arange(0, 0.3, T)
+    x = np.sin(2 * np.pi * 3 * t) * 1e-3
+    v = np.concatenate(([0.0], np.diff(x) / T))
+    result = pocli.audit(_recording(t, f=K * x, v=v, x=x), net)
+    assert result.links == []
+    assert result.observation.residual_J <= 1e-15 * result.observation.total_flow_J
+    assert "connection_sign" not in {g.code for g in result.findings}
+
+
+def test_cli_audit_and_gate_read_both_observers_and_a_window(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    """The Excalibur sample with observer = "both" and a window: table, JSON fields documented, gate reads it."""
+    import shutil
+    from pathlib import Path
+
+    from pocli.cli import main
+
+    logs = Path(__file__).parent.parent / "sample_logs"
+    run_csv = tmp_path / "run.csv"
+    shutil.copy(logs / "excalibur-contact-nopc.csv", run_csv)
+    net = (logs / "excalibur-contact-nopc.pocli.toml").read_text()
+    net = net.replace('time_unit = "s"', 'time_unit = "s"\n\n[audit]\nobserver = "both"\nwindow_s = 0.5', 1)
+    net_path = tmp_path / "run.pocli.toml"
+    net_path.write_text(net)
+    out = tmp_path / "a.json"
+    assert main(["audit", str(run_csv), "--json", str(out)]) in (0, 1)
+    assert "ve" in capsys.readouterr().out
+    doc = json.loads(out.read_text())
+    ve = next(b for b in doc["blocks"] if b["name"] == "ve")
+    assert ve["position_observer"]["energy_final_J"] != ve["velocity_observer"]["energy_final_J"]
+    assert ve["window_s"] == 0.5
+    schema = (Path(__file__).parent.parent / "docs" / "schema.md").read_text()
+    keys: set[str] = set()
+    for group in ("blocks", "ports", "links"):
+        for fig in doc[group]:
+            keys |= set(fig)
+            for which in ("velocity_observer", "position_observer"):
+                keys |= set(fig.get(which, {}))
+    for finding in doc["findings"]:
+        keys |= set(finding["evidence"])
+        assert f"`{finding['code']}`" in schema, finding["code"]
+    for key in keys:
+        assert f"`{key}`" in schema, f"{key} is not in docs/schema.md"
+    budget = tmp_path / "budget.toml"
+    budget.write_text('[[block]]\nname = "fc"\ngenerated_max_J = 1.0\n')
+    assert main(["gate", str(out), "--budget", str(budget), "-q"]) == 1  # fc generates ~2.7 J, as without both

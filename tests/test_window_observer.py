@@ -142,3 +142,10 @@ def test_bad_window_settings_are_refused(audit: str, message: str) -> None:
 def test_a_block_window_key_is_checked_too() -> None:
     with pytest.raises(NetworkFileError, match=r"block 've' window_s must be > 0"):
         _net(block="window_s = -1.0")
+
+
+def test_energy_frame_has_the_windowed_po() -> None:
+    t = np.arange(0.0, 0.2, DT)
+    result = pocli.audit(_recording(t, f=np.ones_like(t), v=np.ones_like(t)), _net("window_s = 0.01"))
+    frame = result.energy_frame()
+    assert frame["window:ve"].iloc[-1] == pytest.approx(0.01, rel=1e-9)  # 10 samples of 1 W * 1 ms
