@@ -297,3 +297,13 @@ def test_cli_audit_and_gate_read_both_observers_and_a_window(tmp_path, capsys) -
     budget = tmp_path / "budget.toml"
     budget.write_text('[[block]]\nname = "fc"\ngenerated_max_J = 1.0\n')
     assert main(["gate", str(out), "--budget", str(budget), "-q"]) == 1  # fc generates ~2.7 J, as without both
+
+
+def test_terminal_summary_shows_both_pos_and_the_window() -> None:
+    from pocli.report.terminal import audit_summary
+
+    rec, net, _, _ = _spring(audit='[audit]\nobserver = "both"\nwindow_s = 0.025')
+    text = audit_summary(pocli.audit(rec, net))
+    assert "wall: eq. 3 PO passive (final 0.0355" in text
+    assert "position-based PO active (final -0.0355" in text
+    assert "wall: windowed PO (last 0.025 s) active" in text

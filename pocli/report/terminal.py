@@ -63,6 +63,28 @@ def _table(rows: list[tuple[str, ...]]) -> list[str]:
     return out
 
 
+def _observer_lines(figs: list[Figures]) -> list[str]:
+    """``[audit] observer = "both"`` and ``window_s``/``reset``: one line per block or link with the other figures."""
+    out = []
+    for f in figs:
+        vel, pos = f.observers.get("velocity"), f.observers.get("position")
+        if vel is not None and pos is not None:
+            out.append(
+                f"  {f.name}: eq. 3 PO {vel.verdict} (final {vel.energy_final_J:.6g} J, min {vel.energy_min_J:.6g} J); "
+                f"position-based PO {pos.verdict} (final {pos.energy_final_J:.6g} J, min {pos.energy_min_J:.6g} J)"
+            )
+        w = f.window
+        if w is not None:
+            what = f"last {w.window.window_s:g} s" if w.window.window_s is not None else "since the last reset"
+            if w.window.window_s is not None and w.window.reset == "free_motion":
+                what += " after the last reset"
+            out.append(
+                f"  {f.name}: windowed PO ({what}) {w.verdict}: min {w.energy_min_J:.6g} J at "
+                f"{w.energy_min_time_s:.4g} s, {w.resets} reset{'s' if w.resets != 1 else ''}"
+            )
+    return out
+
+
 def audit_summary(result: AuditResult, max_findings: int = 8) -> str:
     """The readable summary `pocli audit` prints: run, table of blocks, residual, top findings."""
     rec = result.recording
@@ -91,6 +113,7 @@ def audit_summary(result: AuditResult, max_findings: int = 8) -> str:
             joints += 1
     lines.extend(_table(rows))
     lines.extend(_storage_lines(result.blocks))
+    lines.extend(_observer_lines(result.blocks + result.links))
     if joints:
         lines.append(JOINT_NOTE)
     obs = result.observation
