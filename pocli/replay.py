@@ -26,7 +26,7 @@ from pocli._toml import read_toml
 from pocli.auditing import SCHEMA_VERSION, AuditResult, audit_file, network_origin
 from pocli.controller import PCTrace, PCVariant, run
 from pocli.errors import UsageError
-from pocli.observer import Figures, figures, flow
+from pocli.observer import Figures, energy, figures, flow, port_power
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -212,6 +212,9 @@ def replay(result: AuditResult, blocks: list[str], variants: list[PCVariant]) ->
     f2 = (bp.force * sign) if bp.dim > 1 else bp.force[:, 0] * sign
     v = bp.velocity if bp.dim > 1 else bp.velocity[:, 0]
     e_sub = obs.port_energy[key]
+    if bp.port.observer != "velocity":
+        # The replayed PC runs on the eq. 3 PO (a position-based PC is not implemented): its "before" is that PO too.
+        e_sub = energy(port_power(bp.force[:, 0] if bp.dim == 1 else bp.force, v, sign), clock, overwrite=True)
     before = figures(",".join(blocks), "subnetwork", e_sub, None, clock.t_s, result.tolerances)
     # Over a time gap the clock's dt is 0 (docs/method.md): the kernel takes it as "no step" (no energy, no PC
     # action), but run's own dt > 0 check would refuse it, so the finiteness half of that check is made here.

@@ -307,3 +307,16 @@ def test_terminal_summary_shows_both_pos_and_the_window() -> None:
     assert "wall: eq. 3 PO passive (final 0.0355" in text
     assert "position-based PO active (final -0.0355" in text
     assert "wall: windowed PO (last 0.025 s) active" in text
+
+
+def test_replay_at_a_position_observed_port_runs_and_reports_the_eq3_po() -> None:
+    from pocli.controller import PCVariant
+    from pocli.replay import replay
+
+    rec, net, _, _ = _spring('observer = "position"')
+    result = pocli.audit(rec, net)
+    assert result.block("wall").energy_final_J == pytest.approx(-0.035518, abs=1e-6)
+    out = replay(result, ["wall"], [PCVariant(beta=0.0)])
+    # the PC acts on eq. 3 (+0.0355 J, passive): its "before" is that PO, not the port's position-based one
+    assert out.before.energy_final_J == pytest.approx(0.035518, abs=1e-6)
+    assert out.before.verdict == "passive"
