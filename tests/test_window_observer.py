@@ -149,3 +149,17 @@ def test_energy_frame_has_the_windowed_po() -> None:
     result = pocli.audit(_recording(t, f=np.ones_like(t), v=np.ones_like(t)), _net("window_s = 0.01"))
     frame = result.energy_frame()
     assert frame["window:ve"].iloc[-1] == pytest.approx(0.01, rel=1e-9)  # 10 samples of 1 W * 1 ms
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(0.5e-3, 30e-3))
+def test_window_only_is_the_pcs_window_on_random_steps(seed: int, w: float) -> None:
+    # Random steps: the window's start by a sorted search equals the PC kernel's _window_start walk.
+    rng = np.random.default_rng(seed)
+    n = 120
+    t = np.concatenate(([0.0], np.cumsum(rng.uniform(0.5e-3, 1.5e-3, n - 1))))
+    f = rng.standard_normal(n)
+    v = rng.standard_normal(n)
+    result = pocli.audit(_recording(t, f=f, v=v), _net(f"window_s = {w!r}"))
+    trace = run(PCVariant(v_min=1e30, window_s=w), f, v, result.observation.clock.dt_s, engine="python")
+    assert_allclose(result.observation.window_energy["ve"], trace.energy_J, rtol=0, atol=1e-12)
