@@ -536,6 +536,12 @@ class Network:
                 raise NetworkFileError(
                     f"{where}: port {p.key!r} has a {x.dim}-axis position for a {v.dim}-axis velocity"
                 )
+            if p.observer == "position" and x is not None and not _work_units(f.unit, x.unit):
+                raise NetworkFileError(
+                    f'{where}: port {p.key!r} has observer = "position" with a position {x.name!r} in '
+                    f"{x.unit} and a force in {f.unit or 'no unit'}; force*displacement is a work only for "
+                    "N with m or N*m with rad"
+                )
             resolved.append((p, f, v, x))
         used: dict[str, Signal] = {}
         for _, f, v, x in resolved:
@@ -1098,6 +1104,16 @@ def _compute_derived(where: str, d: DerivedSignal, sources: list[Signal]) -> Sig
 
 
 _POWER_PAIRS = {("N", "m/s"), ("N*m", "rad/s")}
+_WORK_PAIRS = {("N", "m"), ("N*m", "rad")}
+
+
+def _work_units(force_unit: str, position_unit: str) -> bool:
+    """Whether force times displacement is a work (a signal with no stated unit is taken as SI)."""
+    if not position_unit:
+        return True
+    if position_unit not in ("m", "rad"):
+        return False
+    return not force_unit or (force_unit, position_unit) in _WORK_PAIRS
 
 
 def _check_units(where: str, bp: BoundPort) -> None:

@@ -320,3 +320,20 @@ def test_replay_at_a_position_observed_port_runs_and_reports_the_eq3_po() -> Non
     # the PC acts on eq. 3 (+0.0355 J, passive): its "before" is that PO, not the port's position-based one
     assert out.before.energy_final_J == pytest.approx(0.035518, abs=1e-6)
     assert out.before.verdict == "passive"
+
+
+def test_position_observer_refuses_a_position_that_is_not_a_length_or_angle() -> None:
+    t = np.arange(0, 0.05, T)
+    t_ns = np.rint(t * 1e9).astype(np.int64)
+    sig = {
+        "x": Signal("x", t_ns, np.zeros_like(t), "m/s"),
+        "f": Signal("f", t_ns, np.zeros_like(t), "N"),
+        "v": Signal("v", t_ns, np.zeros_like(t), "m/s"),
+    }
+    text = SPRING.replace('[signals.v]\nderive = "velocity"\nfrom = "x"\n', "")
+    net = _net(text.format(port_extra='observer = "position"', audit=""))
+    with pytest.raises(NetworkFileError, match=r"position 'x' in m/s and a force in N; force\*displacement is a work"):
+        pocli.audit(Recording("test", sig), net)
+    sig["x"] = Signal("x", t_ns, np.zeros_like(t), "rad")
+    with pytest.raises(NetworkFileError, match=r"position 'x' in rad and a force in N;"):
+        pocli.audit(Recording("test", sig), net)
