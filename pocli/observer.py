@@ -796,7 +796,13 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
             fig = figures(block.name, block.kind, e, None, t_s, tol)
         block_e[block.name] = e
         fig.ports = keys
-        observers = both_sets(block.name, block.kind, keys)
+        if len(keys) == 1:  # its port's two POs, renamed
+            observers = {
+                which: replace(f, name=block.name, kind=block.kind, observer=None)
+                for which, f in port_fig.observers.items()
+            }
+        else:
+            observers = both_sets(block.name, block.kind, keys)
         if block.storage is not None:
             from pocli.storage import block_storage
 
