@@ -57,6 +57,7 @@ CAUSALITIES = ("series", "parallel", "hybrid")
 _LIMIT_MODES = ("norm", "per_axis")
 _AXES = ("total", "per_axis")
 _RESETS = ("none", "free_motion")
+_OBSERVERS = ("velocity", "position")
 
 # Mode codes in PCTrace.mode.
 MODE_IDLE = 0
@@ -82,6 +83,7 @@ _CHOICE_FIELDS = {
     "f_max_mode": _LIMIT_MODES,
     "axes": _AXES,
     "reset": _RESETS,
+    "observer": _OBSERVERS,
 }
 _OPTIONAL = frozenset({"f_max", "alpha_max", "v_max", "g_max", "z_ref", "f_free", "t_free", "window_s"})
 _NON_NEGATIVE = frozenset({"beta", "v_min", "f_min", "t_free"})  # the others, when set, must be > 0
@@ -145,6 +147,13 @@ class PCVariant:
         Free-motion detector of ``reset="free_motion"``.
     window_s
         PO over the last ``window_s`` seconds only (None = the whole run).
+    observer
+        ``"velocity"``: the PO sums ``f2(n)·v(n) dt_n`` (eq. 3); ``"position"``:
+        it sums ``f2(n-1)·(x(n) - x(n-1))``, the work of the held force
+        (Ryu, Kim & Hannaford 2004), given the port position ``x`` to
+        :func:`run`. The PC's own energy is its ``d(n)`` either way. Batch
+        runs only (:func:`run` over a whole recorded run: ``pocli replay``),
+        not :meth:`step`.
     name
         Label in reports; defaults to the canonical spec string.
 
@@ -170,6 +179,7 @@ class PCVariant:
     f_free: float | None = None
     t_free: float | None = None
     window_s: float | None = None
+    observer: str = "velocity"
     name: str = field(default="", compare=False)
 
     def __post_init__(self) -> None:
@@ -383,6 +393,11 @@ class PCVariant:
             The new state (the old one is not modified) and this sample's
             outputs. With float inputs the outputs are floats.
         """
+        if self.observer != "velocity":
+            raise self._fail(
+                "observer=position sums the held force's work over a whole recorded run; use run(..., x=...) "
+                "or pocli replay, not step()"
+            )
         if state.dim == 1 and self.window_s is None and isinstance(f2, _SCALARS) and isinstance(v, _SCALARS):
             return self._step_scalar(state, float(f2), float(v), float(dt))
         scalar = np.ndim(f2) == 0 and np.ndim(v) == 0
@@ -900,6 +915,7 @@ def _pc_kernel(
     ref0: int,
     buf: FloatArray,
     flags: Int8Array,
+    work: FloatArray,
 ) -> int:
     """The PC recursion over n samples; numba-compilable, plain Python too.
 
@@ -927,6 +943,9 @@ def _pc_kernel(
     Mutates ``control``, ``credit`` and ``scal`` (quiet time, time) into the
     final state, writes the smallest ``dt_n`` into ``scal[2]`` (for the check
     of the inputs after the kernel) and returns the final window reference row.
+    With ``ipar[9] != 0`` (``observer="position"``) the PO's increment
+    ``f2(n)·v(n) dt_n`` is ``work[n]`` instead (one column per PO); such a run
+    takes the full loops, not the lean one.
     """
     n = f2.shape[0]
     d = f2.shape[1]
@@ -935,6 +954,7 @@ def _pc_kernel(
     per_axis = ipar[1] != 0
     lim_axis = ipar[2] != 0
     do_reset_mode = ipar[3] != 0
+    use_work = ipar[9] != 0
     windowed = ipar[4] != 0
     # Columns of buf (the threshold's is the energy's when there is none:
     # it is written first and overwritten). Unsigned, so that indexing needs
@@ -966,7 +986,7 @@ def _pc_kernel(
     hmin = inf  # the smallest dt, for run's check after the kernel
     ref = ref0
 
-    if not per_axis and not windowed and not do_reset_mode:
+    if not per_axis and not windowed and not do_reset_mode and not use_work:
         # Each causality, with and without a limit, gets a loop of its own
         # (numba inlines _lean_loop with the constants): the selects between
         # the series and the parallel element, and the limit, are compiled
@@ -1009,7 +1029,7 @@ def _pc_kernel(
             if windowed and not reset_now:
                 ref = _window_start(hist_t, ref, row, time, window)
             use_series, qi = _split(caus, vsq, fsq, h, beta, inv_beta, z2)
-            cp = c + p * h
+            cp = c + (work[k, 0] if use_work else p * h)
             qn = q + qi
             if windowed and ref >= 0:
                 e = cp - hist_c[ref, 0]
@@ -1066,7 +1086,7 @@ def _pc_kernel(
             vsq = vi * vi
             fsq = fi * fi
             use_series, qi = _split(caus, vsq, fsq, h, beta, inv_beta, z2)
-            cp = control[i] + fi * vi * h
+            cp = control[i] + (work[k, i] if use_work else fi * vi * h)
             qn = credit[i] + qi
             if windowed and ref >= 0:
                 e = cp - hist_c[ref, i]
@@ -1110,7 +1130,7 @@ def _pc_kernel(
                 control[i] = 0.0
                 credit[i] = 0.0
             else:
-                control[i] = (control[i] + f2[k, i] * v[k, i] * h) + buf[k, cdi + i]
+                control[i] = (control[i] + (work[k, i] if use_work else f2[k, i] * v[k, i] * h)) + buf[k, cdi + i]
             if windowed:
                 hist_c[row, i] = control[i]
                 hist_q[row, i] = credit[i]
@@ -1237,6 +1257,31 @@ def _check_inputs(f2: FloatArray, v: FloatArray, dt: FloatArray) -> None:
         raise UsageError("dt must be > 0 and finite at every sample; check the clock")
 
 
+def _held_work(
+    variant: PCVariant, f2: FloatArray, x: npt.ArrayLike | None, dt: FloatArray, m: int, continued: bool
+) -> FloatArray:
+    """The position-based PO's increments ``f2(n-1)·(x(n) - x(n-1))``, ``(n, m)``; empty for ``observer="velocity"``."""
+    n, d = f2.shape
+    if variant.observer == "velocity":
+        return np.empty((0, m))
+    if x is None:
+        raise UsageError(f"variant {variant.name!r}: observer=position needs the port position: run(..., x=...)")
+    if continued:
+        raise UsageError(
+            f"variant {variant.name!r}: observer=position needs the force of the sample before the first; "
+            "run it over the whole recording (no state)"
+        )
+    xa = np.asarray(x, dtype=np.float64).reshape(n, -1) if np.size(x) == n * d else None
+    if xa is None or xa.shape[1] != d:
+        raise UsageError(f"x must have the shape of v, ({n},) or ({n}, {d}), got {np.shape(x)}")
+    inc = np.zeros((n, d))
+    inc[1:] = f2[:-1] * np.diff(xa, axis=0)
+    inc[dt <= 0.0] = 0.0  # a zero step is no step (a split time gap)
+    if not np.isfinite(inc).all():
+        raise UsageError("x must be finite; clean the recording (NaN or inf found)")
+    return np.ascontiguousarray(inc if m == d else inc.sum(axis=1, keepdims=True))
+
+
 def run(
     variant: PCVariant,
     f2: npt.ArrayLike,
@@ -1246,6 +1291,7 @@ def run(
     state: PCState | None = None,
     engine: Engine = "auto",
     check: bool = True,
+    x: npt.ArrayLike | None = None,
 ) -> PCTrace:
     """Run a PC variant over arrays (the batch kernel of DESIGN.md §3).
 
@@ -1268,6 +1314,11 @@ def run(
         ``pocli._jit.JIT_MIN_SAMPLES["pc"]`` samples, else plain Python.
     check
         Check that the inputs are finite and ``dt > 0`` (one extra pass).
+    x
+        Port position like ``v``: needed by ``observer="position"`` (the PO
+        then sums ``f2(n-1)·(x(n) - x(n-1))``, 0 at the first sample and at a
+        step ``dt_n <= 0``), ignored otherwise. Such a run starts at the
+        beginning of the recording (no ``state``).
 
     Returns
     -------
@@ -1290,11 +1341,13 @@ def run(
     f2d = np.ascontiguousarray(fa.reshape(n, 1) if one_d else fa)
     v2d = np.ascontiguousarray(va.reshape(n, 1) if one_d else va)
     d = f2d.shape[1]
+    continued = state is not None
     if state is None:
         state = variant.initial_state(d)
     elif state.dim != d:
         raise UsageError(f"variant {variant.name!r}: the state is for {state.dim} axes but f2 has {d}")
     m = state.control_J.shape[0]
+    work = _held_work(variant, f2d, x, dta, m, continued)
     if engine == "python":
         kernel: Callable[..., int] = _pc_kernel
     elif engine in ("auto", "numba"):
@@ -1339,13 +1392,15 @@ def run(
             continue
         cols[key] = width
         width += m
-    ipar = np.concatenate([ipar, np.array([cols[key] for key in names], dtype=np.int64)])
+    ipar = np.concatenate(
+        [ipar, np.array([cols[key] for key in names], dtype=np.int64), np.array([int(work.size > 0)], dtype=np.int64)]
+    )
     buf = _huge_empty((n, width), np.float64)
     flags = _huge_empty((n, m), np.int8)
     control = state.control_J.copy()
     credit = state.credit_J.copy()
     scal = np.array([state.quiet_s, state.time_s, math.inf])
-    args = (f2d, v2d, dta, ipar, fpar, control, credit, scal, hist_t, hist_c, hist_q, h0, state.ref, buf, flags)
+    args = (f2d, v2d, dta, ipar, fpar, control, credit, scal, hist_t, hist_c, hist_q, h0, state.ref, buf, flags, work)
     if kernel is not _pc_kernel:
         # A call with new argument types compiles (or loads the cache). numba's
         # IR inlining of the helpers trips a pedantic internal check that warns

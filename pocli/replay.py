@@ -224,7 +224,15 @@ def replay(result: AuditResult, blocks: list[str], variants: list[PCVariant]) ->
     live = dt > 0.0 if gapped else None
     out = []
     for variant in variants:
-        tr = run(variant, f2, v, dt, check=not gapped)
+        x = None
+        if variant.observer == "position":
+            if bp.position is None:
+                raise UsageError(
+                    f"variant {variant.name!r}: observer=position needs the position of the port {key!r}; "
+                    f'add position = "x" to it in {result.network.source!r}'
+                )
+            x = bp.position[:, 0] if bp.dim == 1 else bp.position
+        tr = run(variant, f2, v, dt, check=not gapped, x=x)
         fpc = tr.fpc if tr.fpc.ndim == 1 else np.linalg.norm(tr.fpc, axis=1)
         vpc = tr.vpc if tr.vpc.ndim == 1 else np.linalg.norm(tr.vpc, axis=1)
         controlled = tr.controlled_energy_J
