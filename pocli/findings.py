@@ -29,6 +29,12 @@ R2_GOOD = 0.9
 FIT_SAMPLES = 20_000
 # A force is "constant" when its spread is below this fraction of its mean.
 CONSTANT_SPREAD = 0.02
+# The Coulomb law -A sgn(v) is preferred to a viscous -b v when its residual is smaller by at least this
+# fraction of the gap between the two exact hypotheses (_sign_versus_viscous).
+SIGN_MODEL_MARGIN = 0.5
+# Two ends of a connection with different signal names carry "the same" force (velocity) when the two series
+# differ at no sample by more than this fraction of their largest magnitude (docs/network.md).
+SIGNAL_MATCH_RTOL = 1e-5
 
 
 @dataclass
@@ -97,6 +103,9 @@ def _coulomb(bound: BoundNetwork, obs: Observation, fig: Figures, tol: Tolerance
     r2 = _r2(g[moving], (-amp * sgn)[moving], centered=False)
     if r2 < R2_GOOD:
         return None
+    versus = _sign_versus_viscous(g, v, sgn, moving, amp)
+    if not versus["sign_model_wins"]:
+        return None
     dt = obs.clock.dt_s
     path = np.einsum("ij,i->j", np.abs(bp.velocity), dt)
     predicted = float(np.dot(amp, path))
@@ -116,8 +125,45 @@ def _coulomb(bound: BoundNetwork, obs: Observation, fig: Figures, tol: Tolerance
             "path_length": [float(x) for x in path],
             "predicted_generated_J": predicted,
             "energy_final_J": fig.energy_final_J,
+            "r2_viscous": versus["r2_viscous"],
+            "speed_levels": versus["speed_levels"],
         },
     )
+
+
+def _sign_versus_viscous(
+    g: FloatArray, v: FloatArray, sgn: FloatArray, moving: npt.NDArray[np.bool_], amp: FloatArray
+) -> dict[str, Any]:
+    """Which one-parameter law explains the moving samples better: ``-A sgn(v)`` or ``-b v``?
+
+    Both are functions of the velocity alone, so on a quantised velocity with few
+    levels either fits the other's data well (with speeds 0.1, 0.2, 0.3 a square
+    wave fits a pure damper with R^2 0.9). Both have one parameter per axis, so an
+    information criterion reduces to their residual sums, and the sign law must
+    beat the viscous one by at least ``SIGN_MODEL_MARGIN`` of the gap between the
+    two exact hypotheses: ``(1 - rho^2) sum g^2`` per axis, where ``rho^2`` is the
+    uncentred R^2 of one regressor on the other. That gap shrinks to zero as the
+    speed takes fewer levels (one level: the laws coincide), so the margin is the
+    penalty on few levels; a tie goes to the viscous law (docs/method.md).
+    """
+    rss_sign = rss_visc = gap = 0.0
+    levels = 0
+    for j in range(g.shape[1]):
+        m = moving[:, j]
+        gj, vj, sj = g[m, j], v[m, j], sgn[m, j]
+        vv = float(np.dot(vj, vj))
+        if vv <= 0.0:
+            return {"sign_model_wins": False, "r2_viscous": 0.0, "speed_levels": 0}
+        b = -float(np.dot(gj, vj)) / vv
+        rss_visc += float(np.sum((gj + b * vj) ** 2))
+        rss_sign += float(np.sum((gj + amp[j] * sj) ** 2))
+        rho2 = float(np.sum(np.abs(vj))) ** 2 / (sj.size * vv)
+        gap += (1.0 - rho2) * float(np.dot(gj, gj))
+        levels = max(levels, int(np.unique(np.abs(vj)).size))
+    total = float(np.sum(np.where(moving, g, 0.0) ** 2))
+    r2_visc = 1.0 - rss_visc / total if total > 0 else 0.0
+    wins = rss_visc - rss_sign > SIGN_MODEL_MARGIN * gap and gap > 0.0
+    return {"sign_model_wins": bool(wins), "r2_viscous": r2_visc, "speed_levels": levels}
 
 
 def _constant_force(bound: BoundNetwork, obs: Observation, fig: Figures, tol: Tolerances) -> Finding | None:
@@ -395,28 +441,60 @@ def _compare_reference(
     return {"reference_pc_force_peak_N": float(np.max(np.abs(ref2))), "force_ratio_to_reference": ratio}
 
 
+def _nearly_equal(x: FloatArray, y: FloatArray) -> bool:
+    """``x`` and ``y`` agree sample by sample within ``SIGNAL_MATCH_RTOL`` of their largest magnitude."""
+    if x.shape != y.shape or x.size == 0:
+        return False
+    scale = max(float(np.max(np.abs(x))), float(np.max(np.abs(y))))
+    if not np.isfinite(scale):
+        return False
+    return bool(np.all(np.abs(x - y) <= SIGNAL_MATCH_RTOL * scale))
+
+
 def _connection_signs(bound: BoundNetwork, obs: Observation, tol: Tolerances) -> list[Finding]:
-    """Two ends of a connection computed from the same signals must cancel (eqs. 10-12)."""
+    """Two ends of a connection that carry the same signals must cancel (eqs. 10-12).
+
+    The same signal names at both ends, or different names whose force and
+    velocity series agree sample by sample within ``SIGNAL_MATCH_RTOL`` (each side
+    logged its own copy of one signal). Such a pair is still a link for the
+    observer; with the ends' directions right its energy is about zero, and with a
+    flipped direction the two ends' energies add (about twice either) instead of
+    cancelling, which is what the check below tells apart.
+    """
     out = []
     for c in bound.network.connections:
         a, b = bound.port(c.a), bound.port(c.b)
-        if a.port.force != b.port.force or a.port.velocity != b.port.velocity:
+        shared = a.port.force == b.port.force and a.port.velocity == b.port.velocity
+        copied = not shared and _nearly_equal(a.force, b.force) and _nearly_equal(a.velocity, b.velocity)
+        if not (shared or copied):
             continue
         s = obs.port_energy[c.a] + obs.port_energy[c.b]
         worst = float(np.max(np.abs(s)))
         scale = float(np.max(np.abs(obs.port_energy[c.a])))
-        if worst > max(tol.tol_abs_J, tol.tol_residual_rel * obs.total_flow_J) and worst > 1e-6 * scale:
-            out.append(
-                Finding(
-                    "connection_sign",
-                    c.name,
-                    "high",
-                    f"the connection {c.a} ~ {c.b} uses the same force and velocity at both ends but both count "
-                    f"the power with the same sign (their energies add to {worst:.4g} J instead of cancelling); "
-                    f'one end should be direction = "{"out" if a.port.direction == "into" else "into"}"',
-                    {"directions": [a.port.direction, b.port.direction], "sum_max_abs_J": worst},
-                )
+        if worst <= max(tol.tol_abs_J, tol.tol_residual_rel * obs.total_flow_J) or worst <= 1e-6 * scale:
+            continue
+        if copied and worst <= scale:  # copies within the tolerance: the ends cancel up to their difference
+            continue
+        what = (
+            "uses the same force and velocity at both ends"
+            if shared
+            else f"carries equal force and velocity at both ends (within {SIGNAL_MATCH_RTOL:g} of their peaks)"
+        )
+        out.append(
+            Finding(
+                "connection_sign",
+                c.name,
+                "high",
+                f"the connection {c.a} ~ {c.b} {what} but both count "
+                f"the power with the same sign (their energies add to {worst:.4g} J instead of cancelling); "
+                f'one end should be direction = "{"out" if a.port.direction == "into" else "into"}"',
+                {
+                    "directions": [a.port.direction, b.port.direction],
+                    "sum_max_abs_J": worst,
+                    "shared_signals": shared,
+                },
             )
+        )
     return out
 
 

@@ -63,7 +63,7 @@ from pocli.errors import RecordingError
 from pocli.io import ReadOptions
 from pocli.io.buffers import rows
 from pocli.io.compression import DEFAULT_MAX_CHUNK_BYTES, ChunkError, decompress
-from pocli.io.pipeline import Channel, RawMessages, build_recording, wants_topic
+from pocli.io.pipeline import Channel, RawMessages, Streamed, build_recording, stream_channel, wants_topic
 from pocli.recording import DataIssue, Recording
 
 __all__ = ["McapContents", "Opcode", "read_mcap", "sample_mcap", "scan_mcap"]
@@ -170,10 +170,20 @@ class McapContents:
     lost_spans: list[tuple[int, int, int]] = field(default_factory=list)
     # A sampled read (``sample_mcap``): per channel id, the log-time spans of the chunks read.
     sampled: dict[int, list[tuple[int, int]]] | None = None
+    # Channels decoded chunk by chunk while read (instead of ``collected``), by channel id.
+    streamed: dict[int, Streamed] = field(default_factory=dict)
 
 
 class _IndexMismatchError(Exception):
     """The summary's indexes disagree with the records: read the data section instead."""
+
+
+class _StreamFallbackError(Exception):
+    """A channel decoded while read turned out not to have one fixed layout: read it again, raw."""
+
+    def __init__(self, cid: int) -> None:
+        super().__init__(cid)
+        self.cid = cid
 
 
 def _string(buf: Any, pos: int, end: int) -> tuple[str, int]:
@@ -256,6 +266,8 @@ class _Scanner:
         self.data_end: tuple[int, int] | None = None
         # Schemas and channels of a summary not used, for channels whose record a bad chunk took.
         self.seed: tuple[dict[int, _Schema], dict[int, _Channel]] = ({}, {})
+        # Channels not to decode while reading (a fixed layout did not hold for them).
+        self.no_stream: set[int] = set()
 
     def wanted(self, cid: int) -> bool:
         known = self._wanted.get(cid)
@@ -753,6 +765,8 @@ class _Scanner:
                     counts[cid] = counts.get(cid, 0) + n
                     total += n
 
+        streams = self.streams(todo, sizes)
+
         def unpack(item: tuple[int, _ChunkIndex]) -> tuple[bytes | None, str]:
             return self.unpack(mm, heads[item[1].start])
 
@@ -771,11 +785,24 @@ class _Scanner:
                 total += n_chunk
                 for cid, (offs, lens, log_ns) in found.items():
                     if self.wanted(cid):
+                        st = streams.get(cid)
+                        if st is not None:
+                            if _feed(st, buf, offs, lens, log_ns):
+                                continue
+                            if st.decoder.filled:  # decoded in bulk so far, but not this chunk: read it again raw
+                                raise _StreamFallbackError(cid)
+                            del streams[cid]
+                            self.no_stream.add(cid)
                         self.gather(cid, buf, records, offs, lens, log_ns)
                         if self.out.sampled is not None and log_ns.shape[0]:
                             self.sampled_span(cid, k, int(log_ns.min()), int(log_ns.max()))
         finally:
             jobs.close()
+        for cid, st in list(streams.items()):
+            if not st.decoder.filled:  # every chunk of it was left out: no messages, as without streaming
+                del streams[cid]
+            elif st.decoder.finish() is None:  # rosbags disagrees with the layout: read it again raw
+                raise _StreamFallbackError(cid)
         lost = sum(i.count for i in self.out.issues if i.code in ("crc_mismatch", "corrupt_chunk"))
         if message_count is not None and message_count != total + lost:
             self.problem(
@@ -783,6 +810,30 @@ class _Scanner:
                 f"{self.where!r}: its statistics count {message_count} messages but its chunks hold "
                 f"{total + lost}; pocli used the messages it found (the statistics are stale)",
             )
+
+    def streams(self, todo: list[tuple[int, _ChunkIndex]], sizes: list[dict[int, int]]) -> dict[int, Streamed]:
+        """Decoders for the wanted channels to decode chunk by chunk (sized from the verified index).
+
+        Not for a sampled read, a topic of several channels (merged by time
+        from raw messages) or a channel that failed to stream before.
+        """
+        if self.sample:
+            return self.out.streamed
+        totals: dict[int, int] = {}
+        for k, _ in todo:
+            for cid, n in sizes[k].items():
+                totals[cid] = totals.get(cid, 0) + n
+        per_topic: dict[str, int] = {}
+        for ch in self.out.channels.values():
+            per_topic[ch.topic] = per_topic.get(ch.topic, 0) + 1
+        for cid, total in totals.items():
+            chan = self.out.channels.get(cid)
+            if chan is None or cid in self.no_stream or not self.wanted(cid) or per_topic[chan.topic] != 1:
+                continue
+            st = stream_channel(_pipeline_channel(self.out, chan), self.wanted_paths, self.where, total)
+            if st is not None:
+                self.out.streamed[cid] = st
+        return self.out.streamed
 
     def sampled_chunks(self, sizes: list[dict[int, int]]) -> set[int]:
         """The chunks a sampled read decompresses: each wanted channel's first, middle and last."""
@@ -831,6 +882,17 @@ class _Scanner:
             msgs: list[bytes | memoryview] = [records[s : s + n] for s, n in pairs]
             got.pieces.append((log_ns, msgs))
 
+    def indexed_streaming(self, mm: Any, size: int) -> bool:
+        """:meth:`indexed`, again with a channel read raw if decoding it while read turned out not to apply."""
+        while True:
+            try:
+                return self.indexed(mm, size)
+            except _StreamFallbackError as err:
+                self.no_stream.add(err.cid)
+                self.out = McapContents()
+                self._wanted.clear()
+                self.data_end = None
+
     def run(self) -> McapContents:
         try:
             size = self.path.stat().st_size
@@ -846,7 +908,7 @@ class _Scanner:
                 )
             try:
                 try:
-                    done = self.indexed(mm, size)
+                    done = self.indexed_streaming(mm, size)
                 except (_IndexMismatchError, struct.error) as err:
                     # What the indexed attempt reported (a bad chunk) the walk finds again. The
                     # summary's schemas and channels stand in for ones lost with a bad chunk.
@@ -900,6 +962,36 @@ def _message_heads(
         np.ascontiguousarray(head[:, 1:9]).view("<u8")[:, 0],
         np.ascontiguousarray(head[:, 9:11]).view("<u2")[:, 0],
         np.ascontiguousarray(head[:, 15:23]).view("<u8")[:, 0],
+    )
+
+
+def _feed(
+    st: Streamed,
+    buf: npt.NDArray[np.uint8],
+    offs: npt.NDArray[np.int64],
+    lens: npt.NDArray[np.int64],
+    log_ns: npt.NDArray[np.int64],
+) -> bool:
+    """One chunk's messages of a channel into its decoder; ``False`` if they are not all of one size."""
+    if not offs.shape[0]:
+        return True
+    size = int(lens[0])
+    if int(lens.min()) != size or int(lens.max()) != size:
+        return False
+    return st.decoder.feed(rows(buf, offs + _MSG_HEAD, size), log_ns)
+
+
+def _pipeline_channel(contents: McapContents, ch: _Channel) -> Channel:
+    """The pipeline's view of a channel: topic, type, encoding, stored definition, messages counted."""
+    schema = contents.schemas.get(ch.schema_id) if ch.schema_id else None
+    return Channel(
+        ch.id,
+        ch.topic,
+        schema.name if schema is not None else "",
+        ch.message_encoding,
+        schema.data.decode("utf-8", "replace") if schema is not None else "",
+        schema.encoding if schema is not None else "",
+        contents.counts.get(ch.id, 0),
     )
 
 
@@ -1074,21 +1166,17 @@ def _recording(path: Path, contents: McapContents, options: ReadOptions) -> Reco
         "profile": contents.profile,
         "container_reader": "pocli (summary indexes, numpy)" if contents.indexed else "pocli (record walk)",
     }
-    channels = []
-    for cid, ch in sorted(contents.channels.items()):
-        schema = contents.schemas.get(ch.schema_id) if ch.schema_id else None
-        channels.append(
-            Channel(
-                cid,
-                ch.topic,
-                schema.name if schema is not None else "",
-                ch.message_encoding,
-                schema.data.decode("utf-8", "replace") if schema is not None else "",
-                schema.encoding if schema is not None else "",
-                contents.counts.get(cid, 0),
-            )
-        )
-    rec = build_recording(where, channels, contents.collected, options, issues=issues, metadata=metadata, release=True)
+    channels = [_pipeline_channel(contents, ch) for _, ch in sorted(contents.channels.items())]
+    rec = build_recording(
+        where,
+        channels,
+        contents.collected,
+        options,
+        issues=issues,
+        metadata=metadata,
+        release=True,
+        streamed=contents.streamed,
+    )
     t0 = int(rec.t0_ns or 0)
     for i, first, last in contents.lost_spans:
         rec.issues[i] = replace(rec.issues[i], times_s=((first - t0) * 1e-9, (last - t0) * 1e-9))

@@ -6,10 +6,12 @@ encoding, stored definition, message count) and the raw serialised messages
 of the channels it was asked for (:class:`RawMessages`), verifying what it
 reads. It then calls :func:`build_recording`, which
 
-1. builds a rosbags typestore for each distinct definition (``ros1msg``,
-   ``ros2msg``, ``ros2idl``; a missing or unreadable definition of a standard
-   type falls back to rosbags' standard typestore with a ``definition_missing``
-   issue; a JSON channel's fields are inferred from its first message);
+1. builds the types of each distinct definition (``ros1msg``, ``ros2msg``,
+   ``ros2idl``): a plain ``.msg`` definition with :mod:`pocli.io.msgdefs` and
+   a rosbags typestore built only if a per-message decode needs one, any other
+   with rosbags; a missing or unreadable definition of a standard type falls
+   back to rosbags' standard typestore with a ``definition_missing`` issue; a
+   JSON channel's fields are inferred from its first message;
 2. merges the channels of one topic (same type) into one time-ordered stream;
 3. decodes the wanted message paths with :mod:`pocli.io.cdr`, chooses each
    signal's clock (header.stamp or log time) and cleans it;
@@ -20,7 +22,6 @@ reads. It then calls :func:`build_recording`, which
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -35,12 +36,14 @@ from pocli.io.cdr import (
     NAME,
     SEQUENCE,
     Plan,
+    StreamDecoder,
     TopicData,
     decode_topic,
     first_frame_id,
     has_header,
     plans_for,
 )
+from pocli.io.msgdefs import normalize_msgtype, plain_typesdict
 from pocli.io.msgpath import parse_message_path, split_topic
 from pocli.recording import DataIssue, Recording, Signal, SignalSource, TopicInfo, clean_clock
 from pocli.units import parse_unit
@@ -49,11 +52,13 @@ __all__ = [
     "DECODED_ENCODINGS",
     "Channel",
     "RawMessages",
+    "Streamed",
     "Types",
     "build_recording",
     "error_text",
     "join_recordings",
     "select_topics",
+    "stream_channel",
     "types_for",
     "wants_topic",
 ]
@@ -186,9 +191,18 @@ class Types:
 
 
 def _normalize(msgtype: str) -> str:
-    from rosbags.typesys.msg import normalize_msgtype
+    if "/" not in msgtype:
+        return msgtype
+    plain = normalize_msgtype(msgtype)
+    if plain is not None:
+        return plain
+    from rosbags.typesys.msg import normalize_msgtype as rosbags_normalize
 
-    return normalize_msgtype(msgtype) if "/" in msgtype else msgtype
+    return rosbags_normalize(msgtype)
+
+
+def _is_idl(text: str, encoding: str) -> bool:
+    return encoding == "ros2idl" or (encoding == "" and text.lstrip().startswith("=") and "IDL: " in text[:200])
 
 
 def _parse_definition(text: str, encoding: str, typename: str) -> dict[str, Any]:
@@ -196,8 +210,7 @@ def _parse_definition(text: str, encoding: str, typename: str) -> dict[str, Any]
 
     if not text.strip():
         raise ValueError("no definition stored")
-    is_idl = encoding == "ros2idl" or (encoding == "" and text.lstrip().startswith("=") and "IDL: " in text[:200])
-    if not is_idl:
+    if not _is_idl(text, encoding):
         return dict(get_types_from_msg(text, typename))
     typs: dict[str, Any] = {}
     if text.startswith(f"{_IDL_SEPARATOR}IDL: "):
@@ -206,6 +219,39 @@ def _parse_definition(text: str, encoding: str, typename: str) -> dict[str, Any]
     else:
         typs.update(get_types_from_idl(text))
     return typs
+
+
+class _LazyStore:
+    """rosbags' typestore of one plain definition, built when a per-message decode first asks for it.
+
+    The fixed-layout decoder of a standard type never does, so a small audit imports no rosbags.
+    """
+
+    def __init__(self, text: str, encoding: str, typename: str) -> None:
+        self._args = (text, encoding, typename)
+        self._store: Any = None
+
+    def __getattr__(self, name: str) -> Any:
+        if name.startswith("_"):  # copy/pickle probing, or _store before __init__: not the typestore's
+            raise AttributeError(name)
+        if self._store is None:
+            from rosbags.typesys import Stores, get_typestore
+
+            store = get_typestore(Stores.EMPTY)
+            store.register(_parse_definition(*self._args))
+            self._store = store
+        return getattr(self._store, name)
+
+
+def _plain_types(channel: Channel, typename: str) -> Types | None:
+    """The types of a plain ``.msg`` definition without rosbags (:mod:`pocli.io.msgdefs`), or ``None``."""
+    text, encoding = channel.definition, channel.definition_encoding
+    if encoding not in ("ros2msg", "ros1msg", "") or _is_idl(text, encoding):
+        return None
+    typesdict = plain_typesdict(text, typename)
+    if typesdict is None or _cycle(typesdict, typename) is not None:
+        return None  # rosbags parses it (and reports what is wrong with it)
+    return Types(typename, typesdict, _LazyStore(text, encoding, typename))
 
 
 def _cycle(typesdict: Mapping[str, Any], typename: str) -> list[str] | None:
@@ -305,6 +351,8 @@ def types_for(channel: Channel, where: str, sample: bytes | memoryview | None = 
         obj: Any = {}
         if sample is not None:
             try:
+                import json
+
                 obj = json.loads(bytes(sample))
             except (ValueError, UnicodeDecodeError) as err:
                 raise RecordingError(
@@ -312,9 +360,12 @@ def types_for(channel: Channel, where: str, sample: bytes | memoryview | None = 
                     f"({error_text(err)}); re-export the topic"
                 ) from err
         return Types(name, _json_typesdict(obj, name), None)
+    typename = _normalize(channel.msgtype)
+    plain = _plain_types(channel, typename)
+    if plain is not None:
+        return plain
     from rosbags.typesys import Stores, get_typestore
 
-    typename = _normalize(channel.msgtype)
     store = get_typestore(Stores.EMPTY)
     issues: tuple[DataIssue, ...] = ()
     try:
@@ -346,6 +397,36 @@ def types_for(channel: Channel, where: str, sample: bytes | memoryview | None = 
             "which pocli does not decode; re-record with a non-recursive message type"
         )
     return Types(typename, typesdict, store, issues)
+
+
+@dataclass
+class Streamed:
+    """A channel decoded while its container was read: its types and the :class:`StreamDecoder` filled."""
+
+    types: Types
+    decoder: StreamDecoder
+
+
+def stream_channel(channel: Channel, wanted: Sequence[str] | None, where: str, total: int) -> Streamed | None:
+    """A decoder to feed a channel's messages chunk by chunk, or ``None`` (collect its raw messages).
+
+    Only for ROS 2 / ROS 1 channels whose types and wanted fields resolve; any
+    error here is left for :func:`build_recording` to raise (or report) from
+    the raw messages, exactly as without streaming.
+    """
+    if channel.encoding not in ("cdr", "ros1") or total <= 0:
+        return None
+    try:
+        types = types_for(channel, where)
+        shell = TopicData(
+            channel.topic, types.typename, channel.encoding, types.typesdict, types.store, np.empty(0, np.int64)
+        )
+        plans = plans_for(shell, wanted, where)
+    except Exception:  # whatever fails here fails the same way later, from the raw messages
+        return None
+    if not plans:
+        return None
+    return Streamed(types, StreamDecoder(shell, plans, total))
 
 
 # --------------------------------------------------------------------------
@@ -439,6 +520,7 @@ def build_recording(
     issues: Sequence[DataIssue] = (),
     metadata: Mapping[str, str] | None = None,
     release: bool = False,
+    streamed: Mapping[int, Streamed] | None = None,
 ) -> Recording:
     """Decode the channels' messages into a :class:`Recording` keyed by message path.
 
@@ -463,6 +545,10 @@ def build_recording(
         merged, and drop each topic's merged bytes once it is decoded, so that
         the bytes of one topic are freed before the next is decoded (peak
         memory); for a reader that does not use ``messages`` afterwards.
+    streamed
+        Channels the reader already decoded (:func:`stream_channel`), by
+        channel id; a topic of one such channel is taken from its decoder
+        instead of ``messages`` (with ``release``, taken out of the dict).
 
     Raises
     ------
@@ -487,6 +573,11 @@ def build_recording(
             topic, first.msgtype, first.encoding, first.definition, first.definition_encoding, count, len(chans)
         )
         wanted_here = wanted is not None and wants_topic(topic, wanted)
+        done = _streamed_topic(topic, chans, streamed, release)
+        if done is not None:
+            infos[topic] = replace(infos[topic], time_sources=("header", "log") if has_header(done) else ("log",))
+            datas.append(done)
+            continue
         if not wanted_here and not any(c.id in messages for c in chans):
             continue
         try:
@@ -505,6 +596,33 @@ def build_recording(
     signals, sources = _decode(source, datas, infos, options, all_issues)
     t0 = min((int(s.t_ns.min()) for s in signals.values() if len(s)), default=None)
     return Recording(source, signals, all_issues, dict(metadata or {}), t0, infos, sources)
+
+
+def _streamed_topic(
+    topic: str, chans: Sequence[Channel], streamed: Mapping[int, Streamed] | None, release: bool
+) -> TopicData | None:
+    """The topic as its (one) channel's decoder filled it, or ``None``."""
+    if not streamed or len(chans) != 1 or chans[0].id not in streamed:
+        return None
+    got = streamed[chans[0].id]
+    if release and isinstance(streamed, dict):
+        streamed.pop(chans[0].id, None)
+    done = got.decoder.finish()
+    if done is None:
+        return None
+    log_ns, columns, names = done
+    types = got.types
+    return TopicData(
+        topic,
+        types.typename,
+        chans[0].encoding,
+        types.typesdict,
+        types.store,
+        log_ns,
+        issues=list(types.issues),
+        decoded=(columns, names),
+        first=got.decoder.first,
+    )
 
 
 def _topic_types(
@@ -548,7 +666,8 @@ def _decode(
     for k in range(len(datas)):
         data = datas[k]
         if isinstance(datas, list):
-            datas[k] = replace(data, log_ns=data.log_ns[:0], raws=None, matrix=None)  # decoded below: drop the bytes
+            # Decoded below: drop the bytes (and columns decoded while reading).
+            datas[k] = replace(data, log_ns=data.log_ns[:0], raws=None, matrix=None, decoded=None)
         if wanted is not None and not len(data):
             raise RecordingError(
                 f"{source!r}: topic {data.topic!r} has no messages, so "

@@ -1,18 +1,21 @@
 """``pocli audit FILE --emit-mcap out.mcap``: the audit's energies as MCAP channels.
 
 Other viewers (Foxglove, PlotJuggler) can then show pocli's observers beside
-the user's own topics. Every message is JSON with a JSON Schema
-(``jsonschema`` schema encoding, ``json`` message encoding), and its
-``log_time`` is the run's own timestamp of that sample (the audited clock,
-int64 ns as recorded), so the channels line up with the input.
+the user's own topics. The per-sample channels are ROS 2 messages
+(``ros2msg`` schemas, ``cdr`` message encoding; the default) or JSON with a
+JSON Schema (``encoding="json"``, ``--emit-mcap-encoding json``); the findings
+and the summary are JSON in both. A message's ``log_time`` is the run's own
+timestamp of that sample (the audited clock, int64 ns as recorded), so the
+channels line up with the input.
 
 Channels (docs/report.md):
 
-- ``/pocli/block/<name>/energy``: ``{"energy_J", "active"}`` per sample: the
-  block's PO E(n) (eq. 4) and whether n is inside one of its active intervals;
-- ``/pocli/block/<name>/dissipated`` and ``/storage``: ``{"energy_J"}``, D(n) and
-  S(n) - S(0) of a block with a storage (docs/robots.md; ``active`` above then
-  marks D's intervals);
+- ``/pocli/block/<name>/energy``: ``{"energy_J", "active"}`` (CDR
+  ``float64 energy_j, bool active``) per sample: the block's PO E(n) (eq. 4)
+  and whether n is inside one of its active intervals;
+- ``/pocli/block/<name>/dissipated`` and ``/storage``: ``{"energy_J"}`` (CDR
+  ``float64 energy_j``), D(n) and S(n) - S(0) of a block with a storage
+  (docs/robots.md; ``active`` above then marks D's intervals);
 - ``/pocli/link/<name>/energy``: the same for an implicit link block;
 - ``/pocli/port/<block>/<port>/energy``: ``{"energy_J"}``, the port's PO (eq. 3);
 - ``/pocli/tellegen_residual``: ``{"residual_J"}`` (eqs. 10-12);
@@ -23,13 +26,15 @@ Channels (docs/report.md):
 - ``/pocli/replay/<variant>/pc_force``: ``{"force_N": [...]}`` per sample, when
   PC forces of a replay are given (the hook for ``pocli replay --emit-mcap``).
 
-The per-sample messages have fixed-width payloads (every number in the 24
-bytes of :func:`json_numbers`), so their Message records are built in bulk with
-numpy, a chunk at a time, and the records of the file (Header, Schema, Channel,
-Chunk, DataEnd, the summary's Schema/Channel/Statistics/ChunkIndex groups,
-SummaryOffset, Footer; https://mcap.dev/spec) are written here, with no
-per-message Python objects. The messages are those the mcap library's writer
-wrote before (tests/report/test_emit_mcap.py compares them one by one).
+The per-sample messages have fixed-width payloads (a CDR message is its
+encapsulation header and the float64/bool fields; a JSON number takes the 24
+bytes of :func:`json_numbers`), so their Message records are built in bulk
+with numpy, a chunk at a time, and the records of the file (Header, Schema,
+Channel, Chunk, DataEnd, the summary's Schema/Channel/Statistics/ChunkIndex
+groups, SummaryOffset, Footer; https://mcap.dev/spec) are written here, with
+no per-message Python objects. The messages are those the mcap library's
+writer writes (tests/report/test_emit_mcap.py compares them one by one, CDR
+payloads with mcap_ros2's encoder).
 """
 
 from __future__ import annotations
@@ -37,7 +42,7 @@ from __future__ import annotations
 import json
 import struct
 import zlib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from fractions import Fraction
 from functools import cache
@@ -54,9 +59,10 @@ if TYPE_CHECKING:
     from pocli.auditing import AuditResult
     from pocli.observer import Figures
 
-__all__ = ["NUMBER_WIDTH", "PROFILE", "emit_mcap", "json_numbers"]
+__all__ = ["ENCODINGS", "NUMBER_WIDTH", "PROFILE", "emit_mcap", "json_numbers"]
 
-PROFILE = ""  # no ROS profile: plain JSON channels
+PROFILE = ""  # no ROS profile: the findings and summary are JSON channels whatever the encoding
+ENCODINGS = ("cdr", "json")  # of the per-sample channels; the first is the default
 FloatArray = npt.NDArray[np.float64]
 U8Array = npt.NDArray[np.uint8]
 _MAGIC = b"\x89MCAP0\r\n"
@@ -125,6 +131,32 @@ _PC_SCHEMA = {
     "type": "object",
     "properties": {"force_N": {"type": "array", "items": {"type": "number"}}},
     "required": ["force_N"],
+}
+
+
+# The ROS 2 message definitions of the per-sample channels with ``encoding="cdr"`` (ROS field names are lower
+# case: energy_j is the JSON schema's energy_J), by the title of their JSON schema.
+_CDR_SCHEMAS = {
+    "pocli.BlockEnergy": (
+        "pocli_msgs/msg/BlockEnergy",
+        "# Passivity observer E(n) of a block or link (Hannaford & Ryu 2002, eqs. 3-4)\n"
+        "float64 energy_j  # E(n), J; > 0 means net energy into the block\n"
+        "bool active  # inside one of the block's active intervals\n",
+    ),
+    "pocli.PortEnergy": (
+        "pocli_msgs/msg/PortEnergy",
+        "# Passivity observer E(n) of one port (eq. 3)\nfloat64 energy_j  # J\n",
+    ),
+    "pocli.TellegenResidual": (
+        "pocli_msgs/msg/TellegenResidual",
+        "# Sum of block and link energies minus the energy through the open ports (eqs. 10-12)\n"
+        "float64 residual_j  # J\n",
+    ),
+    "pocli.PCForce": (
+        "pocli_msgs/msg/PCForce",
+        "# Force of a passivity controller variant replayed on the run (open loop)\n"
+        "float64[] force_n  # N, one per axis\n",
+    ),
 }
 
 
@@ -234,34 +266,35 @@ def json_numbers(x: npt.ArrayLike, out: U8Array | None = None) -> U8Array:
 _PAIRS = np.frombuffer("".join(f"{i:02d}" for i in range(100)).encode(), dtype="<u2")  # "00".."99" as uint16
 
 
+_Sel = slice | npt.NDArray[np.intp]  # the kept samples of a chunk: a slice (every sample) or their indices
+_Fill = Callable[[_Sel, U8Array], None]
+
+
 class _Stream:
-    """One channel written at every kept sample: its payload is ``width`` bytes, made by ``fill(k, out)``."""
+    """One channel written at every kept sample, with a fixed-width payload.
+
+    ``template`` is the payload with its constant bytes in place; ``columns``
+    are ``(offset, dtype, values)`` written as binary numbers straight into the
+    row (CDR), ``fills`` are ``(offset, width, fill)`` that write text into
+    their byte columns (JSON).
+    """
 
     def __init__(
-        self, cid: int, parts: list[bytes | Callable[[npt.NDArray[np.intp], U8Array], None]], widths: list[int]
+        self,
+        cid: int,
+        template: bytes,
+        columns: Sequence[tuple[int, str, npt.NDArray[Any]]] = (),
+        fills: Sequence[tuple[int, int, _Fill]] = (),
     ) -> None:
         self.cid = cid
-        self.parts = parts
-        self.widths = widths
-        self.width = sum(widths)
-
-    def template(self) -> bytes:
-        """The payload with its constant parts in place (the numbers and flags blank)."""
-        return b"".join(
-            part if isinstance(part, bytes) else b" " * w for part, w in zip(self.parts, self.widths, strict=True)
-        )
-
-    def fill(self, k: npt.NDArray[np.intp], out: U8Array) -> None:
-        """Write the variable parts of the payloads of the kept samples ``k`` into ``out`` (a template copy)."""
-        at = 0
-        for part, w in zip(self.parts, self.widths, strict=True):
-            if not isinstance(part, bytes):
-                part(k, out[:, at : at + w])
-            at += w
+        self.template = template
+        self.columns = list(columns)
+        self.fills = list(fills)
+        self.width = len(template)
 
 
-def _numbers(e: FloatArray) -> Callable[[npt.NDArray[np.intp], U8Array], None]:
-    def fill(k: npt.NDArray[np.intp], out: U8Array) -> None:
+def _numbers(e: FloatArray) -> _Fill:
+    def fill(k: _Sel, out: U8Array) -> None:
         json_numbers(e[k], out)
 
     return fill
@@ -270,27 +303,44 @@ def _numbers(e: FloatArray) -> Callable[[npt.NDArray[np.intp], U8Array], None]:
 _FLAGS = np.frombuffer(b"falsetrue ", dtype=np.uint8).reshape(2, 5)
 
 
-def _energy_stream(cid: int, e: FloatArray, active: npt.NDArray[np.bool_]) -> _Stream:
-    def flags(k: npt.NDArray[np.intp], out: U8Array) -> None:
-        out[:] = _FLAGS[active[k].astype(np.intp)]
+def _json_stream(cid: int, key: str, e: FloatArray, active: npt.NDArray[np.bool_] | None) -> _Stream:
+    """``{"key": number}`` for an (n,) ``e``, ``{"key": [numbers]}`` for (n, d), with ``"active"`` when given."""
+    template = f'{{"{key}":'.encode() + (b"[" if e.ndim == 2 else b"")
+    fills: list[tuple[int, int, _Fill]] = []
+    for j, col in enumerate([e] if e.ndim == 1 else [e[:, j] for j in range(e.shape[1])]):
+        template += b"," if j else b""
+        fills.append((len(template), NUMBER_WIDTH, _numbers(col)))
+        template += b" " * NUMBER_WIDTH
+    template += b"]" if e.ndim == 2 else b""
+    if active is not None:
+        template += b',"active":'
 
-    head, mid, end = b'{"energy_J":', b',"active":', b"}"
-    return _Stream(cid, [head, _numbers(e), mid, flags, end], [len(head), NUMBER_WIDTH, len(mid), 5, len(end)])
+        def flags(k: _Sel, out: U8Array) -> None:
+            out[:] = _FLAGS[active[k].astype(np.intp)]
+
+        fills.append((len(template), 5, flags))
+        template += b" " * 5
+    return _Stream(cid, template + b"}", fills=fills)
 
 
-def _scalar_stream(cid: int, e: FloatArray, key: str) -> _Stream:
-    head = f'{{"{key}":'.encode()
-    return _Stream(cid, [head, _numbers(e), b"}"], [len(head), NUMBER_WIDTH, 1])
+# CDR as ROS 2 writes it (OMG CDR, little endian): a 4-byte encapsulation header (0x0001 = CDR_LE), then the
+# fields, each aligned to its size counted from after the header.
+_CDR_LE = b"\x00\x01\x00\x00"
 
 
-def _vector_stream(cid: int, f: FloatArray) -> _Stream:
-    parts: list[bytes | Callable[[npt.NDArray[np.intp], U8Array], None]] = [b'{"force_N":[']
-    for j in range(f.shape[1]):
-        if j:
-            parts.append(b",")
-        parts.append(_numbers(f[:, j]))
-    parts.append(b"]}")
-    return _Stream(cid, parts, [NUMBER_WIDTH if callable(x) else len(x) for x in parts])
+def _cdr_stream(cid: int, e: FloatArray, active: npt.NDArray[np.bool_] | None) -> _Stream:
+    """``float64 x`` (and ``bool active``) for an (n,) ``e``; ``float64[] x`` (a length, 4 pad bytes) for (n, d)."""
+    if e.ndim == 1:
+        columns: list[tuple[int, str, npt.NDArray[Any]]] = [(4, "<f8", e)]
+        template = _CDR_LE + bytes(8)
+    else:
+        d = e.shape[1]
+        columns = [(12 + 8 * j, "<f8", e[:, j]) for j in range(d)]
+        template = _CDR_LE + struct.pack("<I", d) + bytes(4 + 8 * d)
+    if active is not None:
+        columns.append((len(template), "u1", active.view(np.uint8)))
+        template += b"\x00"
+    return _Stream(cid, template, columns=columns)
 
 
 def _string(text: str) -> bytes:
@@ -309,8 +359,9 @@ def _message(channel: int, seq: int, t: int, data: bytes) -> bytes:
 class _Chunks:
     """Writes Chunk records (zstd, with the CRC of the uncompressed records) and keeps their index entries.
 
-    A chunk is compressed on a worker thread (zstd and zlib release the GIL)
-    while the caller builds the next one; records reach the file in order.
+    A chunk is compressed on a worker thread (zstd releases the GIL) while the
+    caller computes its CRC and builds the next one (the two threads take
+    about the same time); records reach the file in order.
     """
 
     def __init__(self, fh: Any, level: int) -> None:
@@ -320,21 +371,22 @@ class _Chunks:
         self.zstd = zstandard.ZstdCompressor(level=level)
         self.index: list[bytes] = []
         self.pool = ThreadPoolExecutor(max_workers=1)
-        self.pending: tuple[Future[tuple[bytes, int]], int, int, int] | None = None
+        self.pending: tuple[Future[bytes], int, int, int, int] | None = None
 
-    def _pack(self, records: bytes | memoryview) -> tuple[bytes, int]:
-        return self.zstd.compress(records), zlib.crc32(records)
+    def _pack(self, records: bytes | memoryview) -> bytes:
+        return self.zstd.compress(records)
 
     def write(self, records: bytes | memoryview, start: int, end: int) -> None:
+        crc = zlib.crc32(records)  # while the worker compresses the previous chunk
         self.flush()
-        self.pending = (self.pool.submit(self._pack, records), len(records), start, end)
+        self.pending = (self.pool.submit(self._pack, records), len(records), crc, start, end)
 
     def flush(self) -> None:
         if self.pending is None:
             return
-        future, size, start, end = self.pending
+        future, size, crc, start, end = self.pending
         self.pending = None
-        packed, crc = future.result()
+        packed = future.result()
         offset = self.fh.tell()
         body = struct.pack("<QQQI", start, end, size, crc) + _string("zstd")
         # The record length covers the body, the byte-array length and the compressed records.
@@ -365,15 +417,15 @@ def emit_mcap(
     *,
     every: int = 1,
     pc_forces: Mapping[str, npt.ArrayLike] | None = None,
+    encoding: str = "cdr",
     chunk_size: int = 4 * 1024 * 1024,
     level: int = 1,
 ) -> Path:
-    """Write the energies, findings and summary of an audit as JSON channels of an MCAP file.
+    """Write the energies, findings and summary of an audit as channels of an MCAP file.
 
-    The Message records are built in bulk with numpy (every energy payload
-    has a fixed width, see :func:`json_numbers`) and written in zstd chunks
-    with chunk indexes and statistics, as the mcap library's writer does
-    without message indexes.
+    The Message records are built in bulk with numpy (every per-sample
+    payload has a fixed width) and written in zstd chunks with chunk indexes
+    and statistics, as the mcap library's writer does without message indexes.
 
     Parameters
     ----------
@@ -388,6 +440,11 @@ def emit_mcap(
     pc_forces
         Optional ``{variant name: (n,) or (n, d) PC force}`` on the audited
         clock (from a replay), written as ``/pocli/replay/<variant>/pc_force``.
+    encoding
+        Of the per-sample channels: ``"cdr"`` (ROS 2 messages, ``ros2msg``
+        schemas; the default, the cheaper to write) or ``"json"`` (JSON Schema,
+        every number in the 24 bytes of :func:`json_numbers`). The findings and
+        the summary are JSON in both.
     chunk_size
         MCAP chunk size in bytes (uncompressed, approximately).
     level
@@ -400,6 +457,8 @@ def emit_mcap(
     """
     if every < 1:
         raise UsageError(f"--emit-mcap: every must be >= 1, not {every}")
+    if encoding not in ENCODINGS:
+        raise UsageError(f"--emit-mcap-encoding: {encoding!r} is not one of {', '.join(ENCODINGS)}")
     p = Path(path)
     obs = result.observation
     t_ns = result.bound.t_ns
@@ -420,36 +479,46 @@ def emit_mcap(
     schema_records: list[bytes] = []
     channel_records: list[bytes] = []
 
-    def schema(body: dict[str, Any]) -> int:
-        name = str(body["title"])
+    def schema(body: dict[str, Any], cdr: bool) -> int:
+        name, kind = str(body["title"]), "jsonschema"
+        data = b""
+        if cdr:
+            name, text = _CDR_SCHEMAS[name]
+            kind, data = "ros2msg", text.encode()
         if name not in schemas:
             schemas[name] = len(schemas) + 1
-            data = json.dumps(body).encode()
+            data = data or json.dumps(body).encode()
             rec = _record(
                 _SCHEMA,
-                struct.pack("<H", schemas[name])
-                + _string(name)
-                + _string("jsonschema")
-                + struct.pack("<I", len(data))
-                + data,
+                struct.pack("<H", schemas[name]) + _string(name) + _string(kind) + struct.pack("<I", len(data)) + data,
             )
             schema_records.append(rec)
             setup.append(rec)
         return schemas[name]
 
-    def channel(topic: str, body: dict[str, Any], unit: str) -> int:
-        sid = schema(body)
+    def channel(topic: str, body: dict[str, Any], unit: str, per_sample: bool = True) -> int:
+        cdr = per_sample and encoding == "cdr"
+        sid = schema(body, cdr)
         cid = len(channel_records) + 1
         meta = b"".join(_string(k) + _string(v) for k, v in (("pocli_source", result.source), ("unit", unit)))
         rec = _record(
             _CHANNEL,
-            struct.pack("<HH", cid, sid) + _string(topic) + _string("json") + struct.pack("<I", len(meta)) + meta,
+            struct.pack("<HH", cid, sid)
+            + _string(topic)
+            + _string("cdr" if cdr else "json")
+            + struct.pack("<I", len(meta))
+            + meta,
         )
         channel_records.append(rec)
         setup.append(rec)
         return cid
 
-    # (channel id, payload maker) of the channels written at every kept sample, in the order of today's writer.
+    def stream(cid: int, key: str, e: FloatArray, active: npt.NDArray[np.bool_] | None) -> _Stream:
+        if encoding == "cdr":
+            return _cdr_stream(cid, e, active)
+        return _json_stream(cid, key, e, active)
+
+    # The channels written at every kept sample, in the order of the mcap library's writer before.
     streams: list[_Stream] = []
     for fig in obs.blocks + obs.links:
         role = "link" if fig.kind == "link" else "block"
@@ -457,24 +526,24 @@ def emit_mcap(
         if e is None:
             continue
         cid = channel(f"/pocli/{role}/{fig.name}/energy", _ENERGY_SCHEMA, "J")
-        streams.append(_energy_stream(cid, e, _active_mask(fig, t_s)))
+        streams.append(stream(cid, "energy_J", e, _active_mask(fig, t_s)))
         if role == "block" and fig.name in obs.block_dissipated:  # a block with a storage (docs/robots.md)
             cid = channel(f"/pocli/block/{fig.name}/dissipated", _PORT_SCHEMA, "J")
-            streams.append(_scalar_stream(cid, obs.block_dissipated[fig.name], "energy_J"))
+            streams.append(stream(cid, "energy_J", obs.block_dissipated[fig.name], None))
             cid = channel(f"/pocli/block/{fig.name}/storage", _PORT_SCHEMA, "J")
-            streams.append(_scalar_stream(cid, obs.block_storage[fig.name], "energy_J"))
+            streams.append(stream(cid, "energy_J", obs.block_storage[fig.name], None))
     for key, e in obs.port_energy.items():
         block, _, port = key.partition(".")
         cid = channel(f"/pocli/port/{block}/{port}/energy", _PORT_SCHEMA, "J")
-        streams.append(_scalar_stream(cid, e, "energy_J"))
+        streams.append(stream(cid, "energy_J", e, None))
     cid = channel("/pocli/tellegen_residual", _RESIDUAL_SCHEMA, "J")
-    streams.append(_scalar_stream(cid, obs.residual, "residual_J"))
+    streams.append(stream(cid, "residual_J", obs.residual, None))
     for name, f in forces.items():
         cid = channel(f"/pocli/replay/{name}/pc_force", _PC_SCHEMA, "N")
-        streams.append(_vector_stream(cid, f))
+        streams.append(stream(cid, "force_N", f, None))
 
-    summary_id = channel("/pocli/summary", _SUMMARY_SCHEMA, "")
-    findings_id = channel("/pocli/findings", _FINDING_SCHEMA, "")
+    summary_id = channel("/pocli/summary", _SUMMARY_SCHEMA, "", per_sample=False)
+    findings_id = channel("/pocli/findings", _FINDING_SCHEMA, "", per_sample=False)
     doc = result.to_dict()
     summary = {
         "source": doc["source"],
@@ -515,7 +584,9 @@ def emit_mcap(
         fields[f"seq{c}"] = (np.dtype("<u4"), at + 11)
         fields[f"log{c}"] = (np.dtype("<u8"), at + 15)
         fields[f"pub{c}"] = (np.dtype("<u8"), at + 23)
-        template += struct.pack("<BQHIQQ", _MESSAGE, 22 + st.width, st.cid, 0, 0, 0) + st.template()
+        for i, (off, dt, _) in enumerate(st.columns):
+            fields[f"col{c}_{i}"] = (np.dtype(dt), at + _MSG_HEADER.itemsize + off)
+        template += struct.pack("<BQHIQQ", _MESSAGE, 22 + st.width, st.cid, 0, 0, 0) + st.template
         payload_at.append(at + _MSG_HEADER.itemsize)
     row_bytes = len(template)
     row_dtype = np.dtype(
@@ -529,22 +600,23 @@ def emit_mcap(
     row_template = np.frombuffer(template, dtype=np.uint8)
     rows_per_chunk = max(1, chunk_size // max(row_bytes, 1))
 
-    def rows_records(a: int, b: int) -> memoryview:
-        """The Message records of kept rows a..b: one fixed-width record per stream and row."""
-        k = idx[a:b]
+    def rows_records(a: int, b: int, mat: U8Array) -> None:
+        """Write the Message records of kept rows a..b into ``mat`` (m, row_bytes): one record per stream and row."""
+        k: _Sel = slice(a, b) if every == 1 else idx[a:b]
         m = b - a
         g = np.arange(a, b, dtype=np.int64)
         shift = g * n_streams + np.searchsorted(before, g, side="right")
         log = kept_t[a:b].astype(np.uint64)
-        mat = np.empty((m, row_bytes), dtype=np.uint8)
         mat[:] = row_template
         rows = mat.view(row_dtype).reshape(m)
         for c, st in enumerate(streams):
             rows[f"seq{c}"] = (shift + c) & 0xFFFFFFFF
             rows[f"log{c}"] = log
             rows[f"pub{c}"] = log
-            st.fill(k, mat[:, payload_at[c] : payload_at[c] + st.width])
-        return mat.reshape(-1).data  # no copy: a new array each chunk, read by the worker only
+            for i, (_, _, values) in enumerate(st.columns):
+                rows[f"col{c}_{i}"] = values[k]
+            for off, w, fill in st.fills:
+                fill(k, mat[:, payload_at[c] + off : payload_at[c] + off + w])
 
     # A temporary file renamed over ``path`` once the summary is written (pocli.outputs).
     with atomic_path(p, what="--emit-mcap") as tmp, tmp.open("wb") as fh:
@@ -557,13 +629,14 @@ def emit_mcap(
             for ci, a in enumerate(starts):
                 b = min(a + rows_per_chunk, n_rows)
                 last = ci == len(starts) - 1
-                pieces: list[bytes | memoryview] = [b"".join(setup)] if ci == 0 else []
+                # The chunk's records: bytes as they are, (a, b) the Message records of kept rows a..b.
+                pieces: list[bytes | tuple[int, int]] = [b"".join(setup)] if ci == 0 else []
                 times: list[int] = []  # log_time of the chunk's first and last messages (they are in time order)
                 cut = a
                 while j < len(events) and (before[j] < b or last):
                     r = int(before[j])
                     if r > cut:
-                        pieces.append(rows_records(cut, r))
+                        pieces.append((cut, r))
                         times += [int(kept_t[cut]), int(kept_t[r - 1])]
                         cut = r
                     ev_t, ev_c, ev_d = events[j]
@@ -571,9 +644,18 @@ def emit_mcap(
                     times.append(ev_t)
                     j += 1
                 if b > cut:
-                    pieces.append(rows_records(cut, b))
+                    pieces.append((cut, b))
                     times += [int(kept_t[cut]), int(kept_t[b - 1])]
-                chunks.write(pieces[0] if len(pieces) == 1 else b"".join(pieces), times[0], times[-1])
+                sizes = [len(x) if isinstance(x, bytes) else (x[1] - x[0]) * row_bytes for x in pieces]
+                buf = np.empty(sum(sizes), dtype=np.uint8)  # a new array each chunk, read by the worker only
+                at = 0
+                for x, size in zip(pieces, sizes, strict=True):
+                    if isinstance(x, bytes):
+                        buf[at : at + size] = np.frombuffer(x, dtype=np.uint8)
+                    else:
+                        rows_records(x[0], x[1], buf[at : at + size].reshape(-1, row_bytes))
+                    at += size
+                chunks.write(buf.data, times[0], times[-1])
         finally:
             chunks.close()
         fh.write(_record(_DATA_END, struct.pack("<I", 0)))
