@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -29,7 +29,7 @@ from pocli._toml import read_toml
 from pocli.auditing import SCHEMA_VERSION, AuditResult, audit_file, network_origin
 from pocli.controller import PCTrace, PCVariant, _huge_empty, run
 from pocli.errors import UsageError
-from pocli.observer import Figures, figures, flow, verdict
+from pocli.observer import Figures, energy, figures, flow, port_power, verdict
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -219,7 +219,13 @@ def replay(result: AuditResult, blocks: list[str], variants: list[PCVariant]) ->
         f2 = f2 * sign
     v = bp.velocity if bp.dim > 1 else bp.velocity[:, 0]
     e_sub = obs.port_energy[key]
-    before = _before(result, key, ",".join(blocks), e_sub)
+    if bp.port.observer != "velocity":
+        # The replayed PC runs on the eq. 3 PO (a position-based PC is a variant's choice): its "before" is that PO
+        # too, not the audit's position-based figures of the port.
+        e_sub = energy(port_power(bp.force[:, 0] if bp.dim == 1 else bp.force, v, sign), clock, overwrite=True)
+        before = figures(",".join(blocks), "subnetwork", e_sub, None, clock.t_s, result.tolerances)
+    else:
+        before = _before(result, key, ",".join(blocks), e_sub)
     # Over a time gap the clock's dt is 0 (docs/method.md): the kernel takes it as "no step" (no energy, no PC
     # action), but run's own dt > 0 check would refuse it, so the finiteness half of that check is made here.
     gapped = clock.gaps.size > 0
@@ -229,8 +235,18 @@ def replay(result: AuditResult, blocks: list[str], variants: list[PCVariant]) ->
     scratch = _Scratch()
     out = []
     for variant in variants:
-        tr = run(variant, f2, v, dt, check=not gapped)
-        fast = _figures_fused(variant, tr, dt, gapped, scratch)
+        x = None
+        if variant.observer == "position":
+            if bp.position is None:
+                raise UsageError(
+                    f"variant {variant.name!r}: observer=position needs the position of the port {key!r}; "
+                    f'add position = "x" to it in {result.network.source!r}'
+                )
+            x = bp.position[:, 0] if bp.dim == 1 else bp.position
+        tr = run(variant, f2, v, dt, check=not gapped, x=x)
+        # the fused passes are checked against the numpy reference for the eq. 3 PC; a position-based PC takes the
+        # reference itself
+        fast = _figures_fused(variant, tr, dt, gapped, scratch) if x is None else None
         if fast is None:
             fast = _figures_numpy(tr, dt, live)
         margin, flow_J, peak_f, rms_f, peak_v, power, n_acting, sat_s, dissipated = fast
@@ -273,7 +289,11 @@ def _before(result: AuditResult, key: str, name: str, e_sub: FloatArray) -> Figu
         and fig.verdict == verdict(fig.energy_min_J, fig.flow_J, tol)
     ):
         intervals = list(fig.active_intervals)
-        return replace(fig, name=name, kind="subnetwork", active_intervals=intervals, axes=[], ports=[])
+        # only the figures `figures()` computes: none of the port's extras (axes, observer, window, storage)
+        return Figures(
+            name, "subnetwork", fig.verdict, fig.energy_final_J, fig.energy_min_J, fig.energy_min_time_s,
+            fig.generated_max_J, fig.generated_max_start_s, fig.generated_max_end_s, fig.flow_J, fig.tol_J, intervals,
+        )  # fmt: skip
     return figures(name, "subnetwork", e_sub, None, result.observation.clock.t_s, tol)
 
 
