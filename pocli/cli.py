@@ -302,7 +302,7 @@ def _add_replay(sub: Any) -> None:
 
 def _cmd_replay(args: argparse.Namespace) -> int:
     from pocli.controller import PCVariant
-    from pocli.replay import load_variants, replay_file
+    from pocli.replay import TwoPortReplayResult, load_variants, replay_file
     from pocli.report.terminal import replay_summary
 
     refuse_overwriting(
@@ -314,6 +314,17 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         variants.extend(load_variants(args.variants))
     blocks = [b.strip() for item in args.block for b in item.split(",") if b.strip()]
     result = replay_file(args.file, blocks, variants, args.network, args.port)
+    if isinstance(result, TwoPortReplayResult):
+        if args.html or args.emit_mcap:
+            raise UsageError(
+                "--html and --emit-mcap take a one-port replay; a two-port replay (--block with two open ports) "
+                "writes --json and the terminal summary only"
+            )
+        if args.json:
+            _write_text(args.json, result.to_json(series=args.series), "--json")
+        if not args.quiet and args.json != "-":
+            print(result.summary())
+        return EXIT_OK
     if args.json:
         _write_text(args.json, result.to_json(series=args.series), "--json")
     if args.html:

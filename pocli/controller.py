@@ -1453,3 +1453,111 @@ def run(
         f2=f2_in,
         v=v_in,
     )
+
+
+# --------------------------------------------------------------- two-port PC (Fig. 4, Sec. II-C)
+
+
+@dataclass
+class TwoPortTrace:
+    """A PC of one variant at each of the two ports of a two-port, on one two-port PO (:func:`run_two_port`).
+
+    ``gain`` is the damping common to both PCs at each sample: ``alpha(n)``
+    (N·s/m, series) or ``1/alpha(n)`` (m/(N·s), parallel). ``energy_J`` is the
+    two-port PO before the PCs act at ``n`` (eq. 4 over both ports plus the
+    PCs' energy up to ``n - 1``, the two-port form of step 3 and eq. 17);
+    ``controlled_energy_J`` adds their energy at ``n`` (eqs. 18-19 summed over
+    the ports). ``dissipated_J[:, i]`` is port ``i``'s PC energy per sample.
+    """
+
+    causality: str
+    gain: FloatArray
+    energy_J: FloatArray
+    controlled_energy_J: FloatArray
+    dissipated_J: FloatArray
+    out: tuple[FloatArray, FloatArray]
+
+    def pc_output(self, i: int) -> FloatArray:
+        """Port ``i``'s PC output: its force ``alpha * v_i`` (series) or velocity ``f2_i / alpha`` (parallel)."""
+        return self.out[i]
+
+
+_TWO_PORT_DEFAULTS = PCVariant()
+
+
+def check_two_port_variant(variant: PCVariant) -> None:
+    """Refuse the options the two-port PC does not implement (limits, thresholds, windows, resets, hybrid)."""
+    if variant.causality not in ("series", "parallel"):
+        raise UsageError(
+            f"variant {variant.name!r}: a two-port PC is series or parallel (Fig. 4), not {variant.causality!r}; "
+            "give causality=series or causality=parallel"
+        )
+    for f in fields(PCVariant):
+        if f.name in ("causality", "name"):
+            continue
+        if getattr(variant, f.name) != getattr(_TWO_PORT_DEFAULTS, f.name):
+            raise UsageError(
+                f"variant {variant.name!r}: option {f.name} is not supported by the two-port PC (it implements "
+                "eq. 16/20 on one two-port PO, without limits, thresholds, windows or resets); drop it"
+            )
+
+
+def _sq(x: FloatArray) -> FloatArray:
+    return x * x if x.ndim == 1 else np.einsum("ij,ij->i", x, x)
+
+
+def run_two_port(
+    variant: PCVariant,
+    f2: tuple[FloatArray, FloatArray],
+    v: tuple[FloatArray, FloatArray],
+    dt: FloatArray,
+) -> TwoPortTrace:
+    """Run ``variant`` as a PC at each port of a two-port on one PO of both ports (open-loop, whole run).
+
+    ``f2[i]``, ``v[i]``: port ``i``'s force (into the two-port) and velocity,
+    ``(n,)`` or ``(n, d)``; ``dt``: the step of each sample (0 over a gap: no
+    step). The PO is eq. (4) over both ports plus the PCs' own energy:
+    ``E(n) = sum_{k<=n} (f2_a.v_a + f2_b.v_b) dt_k + sum_{k<n} d(k)``. When
+    ``E(n) < 0`` both PCs act with one damping, the two-port extension of
+    eq. (16) (series, ``alpha(n) = -E(n) / (dt_n (|v_a|^2 + |v_b|^2))``) or of
+    eq. (20) (parallel, ``1/alpha(n) = -E(n) / (dt_n (|f2_a|^2 + |f2_b|^2))``):
+    port ``i`` dissipates ``d_i(n) = alpha(n) |v_i(n)|^2 dt_n`` (or
+    ``|f2_i|^2 / alpha``), its share of ``-E(n)`` in proportion to its
+    ``|v_i|^2`` (or ``|f2_i|^2``), and ``d_a + d_b = -E(n)``: the controlled
+    PO ``E(n) + d(n)`` is 0 then, >= 0 always.
+
+    Computed without a loop: the PCs' total energy up to ``n`` is
+    ``D(n) = max(0, max over k <= n with something to act on of -S(k))``,
+    ``S`` being eq. (4) without the PCs.
+    """
+    check_two_port_variant(variant)
+    fa, fb = (np.asarray(x, dtype=np.float64) for x in f2)
+    va, vb = (np.asarray(x, dtype=np.float64) for x in v)
+    dt = np.asarray(dt, dtype=np.float64)
+    n = dt.shape[0]
+    for name, x in (("f2_a", fa), ("v_a", va), ("f2_b", fb), ("v_b", vb)):
+        if x.shape[0] != n:
+            raise UsageError(f"{name} has {x.shape[0]} samples but dt has {n}; give all of one length")
+        if not np.isfinite(x).all():
+            raise UsageError(f"{name} must be finite; clean the recording (NaN or inf found)")
+    power = (fa * va if fa.ndim == 1 else np.einsum("ij,ij->i", fa, va)) + (
+        fb * vb if fb.ndim == 1 else np.einsum("ij,ij->i", fb, vb)
+    )
+    s = np.cumsum(power * dt)
+    series = variant.causality == "series"
+    wa, wb = (_sq(va), _sq(vb)) if series else (_sq(fa), _sq(fb))
+    cap = dt * (wa + wb)
+    can = cap > 0.0
+    d_cum = np.maximum.accumulate(np.where(can, -s, 0.0))
+    np.maximum(d_cum, 0.0, out=d_cum)
+    prev = np.concatenate(([0.0], d_cum[:-1]))
+    d = d_cum - prev  # the PCs' energy at n, together
+    gain = np.divide(d, cap, out=np.zeros(n), where=can)
+    share = np.divide(wa, wa + wb, out=np.zeros(n), where=can)
+    dissipated = np.empty((n, 2))
+    dissipated[:, 0] = d * share
+    dissipated[:, 1] = d - dissipated[:, 0]
+    xa, xb = (va, vb) if series else (fa, fb)
+    out_a = gain * xa if xa.ndim == 1 else gain[:, None] * xa
+    out_b = gain * xb if xb.ndim == 1 else gain[:, None] * xb
+    return TwoPortTrace(variant.causality, gain, s + prev, s + d_cum, dissipated, (out_a, out_b))

@@ -27,14 +27,26 @@ import numpy.typing as npt
 from pocli._jit import compiled, use_compiled
 from pocli._toml import read_toml
 from pocli.auditing import SCHEMA_VERSION, AuditResult, audit_file, network_origin
-from pocli.controller import PCTrace, PCVariant, _huge_empty, run
+from pocli.controller import PCTrace, PCVariant, TwoPortTrace, _huge_empty, check_two_port_variant, run, run_two_port
 from pocli.errors import UsageError
 from pocli.observer import Figures, energy, figures, flow, port_power, verdict
 
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = ["BEST_RULE", "ReplayResult", "VariantResult", "load_variants", "replay", "replay_file", "select_port"]
+__all__ = [
+    "BEST_RULE",
+    "ReplayResult",
+    "TwoPortReplayResult",
+    "TwoPortVariantResult",
+    "VariantResult",
+    "load_variants",
+    "open_ports",
+    "replay",
+    "replay_file",
+    "replay_two_port",
+    "select_port",
+]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -171,8 +183,8 @@ class ReplayResult:
         return pd.DataFrame(rows).set_index("name")
 
 
-def select_port(result: AuditResult, blocks: list[str]) -> tuple[str, float]:
-    """The one open port of the sub-network ``blocks`` and its sign (+1 ``into``, -1 ``out``)."""
+def open_ports(result: AuditResult, blocks: list[str]) -> list[tuple[str, float]]:
+    """The open ports of the sub-network ``blocks``, each with its sign (+1 ``into``, -1 ``out``)."""
     net = result.network
     names = {b.name for b in net.blocks}
     for b in blocks:
@@ -189,15 +201,23 @@ def select_port(result: AuditResult, blocks: list[str]) -> tuple[str, float]:
     for c in net.connections:
         if c.a.split(".")[0] in chosen and c.b.split(".")[0] in chosen:
             inside.update((c.a, c.b))
-    open_ports = [p for b in net.blocks if b.name in chosen for p in b.ports if p.key not in inside]
-    if len(open_ports) != 1:
-        listed = ", ".join(p.key for p in open_ports) or "none"
-        raise UsageError(
-            f"--block {','.join(blocks)}: a PC needs exactly one open port of the chosen sub-network, found "
-            f"{len(open_ports)} ({listed}); add the blocks connected to the others (--block a,b) "
-            "so that one port remains"
-        )
-    return open_ports[0].key, open_ports[0].sign
+    return [(p.key, p.sign) for b in net.blocks if b.name in chosen for p in b.ports if p.key not in inside]
+
+
+def _port_count_error(blocks: list[str], ports: list[tuple[str, float]], want: str) -> UsageError:
+    listed = ", ".join(k for k, _ in ports) or "none"
+    return UsageError(
+        f"--block {','.join(blocks)}: {want}, found {len(ports)} open ports ({listed}); add the blocks "
+        "connected to the others (--block a,b) so that one or two ports remain"
+    )
+
+
+def select_port(result: AuditResult, blocks: list[str]) -> tuple[str, float]:
+    """The one open port of the sub-network ``blocks`` and its sign (+1 ``into``, -1 ``out``)."""
+    ports = open_ports(result, blocks)
+    if len(ports) != 1:
+        raise _port_count_error(blocks, ports, "a one-port PC needs exactly one open port of the chosen sub-network")
+    return ports[0]
 
 
 def replay(result: AuditResult, blocks: list[str], variants: list[PCVariant]) -> ReplayResult:
@@ -627,13 +647,228 @@ def load_variants(path: str | Path) -> list[PCVariant]:
     return out
 
 
+@dataclass
+class TwoPortPCResult:
+    """What the PC at one port of a two-port would have done (its share of the two-port PC's work)."""
+
+    port: str
+    sign: float
+    pc_force_peak_N: float
+    pc_force_rms_N: float
+    pc_velocity_peak: float
+    pc_power_peak_W: float
+    pc_energy_dissipated_J: float
+    active_fraction: float
+    output: FloatArray  # the PC force (series) or velocity (parallel) in the log's convention
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "port": self.port,
+            "pc_force_peak_N": self.pc_force_peak_N,
+            "pc_force_rms_N": self.pc_force_rms_N,
+            "pc_velocity_peak": self.pc_velocity_peak,
+            "pc_power_peak_W": self.pc_power_peak_W,
+            "pc_energy_dissipated_J": self.pc_energy_dissipated_J,
+            "active_fraction": self.active_fraction,
+        }
+
+
+@dataclass
+class TwoPortVariantResult:
+    """One variant placed at both ports of a two-port: the per-port PCs and the two-port's controlled PO."""
+
+    variant: PCVariant
+    trace: TwoPortTrace
+    pcs: list[TwoPortPCResult]
+    pc_energy_dissipated_J: float
+    after: Figures
+
+    @property
+    def name(self) -> str:
+        return self.variant.name
+
+    @property
+    def verdict_after(self) -> str:
+        return self.after.verdict
+
+    @property
+    def pc_force_peak_N(self) -> float:
+        return max(pc.pc_force_peak_N for pc in self.pcs)
+
+    @property
+    def pc_power_peak_W(self) -> float:
+        return max(pc.pc_power_peak_W for pc in self.pcs)
+
+    def to_dict(self, series: bool = False, t_s: FloatArray | None = None) -> dict[str, Any]:
+        d: dict[str, Any] = {
+            "name": self.name,
+            "variant": self.variant.to_dict(),
+            "spec": self.variant.to_spec(),
+            "pc_force_peak_N": self.pc_force_peak_N,
+            "pc_power_peak_W": self.pc_power_peak_W,
+            "pc_energy_dissipated_J": self.pc_energy_dissipated_J,
+            "energy_min_after_J": self.after.energy_min_J,
+            "generated_max_after_J": self.after.generated_max_J,
+            "verdict_after": self.verdict_after,
+            "after": self.after.to_dict(),
+            "pcs": [pc.to_dict() for pc in self.pcs],
+        }
+        if series:
+            tr = self.trace
+            d["series"] = {
+                "t_s": _list(t_s) if t_s is not None else [],
+                "gain": _list(tr.gain),
+                "po_J": _list(tr.energy_J),
+                "controlled_energy_J": _list(tr.controlled_energy_J),
+                "pc_output": [_list(pc.output) for pc in self.pcs],
+            }
+        return d
+
+
+@dataclass
+class TwoPortReplayResult:
+    """Variants replayed at both open ports of a two-port sub-network (Fig. 4, Sec. II-C), open-loop."""
+
+    audit: AuditResult
+    blocks: list[str]
+    ports: list[str]
+    before: Figures
+    variants: list[TwoPortVariantResult]
+
+    @property
+    def best(self) -> TwoPortVariantResult | None:
+        """The best variant by :data:`BEST_RULE` (peak PC power: the larger of the two ports')."""
+        ok = [v for v in self.variants if v.verdict_after != "active"]
+        if not ok:
+            return None
+        return min(ok, key=lambda v: (_VERDICT_RANK[v.verdict_after], v.pc_power_peak_W, v.pc_energy_dissipated_J))
+
+    def to_dict(self, series: bool = False) -> dict[str, Any]:
+        clock = self.audit.observation.clock
+        best = self.best
+        return {
+            "schema_version": SCHEMA_VERSION,
+            "kind": "replay",
+            "source": self.audit.source,
+            "network_source": self.audit.network.source,
+            "network_origin": network_origin(self.audit.network),
+            "open_loop": True,
+            "note": "open-loop replay: the recorded motion does not respond to the PC force",
+            "blocks": list(self.blocks),
+            "two_port": True,
+            "ports": list(self.ports),
+            "duration_s": self.audit.duration_s,
+            "samples": self.audit.samples,
+            "max_gap_s": clock.max_gap_s if np.isfinite(clock.max_gap_s) else None,
+            "gaps_split": int(clock.gaps.size),
+            "before": self.before.to_dict(),
+            "best": best.name if best else None,
+            "best_rule": BEST_RULE,
+            "variants": [v.to_dict(series, clock.t_s if series else None) for v in self.variants],
+        }
+
+    def to_json(self, series: bool = False, indent: int | None = 2) -> str:
+        import json
+
+        return json.dumps(self.to_dict(series), indent=indent, allow_nan=False)
+
+    def summary(self) -> str:
+        """A plain-text table for the terminal: the two-port's PO before and after, and each port's PC."""
+        b = self.before
+        lines = [
+            f"two-port replay of {','.join(self.blocks)} at {self.ports[0]} and {self.ports[1]} (open-loop): "
+            f"PO before {b.verdict}, min {b.energy_min_J:.6g} J",
+        ]
+        for v in self.variants:
+            lines.append(
+                f"  {v.name}: after {v.verdict_after}, min {v.after.energy_min_J:.6g} J, "
+                f"dissipated {v.pc_energy_dissipated_J:.6g} J"
+            )
+            for pc in v.pcs:
+                lines.append(
+                    f"    PC at {pc.port}: {pc.pc_energy_dissipated_J:.6g} J, peak force {pc.pc_force_peak_N:.6g} N, "
+                    f"peak velocity {pc.pc_velocity_peak:.6g}, acting {100 * pc.active_fraction:.1f}%"
+                )
+        best = self.best
+        lines.append(f"best: {best.name if best else 'none keeps the two-port passive'}")
+        return "\n".join(lines)
+
+
+def replay_two_port(result: AuditResult, blocks: list[str], variants: list[PCVariant]) -> TwoPortReplayResult:
+    """Replay each variant as a PC at each of the two open ports of ``blocks`` (open-loop; :func:`run_two_port`).
+
+    The PO is the two-port's: eq. (4) over both open ports, the energy into
+    the sub-network, which equals the sum of its blocks' observers (eqs. 10-12).
+    """
+    if not variants:
+        raise UsageError("no PC variant to replay; give --variant SPEC or --variants FILE.toml")
+    names = [v.name for v in variants]
+    for n in names:
+        if names.count(n) > 1:
+            raise UsageError(f"two variants are named {n!r}; give each a distinct name")
+    ports = open_ports(result, blocks)
+    if len(ports) != 2:
+        raise _port_count_error(blocks, ports, "a two-port PC needs exactly two open ports of the chosen sub-network")
+    for v in variants:
+        check_two_port_variant(v)
+    obs = result.observation
+    clock = obs.clock
+    dt = clock.dt_s
+    f2s: list[FloatArray] = []
+    vs: list[FloatArray] = []
+    for key, sign in ports:
+        bp = result.bound.port(key)
+        f = bp.force if bp.dim > 1 else bp.force[:, 0]
+        f2s.append(f * sign if sign != 1.0 else f)
+        vs.append(bp.velocity if bp.dim > 1 else bp.velocity[:, 0])
+    # the two-port's PO before control: eq. (4) over both ports, on the same sums run_two_port makes
+    power = sum(port_power(f, v) for f, v in zip(f2s, vs, strict=True))
+    e_before = np.cumsum(power * dt)
+    name = ",".join(blocks)
+    before = figures(name, "subnetwork", e_before, None, clock.t_s, result.tolerances)
+    live = dt > 0.0
+    n = max(dt.shape[0], 1)
+    out = []
+    for variant in variants:
+        tr = run_two_port(variant, (f2s[0], f2s[1]), (vs[0], vs[1]), dt)
+        series = variant.causality == "series"
+        pcs = []
+        for i, (key, sign) in enumerate(ports):
+            o = tr.pc_output(i)
+            mag = o if o.ndim == 1 else np.linalg.norm(o, axis=1)
+            d_i = tr.dissipated_J[:, i]
+            peak = float(np.max(np.abs(mag))) if mag.size else 0.0
+            pcs.append(
+                TwoPortPCResult(
+                    port=key,
+                    sign=sign,
+                    pc_force_peak_N=peak if series else 0.0,
+                    pc_force_rms_N=float(np.sqrt(np.mean(mag**2))) if series and mag.size else 0.0,
+                    pc_velocity_peak=0.0 if series else peak,
+                    pc_power_peak_W=_peak_power(d_i, dt, live),
+                    pc_energy_dissipated_J=float(np.sum(d_i)),
+                    active_fraction=float(np.count_nonzero(d_i > 0.0)) / n,
+                    output=o * sign if series and sign != 1.0 else o,
+                )
+            )
+        after = figures(variant.name, "controlled", tr.controlled_energy_J, None, clock.t_s, result.tolerances)
+        total = float(tr.controlled_energy_J[-1] - e_before[-1]) if e_before.size else 0.0
+        out.append(TwoPortVariantResult(variant, tr, pcs, total, after))
+    return TwoPortReplayResult(result, list(blocks), [k for k, _ in ports], before, out)
+
+
 def replay_file(
     path: str | Path,
     blocks: list[str],
     variants: list[PCVariant],
     network: str | Path | None = None,
     ports: list[str] | None = None,
-) -> ReplayResult:
-    """Audit ``path`` and replay ``variants`` at the open port of ``blocks`` (what ``pocli replay`` does)."""
+) -> ReplayResult | TwoPortReplayResult:
+    """Audit ``path`` and replay ``variants`` at the open port(s) of ``blocks`` (what ``pocli replay`` does).
+
+    One open port: :func:`replay`; two: :func:`replay_two_port` (a PC at each); any other number is an error.
+    """
     result = audit_file(path, network, ports)
+    if len(open_ports(result, blocks)) == 2:
+        return replay_two_port(result, blocks, variants)
     return replay(result, blocks, variants)
