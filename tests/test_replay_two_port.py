@@ -187,8 +187,16 @@ def test_cli_replays_a_two_port_and_its_json_is_read_back(write_run: WriteRun, t
         assert [pc["port"] for pc in v["pcs"]] == ["amp.p1", "amp.p2"]
         assert v["pc_energy_dissipated_J"] == pytest.approx(sum(pc["pc_energy_dissipated_J"] for pc in v["pcs"]))
         assert v["pc_energy_dissipated_J"] == pytest.approx(-doc["before"]["energy_min_J"], rel=1e-9)
+    schema = (Path(__file__).parent.parent / "docs" / "schema.md").read_text()
+    main(["replay", str(run), "--block", "amp", "--variant", "series", "--json", str(out), "--series", "-q"])
+    full = json.loads(out.read_text())
+    v0 = full["variants"][0]
+    keys = set(full) | set(v0) | set(v0["series"]) | set(v0["pcs"][0])
+    for key in keys:
+        assert f"`{key}`" in schema, f"{key} is not in docs/schema.md"
+    assert len(full["variants"][0]["series"]["pc_output"][1]) == full["samples"]
     (rd,) = read_documents(out)
-    assert isinstance(rd, pocli.results.ReplayDoc) and [x.name for x in rd.variants] == ["series", "parallel"]
+    assert isinstance(rd, pocli.results.ReplayDoc) and [x.name for x in rd.variants] == ["series"]
     code = main(["replay", str(run), "--block", "amp", "--variant", "series", "--html", str(tmp_path / "r.html")])
     assert code == 2 and "two-port replay" in capsys.readouterr().err
     assert not (tmp_path / "r.html").exists()
