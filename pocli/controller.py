@@ -369,7 +369,13 @@ class PCVariant:
         )
 
     def step(
-        self, state: PCState, f2: float | npt.ArrayLike, v: float | npt.ArrayLike, dt: float
+        self,
+        state: PCState,
+        f2: float | npt.ArrayLike,
+        v: float | npt.ArrayLike,
+        dt: float,
+        *,
+        x: float | npt.ArrayLike | None = None,
     ) -> tuple[PCState, PCOutput]:
         """Advance the PC by one sample.
 
@@ -386,6 +392,11 @@ class PCVariant:
             parallel: the VE output ``v2(n)``), like ``f2``.
         dt
             Step ``dt_n`` in seconds (> 0).
+        x
+            Port position like ``v``, needed by ``observer="position"``
+            (ignored otherwise): this sample's PO increment is the work of the
+            previous sample's force over ``x - x_prev``, both kept in the
+            state (0 at the first sample), as in :func:`run` with ``x``.
 
         Returns
         -------
@@ -394,10 +405,13 @@ class PCVariant:
             outputs. With float inputs the outputs are floats.
         """
         if self.observer != "velocity":
-            raise self._fail(
-                "observer=position sums the held force's work over a whole recorded run; use run(..., x=...) "
-                "or pocli replay, not step()"
-            )
+            if x is None:
+                raise self._fail("observer=position needs the port position: step(state, f2, v, dt, x=...)")
+            xs = np.asarray(x, dtype=np.float64).reshape(1, -1)
+            f2p = np.asarray(f2, dtype=np.float64).reshape(1, -1)
+            vp = np.asarray(v, dtype=np.float64).reshape(1, -1)
+            trace = run(self, f2p, vp, np.array([float(dt)]), state=state, engine="python", x=xs)
+            return trace.final_state, trace.sample(0, scalar=np.ndim(f2) == 0 and np.ndim(v) == 0)
         if state.dim == 1 and self.window_s is None and isinstance(f2, _SCALARS) and isinstance(v, _SCALARS):
             return self._step_scalar(state, float(f2), float(v), float(dt))
         scalar = np.ndim(f2) == 0 and np.ndim(v) == 0
@@ -462,6 +476,8 @@ class PCVariant:
                 "hist_c": state.hist_c,
                 "hist_q": state.hist_q,
                 "ref": -1,
+                "prev_f": None,
+                "prev_x": None,
             },
         )
         # The outputs as PCTrace forms them from the kernel's buffer.
@@ -531,7 +547,10 @@ class PCState:
     ``quiet_s`` the time ``|f2|`` has been under ``f_free``, ``time_s`` the
     time of the last sample, and ``hist_*`` the cumulative values inside the
     window (``window_s``) with ``ref`` the row the window starts after
-    (-1: the start of the run).
+    (-1: the start of the run). For ``observer="position"``, ``prev_f`` and
+    ``prev_x`` are the force and position of the last sample (None before the
+    first), which the next sample's held-force work ``f(n-1)·(x(n) - x(n-1))``
+    needs.
     """
 
     dim: int
@@ -543,6 +562,8 @@ class PCState:
     hist_c: FloatArray
     hist_q: FloatArray
     ref: int
+    prev_f: FloatArray | None = None
+    prev_x: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -1258,28 +1279,35 @@ def _check_inputs(f2: FloatArray, v: FloatArray, dt: FloatArray) -> None:
 
 
 def _held_work(
-    variant: PCVariant, f2: FloatArray, x: npt.ArrayLike | None, dt: FloatArray, m: int, continued: bool
-) -> FloatArray:
-    """The position-based PO's increments ``f2(n-1)·(x(n) - x(n-1))``, ``(n, m)``; empty for ``observer="velocity"``."""
+    variant: PCVariant, f2: FloatArray, x: npt.ArrayLike | None, dt: FloatArray, m: int, state: PCState | None
+) -> tuple[FloatArray, FloatArray | None]:
+    """The position-based PO's increments ``f2(n-1)·(x(n) - x(n-1))``, ``(n, m)``, and the positions ``(n, d)``.
+
+    Empty increments (and no positions) for ``observer="velocity"``. The first
+    sample's increment uses the force and position of the sample before it,
+    kept in ``state`` (0 at the start of a run).
+    """
     n, d = f2.shape
     if variant.observer == "velocity":
-        return np.empty((0, m))
+        return np.empty((0, m)), None
     if x is None:
         raise UsageError(f"variant {variant.name!r}: observer=position needs the port position: run(..., x=...)")
-    if continued:
+    if state is not None and state.prev_x is None and state.time_s > 0.0:
         raise UsageError(
-            f"variant {variant.name!r}: observer=position needs the force of the sample before the first; "
-            "run it over the whole recording (no state)"
+            f"variant {variant.name!r}: observer=position needs the force of the sample before the first, and "
+            "this state has none (it comes from a run without x); run it over the whole recording"
         )
     xa = np.asarray(x, dtype=np.float64).reshape(n, -1) if np.size(x) == n * d else None
     if xa is None or xa.shape[1] != d:
         raise UsageError(f"x must have the shape of v, ({n},) or ({n}, {d}), got {np.shape(x)}")
     inc = np.zeros((n, d))
     inc[1:] = f2[:-1] * np.diff(xa, axis=0)
+    if n and state is not None and state.prev_x is not None and state.prev_f is not None:
+        inc[0] = state.prev_f * (xa[0] - state.prev_x)
     inc[dt <= 0.0] = 0.0  # a zero step is no step (a split time gap)
     if not np.isfinite(inc).all():
         raise UsageError("x must be finite; clean the recording (NaN or inf found)")
-    return np.ascontiguousarray(inc if m == d else inc.sum(axis=1, keepdims=True))
+    return np.ascontiguousarray(inc if m == d else inc.sum(axis=1, keepdims=True)), xa
 
 
 def run(
@@ -1317,8 +1345,9 @@ def run(
     x
         Port position like ``v``: needed by ``observer="position"`` (the PO
         then sums ``f2(n-1)·(x(n) - x(n-1))``, 0 at the first sample and at a
-        step ``dt_n <= 0``), ignored otherwise. Such a run starts at the
-        beginning of the recording (no ``state``).
+        step ``dt_n <= 0``), ignored otherwise. Continued from a ``state``,
+        the first sample's increment uses the state's last force and
+        position (so a run split in pieces gives the whole run's numbers).
 
     Returns
     -------
@@ -1341,13 +1370,13 @@ def run(
     f2d = np.ascontiguousarray(fa.reshape(n, 1) if one_d else fa)
     v2d = np.ascontiguousarray(va.reshape(n, 1) if one_d else va)
     d = f2d.shape[1]
-    continued = state is not None
+    given = state
     if state is None:
         state = variant.initial_state(d)
     elif state.dim != d:
         raise UsageError(f"variant {variant.name!r}: the state is for {state.dim} axes but f2 has {d}")
     m = state.control_J.shape[0]
-    work = _held_work(variant, f2d, x, dta, m, continued)
+    work, xa = _held_work(variant, f2d, x, dta, m, given)
     if engine == "python":
         kernel: Callable[..., int] = _pc_kernel
     elif engine in ("auto", "numba"):
@@ -1416,17 +1445,22 @@ def run(
     clean = math.isfinite(float(control.sum())) and math.isfinite(float(scal[1])) and scal[2] > 0.0
     if post_check and n and not clean:
         _check_inputs(fa, va, dta)
+    if xa is not None and n:
+        prev_f: FloatArray | None = f2d[-1].copy()
+        prev_x: FloatArray | None = xa[-1].copy()
+    else:
+        prev_f, prev_x = state.prev_f, state.prev_x
     if windowed:
         start = max(ref, 0)
         new_state = PCState(
             d, control, credit, float(scal[0]), float(scal[1]),
             hist_t[start:].copy(), hist_c[start:].copy(), hist_q[start:].copy(),
-            0 if ref >= 0 else -1,
+            0 if ref >= 0 else -1, prev_f, prev_x,
         )  # fmt: skip
     else:
         new_state = PCState(
             d, control, credit, float(scal[0]), float(scal[1]),
-            state.hist_t, state.hist_c, state.hist_q, -1,
+            state.hist_t, state.hist_c, state.hist_q, -1, prev_f, prev_x,
         )  # fmt: skip
 
     squeeze = m == 1 and (one_d or variant.axes == "total")

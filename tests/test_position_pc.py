@@ -104,9 +104,10 @@ def test_spec_round_trips_and_errors() -> None:
     f2, v, x, dt = _spring_run(10)
     with pytest.raises(UsageError, match=r"observer=position needs the port position: run\(\.\.\., x=\.\.\.\)"):
         run(variant, f2, v, dt)
+    velocity_state = run(PCVariant.from_spec("series:beta=2"), f2, v, dt).final_state
     with pytest.raises(UsageError, match="observer=position needs the force of the sample before the first"):
-        run(variant, f2, v, dt, x=x, state=variant.initial_state(1))
-    with pytest.raises(UsageError, match=r"not step\(\)"):
+        run(variant, f2, v, dt, x=x, state=velocity_state)
+    with pytest.raises(UsageError, match=r"needs the port position: step\(state, f2, v, dt, x=\.\.\.\)"):
         variant.step(variant.initial_state(1), 1.0, 1.0, T)
     with pytest.raises(UsageError, match="x must have the shape of v"):
         run(variant, f2, v, dt, x=x[:5])

@@ -29,6 +29,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pocli.controller import MODE_IDLE, PCState, PCTrace, PCVariant, run
+from pocli.errors import UsageError
 
 __all__ = [
     "GRAVITY_M_S2",
@@ -321,6 +322,11 @@ def run_haptic_loop(
         before it acts and its threshold, eqs. 24, 26; 0 without PC),
         ``pc_alpha``.
     """
+    if pc is not None and pc.causality != "series":
+        raise UsageError(
+            f"PC variant {pc.name!r}: the closed-loop simulator places the PC in series (impedance causality, "
+            f"force out) and cannot apply a {pc.causality} PC's velocity; use causality series"
+        )
     return _HapticLoop(operator, device, controller, ve, config, n_ticks, seed).run(pc, lookahead)
 
 
@@ -444,9 +450,10 @@ class _HapticLoop:
         """The reference: one :meth:`PCVariant.step` per tick."""
         log = self.log
         state = pc.initial_state(1)
+        pos = pc.observer == "position"
         for n in range(self.n_ticks):
             st, f2, v, f_wall, f_fc = self.sense(n, st)
-            state, out = pc.step(state, f2, v, self.T)
+            state, out = pc.step(state, f2, v, self.T, x=st[2] if pos else None)
             st = self.act(n, st, f_wall, f_fc, -float(out.fpc))
             log["pc_energy"][n] = float(out.energy_J)
             log["pc_threshold"][n] = float(out.threshold_J)
@@ -461,7 +468,9 @@ class _HapticLoop:
         ahead = 1
         f2s = np.empty(MAX_LOOKAHEAD)
         vs = np.empty(MAX_LOOKAHEAD)
+        xs = np.empty(MAX_LOOKAHEAD)
         dts = np.full(MAX_LOOKAHEAD, T)
+        pos = pc.observer == "position"
         while n < self.n_ticks:
             m = min(ahead, self.n_ticks - n)
             snaps: list[tuple[tuple[float, ...], float, float]] = []
@@ -471,8 +480,9 @@ class _HapticLoop:
                 snaps.append((cur, f_wall, f_fc))
                 f2s[i] = f2
                 vs[i] = v
+                xs[i] = cur[2]
                 cur = self.act(n + i, cur, f_wall, f_fc, 0.0)
-            trace = run(pc, f2s[:m], vs[:m], dts[:m], state=state, check=False)
+            trace = run(pc, f2s[:m], vs[:m], dts[:m], state=state, check=False, x=xs[:m] if pos else None)
             j = _first_action(trace)
             if j < 0:
                 accepted, st, state = m, cur, trace.final_state
@@ -480,7 +490,10 @@ class _HapticLoop:
             else:
                 accepted = j + 1
                 if j < m - 1:
-                    state = run(pc, f2s[:accepted], vs[:accepted], dts[:accepted], state=state, check=False).final_state
+                    state = run(
+                        pc, f2s[:accepted], vs[:accepted], dts[:accepted], state=state, check=False,
+                        x=xs[:accepted] if pos else None,
+                    ).final_state  # fmt: skip
                 else:
                     state = trace.final_state
                 pre, f_wall, f_fc = snaps[j]
@@ -530,7 +543,7 @@ def run_probe_loop(
         f_wall[n] = held
     zeros = np.zeros(n_ticks)
     if pc is not None:
-        trace = run(pc, f_wall, v, np.full(n_ticks, T))
+        trace = run(pc, f_wall, v, np.full(n_ticks, T), x=x)
         f_pc = -np.asarray(trace.fpc, dtype=np.float64)
         e = np.asarray(trace.energy_J, dtype=np.float64)
         th = np.asarray(trace.threshold_J, dtype=np.float64)
