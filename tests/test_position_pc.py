@@ -141,3 +141,29 @@ def test_replay_position_pc_needs_the_ports_position() -> None:
     result = _audit(position=False)
     with pytest.raises(UsageError, match=r"observer=position needs the position of the port 've.p1'; add position"):
         replay(result, ["ve"], [PCVariant(observer="position")])
+
+
+def test_step_equals_run_sample_for_sample_on_a_recorded_trace() -> None:
+    """step(..., x=...) carries the last force and position, so stepping a shipped log gives run(..., x=...)."""
+    data = np.genfromtxt("sample_logs/excalibur-delay-nopc.csv", delimiter=",", names=True)
+    n = 1500
+    # The PO of the VE + compensators, as the scenario's PC sees it: f2 = -(f_ve + f_fc + f_gc), power in > 0.
+    f2 = -(data["f_ve_N"] + data["f_fc_N"] + data["f_gc_N"])[:n]
+    v = data["v_m_s"][:n]
+    x = data["xq_m"][:n]
+    dt = np.full(n, T)
+    variant = PCVariant.from_spec("series:beta=35,f_max=200,observer=position")
+    whole = run(variant, f2, v, dt, x=x, engine="python")
+    assert float(np.max(whole.gain)) > 0.0  # the PC acts on this trace
+    state = variant.initial_state(1)
+    fpc, energy = [], []
+    for k in range(n):
+        state, out = variant.step(state, float(f2[k]), float(v[k]), T, x=float(x[k]))
+        fpc.append(out.fpc)
+        energy.append(out.energy_J)
+    assert_allclose(energy, whole.energy_J, rtol=0, atol=1e-12)
+    assert_allclose(fpc, whole.fpc, rtol=0, atol=1e-9)
+    # and a run split in two pieces is the whole run
+    first = run(variant, f2[:700], v[:700], dt[:700], x=x[:700], engine="python")
+    second = run(variant, f2[700:], v[700:], dt[700:], x=x[700:], state=first.final_state, engine="python")
+    assert_allclose(np.concatenate([first.energy_J, second.energy_J]), whole.energy_J, rtol=0, atol=1e-12)

@@ -9,6 +9,7 @@ import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
 from pocli.controller import PCVariant
+from pocli.errors import UsageError
 from pocli.simulate import load_scenario, simulate
 from pocli.simulate.models import (
     GRAVITY_M_S2,
@@ -132,3 +133,36 @@ def test_batched_loop_equals_stepping_the_pc_every_tick(name: str) -> None:
     assert float(np.max(np.abs(batched["f_pc"]))) > 0.0  # the PC acted in this window
     for key in batched:
         assert_array_equal(batched[key], stepped[key], err_msg=key)
+
+
+@pytest.mark.parametrize("name", ["haptic-delay", "excalibur-delay"])
+def test_position_pc_batched_loop_equals_stepping_and_the_batch_kernel(name: str) -> None:
+    """observer=position in the loop: the look-ahead batches, one step per tick and the batch kernel agree."""
+    from pocli.controller import run
+
+    s = load_scenario(name)
+    assert s.pc is not None
+    pc = PCVariant.from_spec(s.pc + ",observer=position")
+    args = (s.operator, s.device, s.controller, s.ve, s.loop, pc, 700, 0)
+    batched = run_haptic_loop(*args)
+    stepped = run_haptic_loop(*args, lookahead=0)
+    assert float(np.max(np.abs(batched["f_pc"]))) > 0.0
+    for key in batched:
+        assert_allclose(batched[key], stepped[key], rtol=0, atol=1e-9, err_msg=key)
+    # The kernel over the loop's own signals: f2 = -(observed forces), x = the sensed position.
+    f2 = batched["f_wall"].copy()
+    if "fc" in s.loop.pc_observes:
+        f2 -= batched["f_fc"]
+    if "gc" in s.loop.pc_observes:
+        f2 -= batched["f_gc"]
+    tr = run(pc, f2, batched["v"], np.full(700, s.loop.tick_s), x=batched["xq"])
+    assert_allclose(-tr.fpc, batched["f_pc"], rtol=0, atol=1e-9)
+    assert_allclose(tr.energy_J, batched["pc_energy"], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("causality", ["parallel", "hybrid"])
+def test_loop_rejects_a_pc_it_cannot_apply(causality: str) -> None:
+    s = load_scenario("haptic-delay")
+    pc = PCVariant.from_spec(f"{causality}:beta=20")
+    with pytest.raises(UsageError, match=f"cannot apply a {causality} PC's velocity; use causality series"):
+        run_haptic_loop(s.operator, s.device, s.controller, s.ve, s.loop, pc, 10, 0)
