@@ -34,6 +34,13 @@ def test_without_pc_the_literal_delay_is_highly_unstable() -> None:
     r = literal(None)
     assert not r.settled()
     assert r.tail_amplitude_m() > 20e-3  # tens of mm: the device is thrown off the wall
+    assert r.force_peak_N > 190.0  # Fig. 15's pulses up to the 200 N saturation
+
+
+def test_the_paper_pc_barely_saturates_under_the_literal_delay() -> None:
+    """Saturation is not the story: the command reaches the 200 N limit on a handful of ticks at most."""
+    f = literal(EQ3).signals["f_cmd"]
+    assert np.count_nonzero(np.abs(f) >= 199.9) <= 5
 
 
 @pytest.mark.parametrize(
@@ -63,6 +70,12 @@ def test_a_finer_encoder_settles_it_within_a_bounce_or_two(pc: str, sensor: dict
     bounces = r.bounces()
     assert bounces is not None and bounces <= 3
     assert r.tail_amplitude_m() < 1e-3
+
+
+def test_a_tachometer_settles_it_for_the_eq3_pc() -> None:
+    r = literal(EQ3, controller__velocity_sensor=True)
+    bounces = r.bounces()
+    assert r.settled() and bounces is not None and bounces <= 1
 
 
 def _held_work_J(s: dict) -> tuple[float, float, float]:
@@ -124,3 +137,8 @@ def test_haptic_delay_hold_only_beside_the_extra_delay() -> None:
     assert b_delay <= 4 and b_hold <= 10
     # hold-only stores less energy per VE period, so the PC's pulses are smaller (tens of N, not hundreds)
     assert hold_only.pc_force_peak_N < 0.5 * with_delay.pc_force_peak_N
+    # and without PC the wall throws the device out less far
+    no_pc = {d: simulate("haptic-delay", pc=None, overrides={"ve.compute_delay": d}) for d in (True, False)}
+    assert no_pc[False].tail_amplitude_m() < 0.5 * no_pc[True].tail_amplitude_m()
+    # the position-based PC (no alpha_max) does not settle the delayed run
+    assert not simulate("haptic-delay", pc="series:beta=20,observer=position").settled()
