@@ -382,7 +382,7 @@ def _add_simulate(sub: Any) -> None:
     )
     p.add_argument("scenario", metavar="SCENARIO", help="a scenario name (or a scenario TOML file)")
     pc = p.add_mutually_exclusive_group()
-    pc.add_argument("--pc", metavar="VARIANT", help="the PC variant (default: the scenario's own)")
+    pc.add_argument("--pc", metavar="VARIANT", help="the PC variant, series only (default: the scenario's own)")
     pc.add_argument("--no-pc", action="store_true", help="run without a passivity controller")
     p.add_argument("--duration", type=_positive, metavar="S", help="simulated seconds (default: the scenario's)")
     p.add_argument("--seed", type=int, default=0, help="seed of the operator's tremor (default 0)")

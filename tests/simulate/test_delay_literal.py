@@ -7,6 +7,7 @@ with their physical reason, not snapshots. Deterministic runs (seed 0).
 from __future__ import annotations
 
 from functools import cache
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -142,3 +143,12 @@ def test_haptic_delay_hold_only_beside_the_extra_delay() -> None:
     assert no_pc[False].tail_amplitude_m() < 0.5 * no_pc[True].tail_amplitude_m()
     # the position-based PC (no alpha_max) does not settle the delayed run
     assert not simulate("haptic-delay", pc="series:beta=20,observer=position").settled()
+
+
+def test_cli_refuses_a_parallel_pc_in_the_loop(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from pocli.cli import main
+
+    out = tmp_path / "p.csv"
+    assert main(["simulate", "haptic-delay", "--pc", "parallel:beta=20", "--duration", "0.1", "--out", str(out)]) == 2
+    assert "cannot apply a parallel PC's velocity; use causality series" in capsys.readouterr().err
+    assert not out.exists()
