@@ -289,8 +289,9 @@ def run_haptic_loop(
 
     The PC is the engine of :mod:`pocli.controller` (the offline replay's), run
     with :func:`pocli.controller.run` from its state of the previous tick. Its
-    output at tick ``n`` depends only on its state and on ``f2(n), v(n)``,
-    which do not depend on its own output at ``n``; so while it is idle the
+    output at tick ``n`` depends only on its state and on ``f2(n), v(n)``
+    (and, for ``observer="position"``, the encoder reading ``x_q(n)``), which
+    do not depend on its own output at ``n``; so while it is idle the
     loop simulates up to :data:`MAX_LOOKAHEAD` ticks ahead with no PC force,
     runs the engine over them in one batch, and rewinds to the first tick where
     the PC acts, which is then applied. This gives the same trajectory as
@@ -302,7 +303,8 @@ def run_haptic_loop(
     operator, device, controller, ve, config
         The blocks and the timing.
     pc
-        The PC variant; None runs without PC.
+        The PC variant (series only: a parallel or hybrid one is refused with
+        a UsageError); None runs without PC.
     n_ticks
         Number of controller ticks.
     seed
