@@ -19,7 +19,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -136,39 +136,13 @@ class ReplayResult:
     @property
     def best(self) -> VariantResult | None:
         """The best variant by :data:`BEST_RULE`, or None when none keeps the port passive."""
-        ok = [v for v in self.variants if v.verdict_after != "active"]
-        if not ok:
-            return None
-        return min(ok, key=lambda v: (_VERDICT_RANK[v.verdict_after], v.pc_power_peak_W, v.pc_energy_dissipated_J))
+        return _best(self.variants)
 
     def to_dict(self, series: bool = False) -> dict[str, Any]:
-        clock = self.audit.observation.clock
-        t_s = clock.t_s
-        best = self.best
-        return {
-            "schema_version": SCHEMA_VERSION,
-            "kind": "replay",
-            "source": self.audit.source,
-            "network_source": self.audit.network.source,
-            "network_origin": network_origin(self.audit.network),
-            "open_loop": True,
-            "note": "open-loop replay: the recorded motion does not respond to the PC force",
-            "blocks": list(self.blocks),
-            "port": self.port,
-            "duration_s": self.audit.duration_s,
-            "samples": self.audit.samples,
-            "max_gap_s": clock.max_gap_s if np.isfinite(clock.max_gap_s) else None,
-            "gaps_split": int(clock.gaps.size),
-            "before": self.before.to_dict(),
-            "best": best.name if best else None,
-            "best_rule": BEST_RULE,
-            "variants": [v.to_dict(series, t_s if series else None) for v in self.variants],
-        }
+        return _document(self.audit, self.blocks, {"port": self.port}, self.before, self.variants, series)
 
     def to_json(self, series: bool = False, indent: int | None = 2) -> str:
-        import json
-
-        return json.dumps(self.to_dict(series), indent=indent, allow_nan=False)
+        return _json(self.to_dict(series), indent)
 
     def to_frame(self) -> pd.DataFrame:
         """One row per variant with its figures (pandas)."""
@@ -181,6 +155,55 @@ class ReplayResult:
             d.pop("after")
             rows.append(d)
         return pd.DataFrame(rows).set_index("name")
+
+
+_V = TypeVar("_V", "VariantResult", "TwoPortVariantResult")
+
+
+def _best(variants: list[_V]) -> _V | None:
+    """The best of ``variants`` by :data:`BEST_RULE`, or None when none keeps its port(s) passive."""
+    ok = [v for v in variants if v.verdict_after != "active"]
+    if not ok:
+        return None
+    return min(ok, key=lambda v: (_VERDICT_RANK[v.verdict_after], v.pc_power_peak_W, v.pc_energy_dissipated_J))
+
+
+def _document(
+    audit: AuditResult,
+    blocks: list[str],
+    where: dict[str, Any],
+    before: Figures,
+    variants: list[_V],
+    series: bool,
+) -> dict[str, Any]:
+    """The replay JSON (docs/schema.md): ``where`` names the port (one-port) or the ports (two-port)."""
+    clock = audit.observation.clock
+    best = _best(variants)
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "kind": "replay",
+        "source": audit.source,
+        "network_source": audit.network.source,
+        "network_origin": network_origin(audit.network),
+        "open_loop": True,
+        "note": "open-loop replay: the recorded motion does not respond to the PC force",
+        "blocks": list(blocks),
+        **where,
+        "duration_s": audit.duration_s,
+        "samples": audit.samples,
+        "max_gap_s": clock.max_gap_s if np.isfinite(clock.max_gap_s) else None,
+        "gaps_split": int(clock.gaps.size),
+        "before": before.to_dict(),
+        "best": best.name if best else None,
+        "best_rule": BEST_RULE,
+        "variants": [v.to_dict(series, clock.t_s if series else None) for v in variants],
+    }
+
+
+def _json(doc: dict[str, Any], indent: int | None) -> str:
+    import json
+
+    return json.dumps(doc, indent=indent, allow_nan=False)
 
 
 def open_ports(result: AuditResult, blocks: list[str]) -> list[tuple[str, float]]:
@@ -738,39 +761,14 @@ class TwoPortReplayResult:
     @property
     def best(self) -> TwoPortVariantResult | None:
         """The best variant by :data:`BEST_RULE` (peak PC power: the larger of the two ports')."""
-        ok = [v for v in self.variants if v.verdict_after != "active"]
-        if not ok:
-            return None
-        return min(ok, key=lambda v: (_VERDICT_RANK[v.verdict_after], v.pc_power_peak_W, v.pc_energy_dissipated_J))
+        return _best(self.variants)
 
     def to_dict(self, series: bool = False) -> dict[str, Any]:
-        clock = self.audit.observation.clock
-        best = self.best
-        return {
-            "schema_version": SCHEMA_VERSION,
-            "kind": "replay",
-            "source": self.audit.source,
-            "network_source": self.audit.network.source,
-            "network_origin": network_origin(self.audit.network),
-            "open_loop": True,
-            "note": "open-loop replay: the recorded motion does not respond to the PC force",
-            "blocks": list(self.blocks),
-            "two_port": True,
-            "ports": list(self.ports),
-            "duration_s": self.audit.duration_s,
-            "samples": self.audit.samples,
-            "max_gap_s": clock.max_gap_s if np.isfinite(clock.max_gap_s) else None,
-            "gaps_split": int(clock.gaps.size),
-            "before": self.before.to_dict(),
-            "best": best.name if best else None,
-            "best_rule": BEST_RULE,
-            "variants": [v.to_dict(series, clock.t_s if series else None) for v in self.variants],
-        }
+        where = {"two_port": True, "ports": list(self.ports)}
+        return _document(self.audit, self.blocks, where, self.before, self.variants, series)
 
     def to_json(self, series: bool = False, indent: int | None = 2) -> str:
-        import json
-
-        return json.dumps(self.to_dict(series), indent=indent, allow_nan=False)
+        return _json(self.to_dict(series), indent)
 
     def summary(self) -> str:
         """A plain-text table for the terminal: the two-port's PO before and after, and each port's PC."""
