@@ -17,18 +17,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from pocli.errors import RecordingError, UsageError
+from pocli.errors import RecordingError
 from pocli.io import ReadOptions
-from pocli.io.table import (
-    TIME_NAMES,
-    TIME_UNITS,
-    infer_time_unit,
-    precision_loss,
-    rate_clock,
-    table_topics,
-    time_to_ns,
-)
-from pocli.recording import MAX_LOCATIONS, DataIssue, Recording, Signal, clean_clock
+from pocli.io.table import TIME_NAMES, clean_time, rate_clock, table_topics, time_unit_of
+from pocli.recording import MAX_LOCATIONS, DataIssue, Recording, Signal
 from pocli.units import Unit, parse_unit, split_suffix
 
 __all__ = ["TIME_NAMES", "read_csv", "table_recording"]
@@ -528,74 +520,11 @@ def table_recording(
         raw_t[int_t[1]] = np.nan
 
     metadata = {"format": "csv", **(metadata or {}), "time_column": tname}
-    _, t_suffix = split_suffix(tname)
-    if options.time_unit is not None:
-        if options.time_unit not in TIME_UNITS:
-            raise UsageError(f"time unit {options.time_unit!r} is not one of s, ms, us, ns")
-        tunit, how = options.time_unit, "declared"
-    elif tname in options.units:
-        tunit, how = options.units[tname], "declared"
-        if tunit not in TIME_UNITS:
-            raise UsageError(f"time unit {tunit!r} of column {tname!r} is not one of s, ms, us, ns")
-    elif t_suffix is not None and t_suffix.quantity == "time":
-        tunit, how = t_suffix.name, f"from the column name {tname!r}"
-    else:
-        tunit, reason = infer_time_unit(raw_t)
-        how = f"inferred ({reason})"
-        issues.append(
-            DataIssue(
-                "time_unit_inferred",
-                f"time column {tname!r} read as {tunit}: {reason}; "
-                "declare it with --time-unit or a suffix such as t_ms if that is wrong",
-                tname,
-            )
-        )
+    tunit, how = time_unit_of(tname, tname, options, raw_t, issues)
     metadata["time_unit"] = tunit
     metadata["time_unit_source"] = how
 
-    bad_t = ~np.isfinite(raw_t)
-    if bad_t.any():
-        idx = np.flatnonzero(bad_t)
-        issues.append(
-            DataIssue(
-                "non_finite_values",
-                f"{idx.size} rows have no finite time; pocli dropped them",
-                tname,
-                int(idx.size),
-                tuple(int(i) for i in idx[:MAX_LOCATIONS]),
-            )
-        )
-    any_bad_t = bool(bad_t.any())
-    valid_rows = np.flatnonzero(~bad_t) if any_bad_t else np.arange(raw_t.size)
-    if any_bad_t:
-        t_all = time_to_ns(str(path), raw_t[valid_rows], exact_t[valid_rows] if exact_t is not None else None, tunit)
-    else:
-        t_all = time_to_ns(str(path), raw_t, exact_t, tunit)
-    if exact_t is None and t_all.size:
-        loss = precision_loss(tname, tunit, t_all)
-        if loss is not None:
-            issues.append(loss)
-    t0 = int(t_all.min()) if t_all.size else 0
-    order, clock_issues = clean_clock(t_all, tname, t0)
-    # Issue rows refer to data rows of the file, not to the rows left after dropping.
-    for issue in clock_issues:
-        issues.append(
-            DataIssue(
-                issue.code,
-                issue.message,
-                issue.signal,
-                issue.count,
-                tuple(int(valid_rows[r]) for r in issue.rows),
-                issue.times_s,
-            )
-        )
-    # clean_clock reorders or drops rows only when it reports unsorted or repeated timestamps.
-    reordered = any(i.code in ("timestamps_unsorted", "timestamps_duplicate") for i in clock_issues)
-    identity = not any_bad_t and not reordered
-    rows = valid_rows if identity else valid_rows[order]
-    t_ns = t_all if identity else np.ascontiguousarray(t_all[order])
-    if t_ns.size == 0:
-        raise RecordingError(f"{str(path)!r} has no row with a finite time value")
+    t_ns, rows, identity, t0 = clean_time(str(path), tname, raw_t, exact_t, tunit, issues)
 
     signals = _value_signals(path, table, names, ti, options, t_ns, rows, identity, t0, issues)
     topics, sources = table_topics("csv", int(table.num_rows), signals, tname)

@@ -206,6 +206,104 @@ def precision_loss(name: str, unit: str, t_ns: IntArray) -> DataIssue | None:
     )
 
 
+def time_unit_of(
+    tname: str,
+    suffix_name: str,
+    options: ReadOptions,
+    raw_t: FloatArray,
+    issues: list[DataIssue],
+    typed_unit: str | None = None,
+) -> tuple[str, str]:
+    """The unit of a time column and how it was chosen: declared, from the name's suffix, the type, or inferred.
+
+    ``suffix_name`` is the part of the name whose suffix (``t_ms``) counts;
+    ``typed_unit`` the unit a typed column carries (Arrow timestamps). An
+    inferred unit is reported as a ``time_unit_inferred`` issue.
+    """
+    _, t_suffix = split_suffix(suffix_name)
+    if options.time_unit is not None:
+        if options.time_unit not in TIME_UNITS:
+            raise UsageError(f"time unit {options.time_unit!r} is not one of s, ms, us, ns")
+        return options.time_unit, "declared"
+    if tname in options.units:
+        tunit = options.units[tname]
+        if tunit not in TIME_UNITS:
+            raise UsageError(f"time unit {tunit!r} of column {tname!r} is not one of s, ms, us, ns")
+        return tunit, "declared"
+    if t_suffix is not None and t_suffix.quantity == "time":
+        return t_suffix.name, f"from the column name {tname!r}"
+    if typed_unit in TIME_UNITS:
+        assert typed_unit is not None
+        return typed_unit, f"from the type of column {tname!r}"
+    tunit, reason = infer_time_unit(raw_t)
+    issues.append(
+        DataIssue(
+            "time_unit_inferred",
+            f"time column {tname!r} read as {tunit}: {reason}; "
+            "declare it with --time-unit or a suffix such as t_ms if that is wrong",
+            tname,
+        )
+    )
+    return tunit, f"inferred ({reason})"
+
+
+def clean_time(
+    source: str, tname: str, raw_t: FloatArray, exact_t: IntArray | None, tunit: str, issues: list[DataIssue]
+) -> tuple[IntArray, npt.NDArray[np.intp], bool, int]:
+    """A time column as the run's clock: ``(t_ns, rows, identity, t0)``, its problems appended to ``issues``.
+
+    Rows without a finite time are dropped (``non_finite_values``), the times
+    converted to int64 ns (``exact_t`` when the column holds integers), and
+    the clock ordered by :func:`pocli.recording.clean_clock`; issue rows refer
+    to the rows of the file. ``rows`` are the file rows kept, in time order;
+    ``identity`` is true when that is every row, in file order.
+    """
+    bad_t = ~np.isfinite(raw_t)
+    any_bad_t = bool(bad_t.any())
+    if any_bad_t:
+        idx = np.flatnonzero(bad_t)
+        issues.append(
+            DataIssue(
+                "non_finite_values",
+                f"{idx.size} rows have no finite time; pocli dropped them",
+                tname,
+                int(idx.size),
+                tuple(int(i) for i in idx[:MAX_LOCATIONS]),
+            )
+        )
+    valid_rows = np.flatnonzero(~bad_t) if any_bad_t else np.arange(raw_t.size)
+    if any_bad_t:
+        t_all = time_to_ns(source, raw_t[valid_rows], exact_t[valid_rows] if exact_t is not None else None, tunit)
+    else:
+        t_all = time_to_ns(source, raw_t, exact_t, tunit)
+    if exact_t is None and t_all.size:
+        loss = precision_loss(tname, tunit, t_all)
+        if loss is not None:
+            issues.append(loss)
+    t0 = int(t_all.min()) if t_all.size else 0
+    order, clock_issues = clean_clock(t_all, tname, t0)
+    # Issue rows refer to data rows of the file, not to the rows left after dropping.
+    for issue in clock_issues:
+        issues.append(
+            DataIssue(
+                issue.code,
+                issue.message,
+                issue.signal,
+                issue.count,
+                tuple(int(valid_rows[r]) for r in issue.rows),
+                issue.times_s,
+            )
+        )
+    # clean_clock reorders or drops rows only when it reports unsorted or repeated timestamps.
+    reordered = any(i.code in ("timestamps_unsorted", "timestamps_duplicate") for i in clock_issues)
+    identity = not any_bad_t and not reordered
+    rows = valid_rows if identity else valid_rows[order]
+    t_ns = t_all if identity else np.ascontiguousarray(t_all[order])
+    if t_ns.size == 0:
+        raise RecordingError(f"{source!r} has no row with a finite time value")
+    return t_ns, rows, identity, t0
+
+
 def rate_clock(source: str, n: int, rate_hz: float) -> tuple[IntArray, DataIssue]:
     """The clock ``t_k = k / rate_hz`` (int64 ns, rounded) of ``n`` rows and the ``clock_assumed`` issue.
 
@@ -411,11 +509,9 @@ def table_recording(
         all_issues.append(assumed)
         metadata_out.update(time_column="", time_unit="s", time_unit_source=f"assumed (rate_hz = {rate:g})")
         clock_name = f"rate_hz = {rate:g}"
-        valid_rows = np.arange(n)
-        any_bad_t = False
         t0 = 0
         identity = True
-        rows = valid_rows
+        rows = np.arange(n)
         t_ns = t_all
     else:
         raw_values = by_name[tname].load()
@@ -431,74 +527,13 @@ def table_recording(
             raw_t = _as_float(source, by_name[tname], raw_values)
         del raw_values
         metadata_out["time_column"] = tname
-        _, t_suffix = split_suffix(tname.rsplit("/", 1)[-1])
-        if options.time_unit is not None:
-            if options.time_unit not in TIME_UNITS:
-                raise UsageError(f"time unit {options.time_unit!r} is not one of s, ms, us, ns")
-            tunit, how = options.time_unit, "declared"
-        elif tname in options.units:
-            tunit, how = options.units[tname], "declared"
-            if tunit not in TIME_UNITS:
-                raise UsageError(f"time unit {tunit!r} of column {tname!r} is not one of s, ms, us, ns")
-        elif t_suffix is not None and t_suffix.quantity == "time":
-            tunit, how = t_suffix.name, f"from the column name {tname!r}"
-        elif by_name[tname].unit in TIME_UNITS:
-            tunit, how = by_name[tname].unit, f"from the type of column {tname!r}"
-        else:
-            tunit, reason = infer_time_unit(raw_t)
-            how = f"inferred ({reason})"
-            all_issues.append(
-                DataIssue(
-                    "time_unit_inferred",
-                    f"time column {tname!r} read as {tunit}: {reason}; "
-                    "declare it with --time-unit or a suffix such as t_ms if that is wrong",
-                    tname,
-                )
-            )
+        tunit, how = time_unit_of(
+            tname, tname.rsplit("/", 1)[-1], options, raw_t, all_issues, by_name[tname].unit
+        )
         metadata_out["time_unit"] = tunit
         metadata_out["time_unit_source"] = how
         clock_name = tname
-        bad_t = ~np.isfinite(raw_t)
-        any_bad_t = bool(bad_t.any())
-        if any_bad_t:
-            idx = np.flatnonzero(bad_t)
-            all_issues.append(
-                DataIssue(
-                    "non_finite_values",
-                    f"{idx.size} rows have no finite time; pocli dropped them",
-                    tname,
-                    int(idx.size),
-                    tuple(int(i) for i in idx[:MAX_LOCATIONS]),
-                )
-            )
-        valid_rows = np.flatnonzero(~bad_t) if any_bad_t else np.arange(raw_t.size)
-        if any_bad_t:
-            t_all = time_to_ns(source, raw_t[valid_rows], exact_t[valid_rows] if exact_t is not None else None, tunit)
-        else:
-            t_all = time_to_ns(source, raw_t, exact_t, tunit)
-        if exact_t is None and t_all.size:
-            loss = precision_loss(tname, tunit, t_all)
-            if loss is not None:
-                all_issues.append(loss)
-        t0 = int(t_all.min()) if t_all.size else 0
-        order, clock_issues = clean_clock(t_all, tname, t0)
-        for issue in clock_issues:
-            all_issues.append(
-                DataIssue(
-                    issue.code,
-                    issue.message,
-                    issue.signal,
-                    issue.count,
-                    tuple(int(valid_rows[r]) for r in issue.rows),
-                    issue.times_s,
-                )
-            )
-        reordered = any(i.code in ("timestamps_unsorted", "timestamps_duplicate") for i in clock_issues)
-        identity = not any_bad_t and not reordered
-        rows = valid_rows if identity else valid_rows[order]
-        t_ns = t_all if identity else np.ascontiguousarray(t_all[order])
-        if t_ns.size == 0:
-            raise RecordingError(f"{source!r} has no row with a finite time value")
+        t_ns, rows, identity, t0 = clean_time(source, tname, raw_t, exact_t, tunit, all_issues)
 
     # ---- the signals
     signals: dict[str, Signal] = {}
