@@ -19,8 +19,8 @@ import numpy.typing as npt
 
 from pocli.errors import RecordingError
 from pocli.io import ReadOptions
-from pocli.io.table import TIME_NAMES, clean_time, rate_clock, table_topics, time_unit_of
-from pocli.recording import MAX_LOCATIONS, DataIssue, Recording, Signal
+from pocli.io.table import TIME_NAMES, clean_time, column_signal, rate_clock, table_topics, time_unit_of
+from pocli.recording import DataIssue, Recording, Signal
 from pocli.units import Unit, parse_unit, split_suffix
 
 __all__ = ["TIME_NAMES", "read_csv", "table_recording"]
@@ -554,34 +554,7 @@ def _value_signals(
             unit = parse_unit(options.units[name], f"unit of column {name!r}")
         else:
             _, unit = split_suffix(name)
-        values = raw if identity else raw[rows]
-        if unit is not None and unit.factor != 1.0:
-            values = values * unit.factor
-        finite = np.isfinite(values)
-        sig_t = t_ns
-        if not finite.all():
-            bad = np.flatnonzero(~finite)
-            t_s = (t_ns[bad[:MAX_LOCATIONS]] - t0) * 1e-9
-            issues.append(
-                DataIssue(
-                    "non_finite_values",
-                    f"column {name!r} has {bad.size} NaN, empty or infinite cells; "
-                    "pocli dropped those samples (a port using it holds the previous value)",
-                    name,
-                    int(bad.size),
-                    tuple(int(rows[i]) for i in bad[:MAX_LOCATIONS]),
-                    tuple(float(x) for x in t_s),
-                )
-            )
-            values = values[finite]
-            sig_t = t_ns[finite]
-        signals[name] = Signal(
-            name=name,
-            t_ns=sig_t,
-            values=np.ascontiguousarray(values, dtype=np.float64),
-            unit=unit.si if unit is not None else "",
-            source_unit=unit.name if unit is not None else "",
-        )
+        signals[name] = column_signal(name, raw, unit, rows, identity, t_ns, t0, issues)
     if not signals:
         raise RecordingError(f"{str(path)!r} has only a time column; add value columns")
     return signals

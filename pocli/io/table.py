@@ -304,6 +304,55 @@ def clean_time(
     return t_ns, rows, identity, t0
 
 
+def column_signal(
+    name: str,
+    raw: FloatArray,
+    unit: Unit | None,
+    rows: npt.NDArray[np.intp],
+    identity: bool,
+    t_ns: IntArray,
+    t0: int,
+    issues: list[DataIssue],
+    axes: tuple[str, ...] = (),
+) -> Signal:
+    """One value column (or a 2-D one, its rows the samples) on the clock of :func:`clean_time`, in SI units.
+
+    ``rows`` are the file rows the clock kept (every row, in order, when
+    ``identity``). Samples that are not finite (for a 2-D column: a row with
+    any axis not finite) are dropped and reported as ``non_finite_values``.
+    """
+    values = raw if identity else raw[rows]
+    if unit is not None and unit.factor != 1.0:
+        values = values * unit.factor
+    finite = np.isfinite(values) if values.ndim == 1 else np.isfinite(values).all(axis=1)
+    sig_t = t_ns
+    if not finite.all():
+        bad = np.flatnonzero(~finite)
+        t_s = (t_ns[bad[:MAX_LOCATIONS]] - t0) * 1e-9
+        issues.append(
+            DataIssue(
+                "non_finite_values",
+                f"column {name!r} has {bad.size} NaN, empty or infinite "
+                f"{'cells' if values.ndim == 1 else 'rows (an axis or more)'}; "
+                "pocli dropped those samples (a port using it holds the previous value)",
+                name,
+                int(bad.size),
+                tuple(int(rows[i]) for i in bad[:MAX_LOCATIONS]),
+                tuple(float(x) for x in t_s),
+            )
+        )
+        values = values[finite]
+        sig_t = t_ns[finite]
+    return Signal(
+        name=name,
+        t_ns=sig_t,
+        values=np.ascontiguousarray(values, dtype=np.float64),
+        unit=unit.si if unit is not None else "",
+        source_unit=unit.name if unit is not None else "",
+        axes=axes,
+    )
+
+
 def rate_clock(source: str, n: int, rate_hz: float) -> tuple[IntArray, DataIssue]:
     """The clock ``t_k = k / rate_hz`` (int64 ns, rounded) of ``n`` rows and the ``clock_assumed`` issue.
 
@@ -551,37 +600,8 @@ def table_recording(
             unit = parse_unit(options.units[name], f"unit of column {name!r}")
         else:
             _, unit = split_suffix(name)
-        values = raw if identity else raw[rows]
-        if unit is not None and unit.factor != 1.0:
-            values = values * unit.factor
-        finite = np.isfinite(values) if values.ndim == 1 else np.isfinite(values).all(axis=1)
-        sig_t = t_ns
-        if not finite.all():
-            bad = np.flatnonzero(~finite)
-            t_s = (t_ns[bad[:MAX_LOCATIONS]] - t0) * 1e-9
-            all_issues.append(
-                DataIssue(
-                    "non_finite_values",
-                    f"column {text!r} has {bad.size} NaN, empty or infinite "
-                    f"{'cells' if values.ndim == 1 else 'rows (an axis or more)'}; "
-                    "pocli dropped those samples (a port using it holds the previous value)",
-                    text,
-                    int(bad.size),
-                    tuple(int(rows[i]) for i in bad[:MAX_LOCATIONS]),
-                    tuple(float(x) for x in t_s),
-                )
-            )
-            values = values[finite]
-            sig_t = t_ns[finite]
         axes = col.axes if axis is None else ()
-        signals[text] = Signal(
-            name=text,
-            t_ns=sig_t,
-            values=np.ascontiguousarray(values, dtype=np.float64),
-            unit=unit.si if unit is not None else "",
-            source_unit=unit.name if unit is not None else "",
-            axes=axes,
-        )
+        signals[text] = column_signal(text, raw, unit, rows, identity, t_ns, t0, all_issues, axes)
         sources[text] = SignalSource(name, clock_name)
     if not signals:
         raise RecordingError(f"{source!r} has only a time column; add value columns")
