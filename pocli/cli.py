@@ -68,6 +68,7 @@ examples:
   pocli audit sample_logs/excalibur-contact-nopc.csv
   pocli audit sample_logs/wall-sine-nopc.csv --network sample_logs/wall-sine-nopc.pocli.toml --json wall.audit.json
   pocli audit sample_logs/wall-sine-nopc.csv --port ve:out=f_ve_N,v_m_s --port pc:out=f_pc_N,v_m_s
+  pocli audit sample_logs/excalibur-contact-nopc.mcap --emit-mcap contact.energy.mcap   (energies as ROS 2 CDR channels)
   pocli audit sample_logs/            (every run in the directory, each with its sidecar)
 
 The network comes from --network, else from --port specs (one single-port block
