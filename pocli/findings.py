@@ -16,7 +16,7 @@ import numpy.typing as npt
 
 from pocli.network import BoundNetwork, BoundPort
 from pocli.observer import GAP_LIMIT_FACTOR, Figures, Observation, Tolerances, flow
-from pocli.recording import MAX_LOCATIONS, DataIssue, median
+from pocli.recording import MAX_LOCATIONS, DataIssue, distinct_count, median
 
 __all__ = ["SEVERITIES", "Finding", "diagnose"]
 
@@ -159,7 +159,7 @@ def _sign_versus_viscous(
         rss_sign += float(np.sum((gj + amp[j] * sj) ** 2))
         rho2 = float(np.sum(np.abs(vj))) ** 2 / (sj.size * vv)
         gap += (1.0 - rho2) * float(np.dot(gj, gj))
-        levels = max(levels, int(np.unique(np.abs(vj)).size))
+        levels = max(levels, distinct_count(np.abs(vj)))
     total = float(np.sum(np.where(moving, g, 0.0) ** 2))
     r2_visc = 1.0 - rss_visc / total if total > 0 else 0.0
     wins = rss_visc - rss_sign > SIGN_MODEL_MARGIN * gap and gap > 0.0
@@ -242,10 +242,10 @@ def _lag_r2(g: FloatArray, x: FloatArray, idx: npt.NDArray[np.intp], lag: int) -
 
 def _best_lag(g: FloatArray, x: FloatArray, idx: npt.NDArray[np.intp], max_lag: int) -> tuple[int, float, float]:
     """The lag in [0, max_lag] samples at which the force best follows the position: coarse grid, then refined."""
-    coarse = np.unique(np.linspace(0, max_lag, 13).astype(int))
-    fits = {int(lag): _lag_r2(g, x, idx, int(lag)) for lag in coarse}
+    coarse = sorted({int(lag) for lag in np.linspace(0, max_lag, 13).astype(int)})  # np.unique imports numpy.ma
+    fits = {lag: _lag_r2(g, x, idx, lag) for lag in coarse}
     best = max(fits, key=lambda k: fits[k][0])
-    step = max(1, int(coarse[1] - coarse[0])) if coarse.size > 1 else 1
+    step = max(1, coarse[1] - coarse[0]) if len(coarse) > 1 else 1
     for lag in range(max(0, best - step + 1), min(max_lag, best + step - 1) + 1):
         if lag not in fits:
             fits[lag] = _lag_r2(g, x, idx, lag)
@@ -653,6 +653,63 @@ def _state(bound: BoundNetwork, obs: Observation, fig: Figures, idx: npt.NDArray
     return np.asarray(np.column_stack(picked), dtype=np.float64)
 
 
+_RETURN_ROWS = 64  # rows i of the returns scan computed at a time: 64 x 1500 distances, under 1 MB
+
+
+def _returns(
+    z: FloatArray, e: FloatArray, t: FloatArray, g0: int, g1: int, tol_J: float
+) -> tuple[int, float, tuple[float, float], bool] | None:
+    """The returns of the state ``z`` (rows: samples) to an earlier one, and their energies ``e``.
+
+    For each sample ``i`` (but the last two) and each later ``j``, ``r = max_k |z[j, k] - z[i, k]|``; a
+    return is a ``j`` with ``r <= RETURN_EPS`` after ``r`` reached ``RETURN_AWAY`` (since ``i``), the first
+    of each run of such ``j``. Gives (returns, the smallest ``e[j] - e[i]``, its two times, whether a row
+    ``i <= g0`` returns at ``j >= g1``), or ``None`` once the smallest is below ``-tol_J``. The smallest is
+    the one a row-by-row scan finds first (in ``(i, j)`` order; a row whose nets include a NaN gives none).
+    Rows are taken ``_RETURN_ROWS`` at a time, each coordinate a contiguous column, which is several times
+    faster than a distance row per sample; the distances, and so every return, are the same floats.
+    """
+    m = z.shape[0]
+    cols = np.ascontiguousarray(z.T)
+    returns = 0
+    worst = np.inf
+    worst_at = (0.0, 0.0)
+    covered = False
+    for a in range(0, m - 2, _RETURN_ROWS):
+        b = min(a + _RETURN_ROWS, m - 2)
+        # r[i - a, j - a] for rows i in [a, b) and columns j in [a, m); 0 where j <= i (never away, never back)
+        r = np.abs(cols[0, None, a:] - cols[0, a:b, None])
+        for c in cols[1:]:
+            np.maximum(r, np.abs(c[None, a:] - c[a:b, None]), out=r)
+        r[np.tril_indices(b - a, 0, m - a)] = 0.0
+        back = (np.maximum.accumulate(r, axis=1) >= RETURN_AWAY) & (r <= RETURN_EPS)
+        back[:, 1:] &= ~back[:, :-1]  # one return per excursion: the first sample back
+        rows, cols_j = np.nonzero(back)
+        if rows.size == 0:
+            continue
+        rows += a
+        cols_j += a
+        net = e[cols_j] - e[rows]
+        returns += int(rows.size)
+        nan = np.isnan(net)
+        if nan.any():
+            bad = np.zeros(m, dtype=bool)
+            bad[rows[nan]] = True
+            keep = ~bad[rows]
+            net, at_i, at_j = net[keep], rows[keep], cols_j[keep]
+        else:
+            at_i, at_j = rows, cols_j
+        if net.size:
+            k = int(np.argmin(net))
+            if net[k] < worst:
+                worst = float(net[k])
+                worst_at = (float(t[at_i[k]]), float(t[at_j[k]]))
+        if worst < -tol_J:
+            return None
+        covered = covered or bool(np.any((rows <= max(g0, 0)) & (cols_j >= g1)))
+    return returns, worst, worst_at, covered
+
+
 def _stored_energy(bound: BoundNetwork, obs: Observation, fig: Figures, tol: Tolerances) -> Finding | None:
     """A raw PO that falls but whose energy comes back whenever the state does: a storage, not a generator.
 
@@ -676,29 +733,10 @@ def _stored_energy(bound: BoundNetwork, obs: Observation, fig: Figures, tol: Tol
     t = obs.clock.t_s[idx]
     g0 = int(np.searchsorted(t, fig.generated_max_start_s, side="right")) - 1
     g1 = int(np.searchsorted(t, fig.generated_max_end_s, side="left"))
-    returns = 0
-    worst = np.inf
-    worst_at = (0.0, 0.0)
-    covered = False
-    for i in range(z.shape[0] - 2):
-        r = np.max(np.abs(z[i + 1 :] - z[i]), axis=1)
-        away = np.maximum.accumulate(r) >= RETURN_AWAY
-        back = np.flatnonzero(away & (r <= RETURN_EPS))
-        if back.size == 0:
-            continue
-        j = back + i + 1
-        # one return per excursion: the first sample back after each time the state went away
-        first = j[np.concatenate(([True], np.diff(back) > 1))]
-        net = e[first] - e[i]
-        returns += int(first.size)
-        k = int(np.argmin(net))
-        if net[k] < worst:
-            worst = float(net[k])
-            worst_at = (float(t[i]), float(t[first[k]]))
-        if worst < -tol.tol_J(fig.flow_J):
-            return None
-        if i <= max(g0, 0) and int(first[-1]) >= g1:
-            covered = True
+    scan = _returns(z, e, t, g0, g1, tol.tol_J(fig.flow_J))
+    if scan is None:
+        return None
+    returns, worst, worst_at, covered = scan
     if returns < RETURN_MIN or not covered:
         return None
     return Finding(

@@ -14,7 +14,17 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["ClockAlignment", "DataIssue", "Recording", "Signal", "SignalSource", "TopicInfo", "clean_clock", "median"]
+__all__ = [
+    "ClockAlignment",
+    "DataIssue",
+    "Recording",
+    "Signal",
+    "SignalSource",
+    "TopicInfo",
+    "clean_clock",
+    "distinct_count",
+    "median",
+]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -36,6 +46,18 @@ def median(x: npt.NDArray[Any]) -> np.float64:
     if np.isnan(part[-1]):
         return np.float64(part[-1])
     return np.float64(np.mean(part[h - 1 : h + 1] if n % 2 == 0 else part[h : h + 1]))
+
+
+def distinct_count(x: npt.NDArray[Any]) -> int:
+    """``np.unique(x).size`` of a 1-D array (NaNs count as one value, as there), without importing ``numpy.ma``.
+
+    np.unique imports numpy.ma (8 ms at every start) to check for a masked array; sorting and counting the
+    changes gives the same count.
+    """
+    s = np.sort(x)
+    nan = int(np.count_nonzero(np.isnan(s))) if s.dtype.kind == "f" else 0  # NaNs sort last
+    s = s[: s.size - nan]
+    return (1 + int(np.count_nonzero(s[1:] != s[:-1])) if s.size else 0) + (1 if nan else 0)
 
 
 @dataclass(frozen=True)

@@ -33,6 +33,7 @@ HEAVY = (
     "fsspec",
     "pocli.teleop",  # several logs or a channel only
     "pocli.multilog",
+    "numpy.ma",  # np.median and np.unique import it: pocli.recording.median and distinct_count do not
 )
 
 # Runs the CLI in this interpreter, then prints its exit code and which heavy packages (and the few standard
@@ -181,6 +182,22 @@ def test_median_is_numpys_median_bit_for_bit(x: np.ndarray) -> None:
     assert np.signbit(got) == np.signbit(want) or np.isnan(want)
     ints = np.round(np.nan_to_num(x, posinf=1e15, neginf=-1e15) % 1e6).astype(np.int64)
     assert median(ints) == np.median(ints)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    arrays(
+        np.float64,
+        st.integers(0, 60),
+        elements=st.floats(allow_nan=True, allow_infinity=True, width=64) | st.sampled_from([0.0, -0.0, 1e-3, 2e-3]),
+    )
+)
+def test_distinct_count_is_numpys_unique_size(x: np.ndarray) -> None:
+    # The findings' count of speed levels without numpy.ma: NaNs count as one value, 0.0 and -0.0 as one.
+    from pocli.recording import distinct_count
+
+    assert distinct_count(x) == np.unique(x).size
+    assert distinct_count(np.abs(x)) == np.unique(np.abs(x)).size
 
 
 def test_a_fleet_without_a_table_imports_no_pandas_tqdm_or_dask() -> None:

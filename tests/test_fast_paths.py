@@ -207,3 +207,80 @@ def test_integrated_velocity_in_pieces_equals_one_cumsum(monkeypatch: pytest.Mon
     # bit for bit, not within a tolerance
     assert rows.tobytes() == whole[idx].tobytes()
     assert hi.tobytes() == whole.max(axis=0).tobytes() and lo.tobytes() == whole.min(axis=0).tobytes()
+
+
+def _returns_reference(
+    z: np.ndarray, e: np.ndarray, t: np.ndarray, g0: int, g1: int, tol_J: float
+) -> tuple[int, float, tuple[float, float], bool] | None:
+    """The stored_energy returns scan before the change: one distance row per sample."""
+    returns = 0
+    worst = np.inf
+    worst_at = (0.0, 0.0)
+    covered = False
+    for i in range(z.shape[0] - 2):
+        r = np.max(np.abs(z[i + 1 :] - z[i]), axis=1)
+        away = np.maximum.accumulate(r) >= findings.RETURN_AWAY
+        back = np.flatnonzero(away & (r <= findings.RETURN_EPS))
+        if back.size == 0:
+            continue
+        j = back + i + 1
+        first = j[np.concatenate(([True], np.diff(back) > 1))]
+        net = e[first] - e[i]
+        returns += int(first.size)
+        k = int(np.argmin(net))
+        if net[k] < worst:
+            worst = float(net[k])
+            worst_at = (float(t[i]), float(t[first[k]]))
+        if worst < -tol_J:
+            return None
+        if i <= max(g0, 0) and int(first[-1]) >= g1:
+            covered = True
+    return returns, worst, worst_at, covered
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.integers(1, 200),
+    st.integers(1, 4),
+    st.integers(2, 12),
+    st.sampled_from([np.inf, 1e9, 1.0, 0.3, 0.0]),
+    st.booleans(),
+    st.sampled_from([1, 2, 7, 64]),
+)
+def test_returns_scan_in_blocks_equals_the_row_by_row_scan(
+    seed: int, m: int, d: int, levels: int, tol_J: float, nan: bool, rows: int
+) -> None:
+    # A state on a coarse grid returns often (ties in the distances, runs of returns, equal nets); the energies
+    # are rounded so that several returns share the smallest net, and a NaN energy drops its rows' minimum.
+    rng = np.random.default_rng(seed)
+    z = np.round(np.abs(np.cumsum(rng.standard_normal((m, d)) * 0.3, axis=0)) % 1.0 * levels) / levels
+    e = np.round(rng.standard_normal(m), 1)
+    if nan:
+        e[rng.integers(0, m, 1 + m // 20)] = np.nan
+    t = np.cumsum(rng.uniform(0.5e-3, 1.5e-3, m))
+    g0, g1 = int(rng.integers(-1, m)), int(rng.integers(0, m + 1))
+    findings._RETURN_ROWS, saved = rows, findings._RETURN_ROWS
+    try:
+        got = findings._returns(z, e, t, g0, g1, tol_J)
+    finally:
+        findings._RETURN_ROWS = saved
+    assert got == _returns_reference(z, e, t, g0, g1, tol_J)
+
+
+def test_returns_scan_on_the_sample_bag_state_equals_the_row_by_row_scan() -> None:
+    # The ROS 1 sample's 'interface' block scans all 1000 rows of a 6-coordinate state (no early exit).
+    res = pocli.audit_file(SAMPLE_LOGS / "haptic-delay-pc.bag")
+    scanned = 0
+    for fig in res.observation.blocks:
+        n = res.observation.clock.t_s.shape[0]
+        idx = np.arange(0, n, max(1, -(-n // findings.RETURN_SAMPLES)))
+        z = findings._state(res.bound, res.observation, fig, idx)
+        if z is None or fig.name not in res.observation.block_energy:
+            continue
+        e, t = res.observation.block_energy[fig.name][idx], res.observation.clock.t_s[idx]
+        for tol_J in (np.inf, fig.tol_J):
+            want = _returns_reference(z, e, t, 0, z.shape[0] // 2, tol_J)
+            assert findings._returns(z, e, t, 0, z.shape[0] // 2, tol_J) == want
+        scanned += want is not None and want[0] > 0
+    assert scanned >= 1
