@@ -667,24 +667,27 @@ def _returns(
     ``i <= g0`` returns at ``j >= g1``), or ``None`` once the smallest is below ``-tol_J``. The smallest is
     the one a row-by-row scan finds first (in ``(i, j)`` order; a row whose nets include a NaN gives none).
     Rows are taken ``_RETURN_ROWS`` at a time, each coordinate a contiguous column, which is several times
-    faster than a distance row per sample; the distances, and so every return, are the same floats.
+    faster than a distance row per sample; the distances, and so every return and net, are the same floats.
     """
     m = z.shape[0]
     cols = np.ascontiguousarray(z.T)
+    later = np.tri(_RETURN_ROWS, dtype=bool).T  # later[j - a, i - a]: j <= i, so not a later sample
     returns = 0
     worst = np.inf
     worst_at = (0.0, 0.0)
     covered = False
     for a in range(0, m - 2, _RETURN_ROWS):
         b = min(a + _RETURN_ROWS, m - 2)
-        # r[i - a, j - a] for rows i in [a, b) and columns j in [a, m); 0 where j <= i (never away, never back)
-        r = np.abs(cols[0, None, a:] - cols[0, a:b, None])
+        h = b - a
+        # r[j - a, i - a] for columns j in [a, m) and rows i in [a, b), laid out so that the running max over j
+        # is a max of whole rows; 0 where j <= i (never away, never back)
+        r = np.abs(cols[0, a:, None] - cols[0, None, a:b])
         for c in cols[1:]:
-            np.maximum(r, np.abs(c[None, a:] - c[a:b, None]), out=r)
-        r[np.tril_indices(b - a, 0, m - a)] = 0.0
-        back = (np.maximum.accumulate(r, axis=1) >= RETURN_AWAY) & (r <= RETURN_EPS)
-        back[:, 1:] &= ~back[:, :-1]  # one return per excursion: the first sample back
-        rows, cols_j = np.nonzero(back)
+            np.maximum(r, np.abs(c[a:, None] - c[None, a:b]), out=r)
+        r[:h][later[:h, :h]] = 0.0
+        back = (np.maximum.accumulate(r, axis=0) >= RETURN_AWAY) & (r <= RETURN_EPS)
+        back[1:] &= ~back[:-1]  # one return per excursion: the first sample back
+        rows, cols_j = np.nonzero(back.T)  # in (i, j) order
         if rows.size == 0:
             continue
         rows += a

@@ -207,7 +207,8 @@ def _bag_members(bag: Path) -> list[Input]:
             text = fh.read(_METADATA_MAX_BYTES)
         import yaml
 
-        info = yaml.safe_load(text)["rosbag2_bagfile_information"]
+        loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml's, as the ROS 2 reader parses it
+        info = yaml.load(text, Loader=loader)["rosbag2_bagfile_information"]
         names = [str(f) for f in info.get("relative_file_paths", []) or [] if isinstance(f, str)]
     out.extend((bag / name, role) for name in names)
     for pattern in _BAG_STORAGE:
