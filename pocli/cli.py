@@ -945,7 +945,38 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def build_parser() -> argparse.ArgumentParser:
+class _Listed:
+    """Stands in for a subcommand's parser while its options are added: they are dropped.
+
+    :func:`main` builds the options of the one command it runs; every other command is still
+    listed (its name, help and description), so ``pocli --help``, an unknown command's error
+    and the choices it names are those of the full parser.
+    """
+
+    def __init__(self, sub: Any) -> None:
+        self._sub = sub
+
+    def add_parser(self, name: str, **kwargs: Any) -> _Listed:
+        self._sub.add_parser(name, **kwargs)
+        return self
+
+    def add_argument(self, *args: Any, **kwargs: Any) -> None:
+        return None
+
+    def add_mutually_exclusive_group(self, **kwargs: Any) -> _Listed:
+        return self
+
+    def set_defaults(self, **kwargs: Any) -> None:
+        return None
+
+
+def _command_in(argv: Sequence[str]) -> str | None:
+    """The command ``argv`` runs: its first word that is no option (``pocli`` itself takes no option value)."""
+    return next((a for a in argv if not a.startswith("-")), None)
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """pocli's argument parser; with ``only``, just that command's options are built (a faster start)."""
     from pocli import __version__
 
     parser = _Parser(
@@ -958,12 +989,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"pocli {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    _add_audit(sub)
-    _add_replay(sub)
-    _add_tune(sub)
-    _add_simulate(sub)
-    _add_gate(sub)
-    _add_inspect(sub)
+    commands = {
+        "audit": _add_audit,
+        "replay": _add_replay,
+        "tune": _add_tune,
+        "simulate": _add_simulate,
+        "gate": _add_gate,
+        "inspect": _add_inspect,
+    }
+    for name, add in commands.items():
+        add(sub if only is None or only == name else _Listed(sub))
     return parser
 
 
@@ -998,7 +1033,8 @@ def _stdout_guarded(fn: _Main) -> _Main:
 @_stdout_guarded
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``pocli`` console script; returns the exit status."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser(only=_command_in(argv))
     args = parser.parse_args(argv)
     handler: Handler | None = getattr(args, "handler", None)
     if handler is None:

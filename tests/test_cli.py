@@ -169,6 +169,38 @@ def test_every_option_is_documented() -> None:
                     assert opt in guide, f"{name} {opt} is not in docs/guide.md"
 
 
+def test_a_parser_built_for_one_command_parses_and_lists_as_the_full_one() -> None:
+    # main() builds only the options of the command it runs; the others are listed, empty.
+    full = build_parser()
+    sub = next(a for a in full._actions if a.__class__.__name__ == "_SubParsersAction")
+    for name, cmd in sub.choices.items():
+        one = build_parser(only=name)
+        assert one.format_help() == full.format_help()
+        one_sub = next(a for a in one._actions if a.__class__.__name__ == "_SubParsersAction")
+        assert list(one_sub.choices) == list(sub.choices)
+        assert one_sub.choices[name].format_help() == cmd.format_help()
+        others = [c for other, c in one_sub.choices.items() if other != name]
+        assert all(len(c._actions) == 1 for c in others)  # just -h: not built
+    argv = ["audit", "run.csv", "--port", "a=f,v", "--json", "-", "-q", "--tol-abs", "1e-3"]
+    assert vars(build_parser(only="audit").parse_args(argv)) == vars(full.parse_args(argv))
+
+
+@pytest.mark.parametrize(
+    ("argv", "command"),
+    [
+        (["audit", "x.csv"], "audit"),
+        (["-q", "gate", "x"], "gate"),
+        (["--", "replay"], "replay"),
+        (["-h"], None),
+        ([], None),
+    ],
+)
+def test_the_command_is_the_first_word_that_is_no_option(argv: list[str], command: str | None) -> None:
+    from pocli.cli import _command_in
+
+    assert _command_in(argv) == command
+
+
 def test_python_dash_m_and_version() -> None:
     done = subprocess.run([sys.executable, "-m", "pocli", "--version"], capture_output=True, text=True, check=False)
     assert done.returncode == 0 and done.stdout.startswith("pocli ")
