@@ -38,7 +38,6 @@ import math
 import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from fractions import Fraction
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeAlias
 
@@ -57,6 +56,8 @@ from pocli.results import (
 )
 
 if TYPE_CHECKING:
+    from fractions import Fraction
+
     from pocli.auditing import AuditResult
     from pocli.fleet import Progress
     from pocli.replay import ReplayResult
@@ -269,6 +270,8 @@ _QUANTILE = re.compile(r"p(\d{1,3}(?:\.\d+)?)")
 
 def quantile_fraction(statistic: str) -> Fraction:
     """The quantile of a ``"pNN"`` statistic as an exact fraction (``"p95"`` -> 19/20; ``"max"`` -> 1)."""
+    from fractions import Fraction  # (with decimal, 1.3 ms of a gate's start: only a fleet statistic needs it)
+
     if statistic == "max":
         return Fraction(1)
     m = _QUANTILE.fullmatch(statistic)
@@ -279,7 +282,7 @@ def quantile_fraction(statistic: str) -> Fraction:
 
 def _statistic(where: str, what: str, value: Any, fleet: bool) -> str:
     ok = isinstance(value, str) and (value == "max" or _QUANTILE.fullmatch(value) is not None)
-    if not ok or not 0 < quantile_fraction(value) <= 1:
+    if not ok or (value != "max" and not 0 < quantile_fraction(value) <= 1):
         raise GateError(
             f'{where}: {what} = {value!r}; use "max" (the worst run) or a quantile "pNN" with 0 < NN <= 100, '
             'such as "p95" (docs/gate.md)'

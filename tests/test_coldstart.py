@@ -34,6 +34,8 @@ HEAVY = (
     "pocli.teleop",  # several logs or a channel only
     "pocli.multilog",
     "numpy.ma",  # np.median and np.unique import it: pocli.recording.median and distinct_count do not
+    "fractions",  # a gate's fleet statistic only (with decimal)
+    "decimal",
 )
 
 # Runs the CLI in this interpreter, then prints its exit code and which heavy packages (and the few standard
