@@ -205,10 +205,9 @@ def _bag_members(bag: Path) -> list[Input]:
     with contextlib.suppress(Exception):  # a broken metadata.yaml is the reader's to report
         with (bag / "metadata.yaml").open("rb") as fh:
             text = fh.read(_METADATA_MAX_BYTES)
-        import yaml
+        from pocli.io.bagmeta import load_metadata  # as the ROS 2 reader parses it
 
-        loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml's, as the ROS 2 reader parses it
-        info = yaml.load(text, Loader=loader)["rosbag2_bagfile_information"]
+        info = load_metadata(text)["rosbag2_bagfile_information"]
         names = [str(f) for f in info.get("relative_file_paths", []) or [] if isinstance(f, str)]
     out.extend((bag / name, role) for name in names)
     for pattern in _BAG_STORAGE:

@@ -34,6 +34,7 @@ HEAVY = (
     "pocli.teleop",  # several logs or a channel only
     "pocli.multilog",
     "numpy.ma",  # np.median and np.unique import it: pocli.recording.median and distinct_count do not
+    "yaml",  # a ROS 2 bag's metadata.yaml in the plain style: pocli.io.bagmeta
     "fractions",  # a gate's fleet statistic only (with decimal)
     "decimal",
 )

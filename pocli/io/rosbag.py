@@ -32,7 +32,7 @@ import numpy.typing as npt
 
 from pocli.errors import RecordingError
 from pocli.io import ReadOptions
-from pocli.io.buffers import rows, untyped_module
+from pocli.io.buffers import rows
 from pocli.io.compression import DEFAULT_MAX_CHUNK_BYTES, ChunkError, ClaimError, check_claim, decompress
 from pocli.io.msgdefs import normalize_msgtype
 from pocli.io.pipeline import Channel, RawMessages, build_recording, error_text, join_recordings, wants_topic
@@ -833,11 +833,13 @@ def read_rosbag2(path: Path, options: ReadOptions) -> Recording:
 
 
 def _bag_info(bag: Path) -> dict[str, Any]:
-    yaml = untyped_module("yaml")
-    loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+    from pocli.io.bagmeta import is_yaml_error, load_metadata
+
     try:
-        info = yaml.load((bag / "metadata.yaml").read_text(), Loader=loader)["rosbag2_bagfile_information"]
-    except (OSError, KeyError, TypeError, UnicodeDecodeError, yaml.YAMLError) as err:
+        info = load_metadata((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    except Exception as err:
+        if not isinstance(err, (OSError, KeyError, TypeError, UnicodeDecodeError)) and not is_yaml_error(err):
+            raise
         raise RecordingError(
             f"{str(bag)!r}: metadata.yaml cannot be read ({error_text(err)}); check the bag directory"
         ) from err
