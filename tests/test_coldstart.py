@@ -166,14 +166,14 @@ def test_auto_engine_gives_the_reference_numbers_on_either_side_of_the_threshold
         _jit.JIT_MIN_SAMPLES.update(saved)
 
 
+def _float_arrays(min_size: int) -> st.SearchStrategy[np.ndarray]:
+    """1-D float64 arrays with NaNs, infinities, signed zeros and repeated values."""
+    special = st.sampled_from([0.0, -0.0, 1e-3, 2e-3])
+    return arrays(np.float64, st.integers(min_size, 60), elements=st.floats(width=64) | special)
+
+
 @settings(max_examples=300, deadline=None)
-@given(
-    arrays(
-        np.float64,
-        st.integers(1, 60),
-        elements=st.floats(allow_nan=True, allow_infinity=True, width=64) | st.sampled_from([0.0, -0.0, 1e-3, 1e-3]),
-    )
-)
+@given(_float_arrays(1))
 def test_median_is_numpys_median_bit_for_bit(x: np.ndarray) -> None:
     # The audit's median (dt_0, the median step) without numpy.ma: the same float, NaN and sign of zero included.
     from pocli.recording import median
@@ -188,13 +188,7 @@ def test_median_is_numpys_median_bit_for_bit(x: np.ndarray) -> None:
 
 
 @settings(max_examples=300, deadline=None)
-@given(
-    arrays(
-        np.float64,
-        st.integers(0, 60),
-        elements=st.floats(allow_nan=True, allow_infinity=True, width=64) | st.sampled_from([0.0, -0.0, 1e-3, 2e-3]),
-    )
-)
+@given(_float_arrays(0))
 def test_distinct_count_is_numpys_unique_size(x: np.ndarray) -> None:
     # The findings' count of speed levels without numpy.ma: NaNs count as one value, 0.0 and -0.0 as one.
     from pocli.recording import distinct_count
