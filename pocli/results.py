@@ -13,6 +13,7 @@ output through this loader, so writer and reader cannot drift.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -262,6 +263,10 @@ def _subject(raw: Any, run: str, role: str, index: int, error: Error) -> Subject
     v = _fields(fig, FIGURE_FIELDS, ctx, error)
     intervals = []
     for i, iv in enumerate(v["active_intervals"]):
+        start, end = (iv.get("start_s"), iv.get("end_s")) if type(iv) is dict else (None, None)
+        if type(start) is float and type(end) is float and math.isfinite(start) and math.isfinite(end) and start <= end:
+            intervals.append((start, end))  # what pocli writes, taken without building an error's context
+            continue
         ictx = f"{ctx}, active_intervals[{i}]"
         w = _fields(_mapping(iv, ictx, error, "is not an interval {start_s, end_s}"), INTERVAL_FIELDS, ictx, error)
         if w["end_s"] < w["start_s"]:
