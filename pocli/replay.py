@@ -417,7 +417,7 @@ def _figures_numpy(tr: PCTrace, dt: FloatArray, live: npt.NDArray[np.bool_] | No
         float(np.max(np.abs(vpc))) if vpc.size else 0.0,
         _peak_power(tr.dissipated_J, dt, live),
         int(np.count_nonzero(tr.mode)),
-        float(np.dot(saturated.astype(np.float64), dt)),
+        float(np.sum(np.where(saturated, dt, 0.0))),
         float(np.sum(tr.dissipated_J)),
     )
 
@@ -442,7 +442,7 @@ class _Scratch:
         """The pairwise plans (:func:`_pairwise_plan`) of n numbers and of n - 1: ``(lens, merges, ...)``."""
         if self.plan_n != n:
             fns = _compiled_passes()
-            make = fns[4] if fns is not None else _pairwise_plan
+            make = fns[3] if fns is not None else _pairwise_plan
             out = []
             for size in (n, n - 1):
                 lens = np.empty(size // 64 + 2, np.int64)
@@ -471,7 +471,7 @@ def _figures_fused(variant: PCVariant, tr: PCTrace, dt: FloatArray, gapped: bool
     fns = _compiled_passes()
     if fns is None:
         return None
-    first, flow_pass, sat_pass = fns[:3]
+    first, flow_pass = fns[:2]
     series = variant.causality != "parallel"
     para = variant.causality != "series"
     has_thr = variant.beta > 0
@@ -488,7 +488,7 @@ def _figures_fused(variant: PCVariant, tr: PCTrace, dt: FloatArray, gapped: bool
         lens, merges, margin, controlled, res,
     )  # fmt: skip
     sum_absd = _quiet(flow_pass, controlled, flens, fmerges)
-    peak_f, peak_v, c0, power, n_live, n_acting, n_sat, sum_sq, sum_d = (float(x) for x in res[:9])
+    peak_f, peak_v, c0, power, n_live, n_acting, _, sum_sq, sum_d, sat_s = (float(x) for x in res)
     flow_J = float(abs(np.float64(c0)) + sum_absd)
     rms_f = math.sqrt(sum_sq / n) if series else 0.0
     if n_live == 0.0:
@@ -496,11 +496,6 @@ def _figures_fused(variant: PCVariant, tr: PCTrace, dt: FloatArray, gapped: bool
     elif not (power != 0.0 and math.isfinite(power)):
         live = dt > 0.0 if gapped else None
         power = _peak_power(tr.dissipated_J, dt, live)
-    sat_s = 0.0
-    if n_sat > 0.0:
-        ones = controlled if has_thr else scratch.get("controlled", n)
-        sat_pass(tr.flags, ones)
-        sat_s = float(np.dot(ones, dt))
     return margin, flow_J, peak_f, rms_f, peak_v, power, int(n_acting), sat_s, sum_d
 
 
@@ -508,8 +503,8 @@ _PASSES: list[tuple[Callable[..., Any], ...]] = []
 
 
 def _compiled_passes() -> tuple[Callable[..., Any], ...] | None:
-    """The compiled :func:`_first_pass`, :func:`_flow_pass`, :func:`_saturated_as_float`, :func:`_figures_only`
-    and :func:`_pairwise_plan` (None without numba)."""
+    """The compiled :func:`_first_pass`, :func:`_flow_pass`, :func:`_figures_only` and :func:`_pairwise_plan`
+    (None without numba)."""
     if _PASSES:
         return _PASSES[0]
     first = compiled(_first_pass)
@@ -523,7 +518,7 @@ def _compiled_passes() -> tuple[Callable[..., Any], ...] | None:
     register_jitable(inline="always")(_push)
     register_jitable(inline="always")(_figures_loop)
     only = njit_cached(_figures_only, error_model="numpy")  # the PC kernel's division model (every one guarded)
-    fns = (first, compiled(_flow_pass), compiled(_saturated_as_float), only, compiled(_pairwise_plan))
+    fns = (first, compiled(_flow_pass), only, compiled(_pairwise_plan))
     _PASSES.append(fns)
     return fns
 
@@ -639,7 +634,7 @@ def _first_pass(
     Writes ``controlled = E + d`` and ``margin = (E + d) - Eth`` (they may be
     one array when there is no threshold); ``res = [max |fpc|, max |vpc|,
     E(0) + d(0), max d/dt over live steps, live steps, acting, saturated,
-    sum fpc**2, sum d]``, the sums in numpy's pairwise order: the samples are
+    sum fpc**2, sum d, sum of dt where saturated]``, the sums in numpy's pairwise order: the samples are
     visited leaf by leaf of :func:`_pairwise_plan` (``lens``, ``merges``: the
     plan of n numbers).
     """
@@ -651,12 +646,15 @@ def _first_pass(
     n_sat = 0
     t_sq = np.empty(_BLOCK)
     t_d = np.empty(_BLOCK)
+    t_s = np.empty(_BLOCK)
     v_sq = np.empty(64)
     v_d = np.empty(64)
+    v_s = np.empty(64)
     vp = 0
     lo = 0
     for j in range(lens.shape[0]):
         m = lens[j]
+        sat0 = n_sat
         for k in range(m):
             i = lo + k
             code = flags[i]
@@ -665,6 +663,7 @@ def _first_pass(
                 n_acting += 1
             if code >= 4:
                 n_sat += 1
+            t_s[k] = dt[i] if code >= 4 else 0.0
             if series:
                 a = gain[i] if mode == 1 else 0.0
                 x = a * v[i]
@@ -688,6 +687,7 @@ def _first_pass(
                 if p > power or math.isnan(p):
                     power = p
         _push(v_sq, vp, _leaf_sum(t_sq, m) if series else 0.0, merges[j])
+        _push(v_s, vp, _leaf_sum(t_s, m) if n_sat > sat0 else 0.0, merges[j])  # a leaf of zeros sums to 0.0
         vp = _push(v_d, vp, _leaf_sum(t_d, m), merges[j])
         lo += m
     res[0] = peak_f
@@ -699,6 +699,7 @@ def _first_pass(
     res[6] = n_sat
     res[7] = v_sq[0]
     res[8] = v_d[0]
+    res[9] = v_s[0]
 
 
 def _flow_pass(c: FloatArray, lens: npt.NDArray[np.int64], merges: npt.NDArray[np.int64]) -> float:
@@ -721,7 +722,6 @@ def _figures_loop(
     v: FloatArray,
     dt: FloatArray,
     plan: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64]],
-    sat: npt.NDArray[np.int8],
     margin: FloatArray,
     pw: FloatArray,
     res: FloatArray,
@@ -735,13 +735,11 @@ def _figures_loop(
 
     The same float operations as the kernel and then the figures' passes, in
     the same order, on values that stay in registers: no per-sample array is
-    written but three optional ones, each unless it is empty: ``sat`` gets the
-    kernel's flags (mode + 4 if saturated, for the saturation time: numpy's
-    ``dot`` of their 0/1 column with dt), ``margin`` the
+    written but two optional ones, each unless it is empty: ``margin`` the
     margin ``(E + d) - Eth`` (for the zig-zag of its active intervals) and
     ``pw[:live steps]`` the PC power ``d / dt`` of the live steps (for
     numpy's ``max`` of it, when that is a zero of either sign). ``plan`` is the pairwise plan of n numbers (the
-    sums of fpc**2 and d) and that of n - 1 (the flow, ``|diff(E + d)|``).
+    sums of fpc**2, d and the saturated samples' dt) and that of n - 1 (the flow, ``|diff(E + d)|``).
     ``res`` (see :func:`_figures_only`) gets the figures and the final state.
     """
     lens, merges, flens, fmerges = plan
@@ -750,16 +748,17 @@ def _figures_loop(
     v_max = lims[5]
     series = caus != 1
     para = caus != 0
-    write_sat = sat.shape[0] > 0
     write_margin = margin.shape[0] > 0
     write_pw = pw.shape[0] > 0
     inf = math.inf
     t_sq = np.zeros(_BLOCK)
     t_d = np.empty(_BLOCK)
     t_f = np.empty(_BLOCK)
+    t_s = np.empty(_BLOCK)
     v_sq = np.empty(64)
     v_d = np.empty(64)
     v_f = np.empty(64)
+    v_s = np.empty(64)
     vp = 0
     fvp = 0
     fj = 0
@@ -791,6 +790,7 @@ def _figures_loop(
     lo = 0
     for j in range(lens.shape[0]):
         m = lens[j]
+        sat0 = n_sat
         for k in range(m):
             i = lo + k
             # the PC: _lean_loop's step, one axis (_reduce's d == 1 case)
@@ -811,8 +811,7 @@ def _figures_loop(
             mode = flag & 3
             n_acting += mode != 0
             n_sat += flag >= 4
-            if write_sat:
-                sat[i] = flag
+            t_s[k] = h if flag >= 4 else 0.0
             if series:
                 a = gain if mode == 1 else 0.0
                 x = a * vi
@@ -864,6 +863,7 @@ def _figures_loop(
                     fk = 0
             prev = c
         _push(v_sq, vp, _leaf_sum(t_sq, m), merges[j])
+        _push(v_s, vp, _leaf_sum(t_s, m) if n_sat > sat0 else 0.0, merges[j])  # a leaf of zeros sums to 0.0
         vp = _push(v_d, vp, _leaf_sum(t_d, m), merges[j])
         lo += m
     # PCTrace.carried_final_J of the last sample
@@ -889,6 +889,7 @@ def _figures_loop(
     res[17] = c
     res[18] = time
     res[19] = hmin
+    res[20] = v_s[0]
 
 
 def _figures_only(
@@ -899,7 +900,6 @@ def _figures_only(
     fpar: FloatArray,
     plan: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64]],
     gapped: bool,
-    sat: npt.NDArray[np.int8],
     margin: FloatArray,
     pw: FloatArray,
     res: FloatArray,
@@ -912,7 +912,7 @@ def _figures_only(
     steps, live steps, acting, saturated, sum fpc**2, sum d, sum |diff(E +
     d)|, min margin, its index, largest fall of the margin, its start and end
     index, final margin, carried energy after the last sample, final C, final
-    time, smallest dt]``.
+    time, smallest dt, sum of dt where saturated]``.
     """
     caus = ipar[0]
     beta = fpar[0]
@@ -923,17 +923,17 @@ def _figures_only(
     has_lim = f_max < math.inf or v_max < math.inf
     has_thr = beta > 0.0
     if caus == 0 and has_lim:
-        _figures_loop(f2, v, dt, plan, sat, margin, pw, res, pars, 0, True, has_thr, gapped)
+        _figures_loop(f2, v, dt, plan, margin, pw, res, pars, 0, True, has_thr, gapped)
     elif caus == 0:
-        _figures_loop(f2, v, dt, plan, sat, margin, pw, res, pars, 0, False, has_thr, gapped)
+        _figures_loop(f2, v, dt, plan, margin, pw, res, pars, 0, False, has_thr, gapped)
     elif caus == 1 and has_lim:
-        _figures_loop(f2, v, dt, plan, sat, margin, pw, res, pars, 1, True, has_thr, gapped)
+        _figures_loop(f2, v, dt, plan, margin, pw, res, pars, 1, True, has_thr, gapped)
     elif caus == 1:
-        _figures_loop(f2, v, dt, plan, sat, margin, pw, res, pars, 1, False, has_thr, gapped)
+        _figures_loop(f2, v, dt, plan, margin, pw, res, pars, 1, False, has_thr, gapped)
     elif has_lim:
-        _figures_loop(f2, v, dt, plan, sat, margin, pw, res, pars, 2, True, has_thr, gapped)
+        _figures_loop(f2, v, dt, plan, margin, pw, res, pars, 2, True, has_thr, gapped)
     else:
-        _figures_loop(f2, v, dt, plan, sat, margin, pw, res, pars, 2, False, has_thr, gapped)
+        _figures_loop(f2, v, dt, plan, margin, pw, res, pars, 2, False, has_thr, gapped)
 
 
 def _lean(variant: PCVariant, x: FloatArray | None, f2: FloatArray, n: int) -> bool:
@@ -968,18 +968,18 @@ def _figures_without_trace(
         return None
     n = f2.shape[0]
     ipar, fpar = _params(variant)
-    sat = scratch.get("flags", n, np.int8) if _can_saturate(variant) else np.empty(0, np.int8)
-    res = np.empty(20)
+    res = np.empty(21)
     # The margin is written when the previous variant needed it (a PO that falls), else only on a second pass.
     margin = scratch.get("margin", n) if scratch.falls else np.empty(0)
     none = np.empty(0)
-    _quiet(fns[3], f2, v, dt, ipar, fpar, scratch.plans(n), gapped, sat, margin, none, res)
+    _quiet(fns[2], f2, v, dt, ipar, fpar, scratch.plans(n), gapped, margin, none, res)
     if not gapped and not (math.isfinite(res[17]) and math.isfinite(res[18]) and res[19] > 0.0):
         _check_inputs(f2, v, dt)  # run()'s check after the kernel: raises unless the sums merely overflowed
     if not np.isfinite(res).all():
         return None  # an overflow: the trace's figures, as numpy gives them
-    peak_f, peak_v, c0, power, n_live, n_acting, n_sat, sum_sq, sum_d, sum_absd = (float(r) for r in res[:10])
+    peak_f, peak_v, c0, power, n_live, n_acting, _, sum_sq, sum_d, sum_absd = (float(r) for r in res[:10])
     e_min, i_min, gen, g0, g1, e_last, carried = (float(r) for r in res[10:17])
+    sat_s = float(res[20])
     flow_J = float(abs(np.float64(c0)) + sum_absd)
     tol_J = tol.tol_J(flow_J)
     if n_live == 0.0:
@@ -987,21 +987,16 @@ def _figures_without_trace(
     elif power == 0.0:
         # numpy's max of +0.0 and -0.0 depends on its order: the powers again, as the array it takes the max of
         pw = scratch.get("power", n)
-        _quiet(fns[3], f2, v, dt, ipar, fpar, scratch.plans(n), gapped, none, none, pw, np.empty(20))
+        _quiet(fns[2], f2, v, dt, ipar, fpar, scratch.plans(n), gapped, none, pw, np.empty(21))
         power = float(np.max(pw[: int(n_live)]))
     series = variant.causality != "parallel"
     rms_f = math.sqrt(sum_sq / n) if series else 0.0
-    sat_s = 0.0
-    if n_sat > 0.0:
-        ones = scratch.get("ones", n)
-        fns[2](sat, ones)  # the 0/1 column PCTrace.saturated.astype(float) is, for numpy's dot
-        sat_s = float(np.dot(ones, dt))
     t_start = float(t_s[0])
     # the zig-zag finds a fall only where the margin falls by more than tol_J: not at all unless gen does
     scratch.falls = gen > tol_J
     if scratch.falls and margin.size == 0:
         margin = scratch.get("margin", n)
-        _quiet(fns[3], f2, v, dt, ipar, fpar, scratch.plans(n), gapped, none, margin, none, np.empty(20))
+        _quiet(fns[2], f2, v, dt, ipar, fpar, scratch.plans(n), gapped, margin, none, np.empty(21))
     falls = active_intervals(margin, tol_J) if scratch.falls else []
     intervals = [Interval(float(t_s[a]) if a >= 0 else t_start, float(t_s[b]), float(g)) for a, b, g in falls]
     after = Figures(
@@ -1013,11 +1008,6 @@ def _figures_without_trace(
     return fig, after, carried
 
 
-def _can_saturate(variant: PCVariant) -> bool:
-    """Whether a limit can clamp the PC (else no sample is saturated: the capacity is infinite)."""
-    return any(x is not None for x in (variant.f_max, variant.v_max, variant.alpha_max, variant.g_max))
-
-
 def _quiet(fn: Callable[..., Any], *args: Any) -> Any:
     """Call a compiled pass; its first call compiles or loads the cache, and numba's IR inlining of the helpers
     warns and changes nothing (NumbaIRAssumptionWarning, as for the PC kernel): keep that out of the output."""
@@ -1026,12 +1016,6 @@ def _quiet(fn: Callable[..., Any], *args: Any) -> Any:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", NumbaIRAssumptionWarning)
         return fn(*args)
-
-
-def _saturated_as_float(flags: npt.NDArray[np.int8], out: FloatArray) -> None:
-    """``out = (flags >= 4) as float64``: ``PCTrace.saturated.astype(np.float64)`` (numba-compilable)."""
-    for i in range(flags.shape[0]):
-        out[i] = 1.0 if flags[i] >= 4 else 0.0
 
 
 def _peak_power(dissipated_J: FloatArray, dt: FloatArray, live: npt.NDArray[np.bool_] | None) -> float:

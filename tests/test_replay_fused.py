@@ -103,7 +103,7 @@ def _reference(result: pocli.AuditResult, variants: list[PCVariant]) -> dict[str
                 pc_power_peak_W=float(np.max(d[live] / dt[live])),
                 pc_energy_dissipated_J=float(np.sum(d)),
                 active_fraction=float(np.count_nonzero(tr.mode)) / len(tr),
-                saturation_time_s=float(np.dot(sat.astype(np.float64), dt)),
+                saturation_time_s=float(np.sum(np.where(sat, dt, 0.0))),
                 undissipated_J=tr.carried_final_J,
                 after=figures(
                     variant.name, "controlled", controlled - threshold, flow(controlled), clock.t_s, result.tolerances
@@ -159,7 +159,7 @@ def test_compiled_sums_are_numpy_pairwise_sums(n: int) -> None:
     passes = _compiled_passes()
     if passes is None:
         pytest.skip("numba not installed")
-    first, flow_pass, plan = passes[0], passes[1], passes[4]
+    first, flow_pass, plan = passes[0], passes[1], passes[3]
     rng = np.random.default_rng(n)
 
     def wild() -> np.ndarray:
@@ -167,8 +167,9 @@ def test_compiled_sums_are_numpy_pairwise_sums(n: int) -> None:
 
     gain, v, energy, diss, thr = np.abs(wild()), wild(), wild(), wild(), wild()
     flags = np.ones(n, np.int8)  # the series element acts everywhere: fpc = gain * v
+    flags[rng.random(n) < 0.3] = 5  # and is clamped at some samples
     margin, controlled, res = np.empty(n), np.empty(n), np.empty(10)
-    dt = np.full(n, 1e-3)
+    dt = np.abs(wild())
     inf = np.inf
     from numba.core.errors import NumbaIRAssumptionWarning  # inlining _leaf_sum warns once, harmlessly
 
@@ -202,6 +203,7 @@ def test_compiled_sums_are_numpy_pairwise_sums(n: int) -> None:
         )
     assert res[7] == np.add.reduce((gain * v) ** 2)
     assert res[8] == np.add.reduce(diss)
+    assert res[9] == np.add.reduce(np.where(flags >= 4, dt, 0.0))  # the saturation time
     assert np.array_equal(controlled, energy + diss) and np.array_equal(margin, (energy + diss) - thr)
     assert flow_pass(controlled, *plans[1]) == np.abs(np.diff(energy + diss)).sum()
     # The orders differ on these numbers: a sequential sum is another number (the test can fail).
@@ -332,7 +334,9 @@ def _audit_arrays(t: np.ndarray, f: np.ndarray, v: np.ndarray) -> pocli.AuditRes
 
 
 @pytest.mark.skipif(_compiled_passes() is None, reason="numba not installed")
-@pytest.mark.parametrize("spec", ["series:beta=35,f_max=20", "hybrid:beta=35,f_max=20,v_max=0.05", "parallel"])
+@pytest.mark.parametrize(
+    "spec", ["series:beta=35,f_max=20", "series:beta=35,f_max=2", "hybrid:beta=35,f_max=20,v_max=0.05", "parallel"]
+)
 def test_the_compiled_figures_pass_is_the_plain_python_one(spec: str) -> None:
     """The kernel's plain-Python source (the reference) and its compiled version give the same bits."""
     f2 = _cols(3000, False)["fx"]
@@ -342,14 +346,18 @@ def test_the_compiled_figures_pass_is_the_plain_python_one(spec: str) -> None:
     ipar, fpar = _params(variant)
     plans = _Scratch().plans(3000)
     outs = []
-    for fn in (_figures_only, _compiled_passes()[3]):  # type: ignore[index]
-        sat, margin, res = np.zeros(3000, np.int8), np.zeros(3000), np.empty(20)
+    for fn in (_figures_only, _compiled_passes()[2]):  # type: ignore[index]
+        margin, res = np.zeros(3000), np.empty(21)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            fn(f2, v, dt, ipar, fpar, plans, False, sat, margin, np.empty(0), res)
-        outs.append((sat, margin, res))
+            fn(f2, v, dt, ipar, fpar, plans, False, margin, np.empty(0), res)
+        outs.append((margin, res))
     assert all(np.array_equal(a, b) for a, b in zip(*outs, strict=True))
-    assert outs[0][2][5] > 0  # the PC acted
+    assert outs[0][1][5] > 0  # the PC acted
+    # the saturation time: numpy's pairwise sum of dt over the clamped samples (zeros elsewhere)
+    sat = pocli.controller.run(variant, f2, v, dt, engine="python").saturated
+    assert outs[0][1][6] == sat.sum() and outs[0][1][20] == np.sum(np.where(sat, dt, 0.0))
+    assert sat.any() or "f_max=2," not in spec + ","  # f_max=2 clamps on this run
 
 
 def test_a_figures_only_variant_runs_its_trace_when_read(write_run: WriteRun) -> None:
