@@ -771,6 +771,7 @@ def _figures_loop(
     peak_v = 0.0
     power = -inf
     n_live = 0
+    neg0 = 0
     n_acting = 0
     n_sat = 0
     e_min = inf
@@ -834,6 +835,8 @@ def _figures_loop(
                 if write_pw:
                     pw[n_live] = p  # overwritten by the next live step unless this one is live
                 power = p if live and p > power else power
+                # -0.0 powers: while the peak is -inf or a zero, every live step's power is computed here
+                neg0 += live and p == 0.0 and math.copysign(1.0, p) < 0.0
             n_live += live
             # the controlled PO's margin (E + d) - Eth: pocli.observer._scan on it (finite: e_min = inf is e[0])
             mg = c - (-qn if has_thr else 0.0)
@@ -890,6 +893,7 @@ def _figures_loop(
     res[18] = time
     res[19] = hmin
     res[20] = v_s[0]
+    res[21] = neg0
 
 
 def _figures_only(
@@ -912,7 +916,8 @@ def _figures_only(
     steps, live steps, acting, saturated, sum fpc**2, sum d, sum |diff(E +
     d)|, min margin, its index, largest fall of the margin, its start and end
     index, final margin, carried energy after the last sample, final C, final
-    time, smallest dt, sum of dt where saturated]``.
+    time, smallest dt, sum of dt where saturated, live steps whose power is -0.0 (counted while the peak power
+    is a zero)]``.
     """
     caus = ipar[0]
     beta = fpar[0]
@@ -956,9 +961,10 @@ def _figures_without_trace(
     """A variant's figures, its ``after`` figures and carried energy from :func:`_figures_only` (None: not here).
 
     None when numba is missing, or when the figures need the trace after all:
-    a figure is not finite (an overflow). A peak power of zero whose sign
-    may depend on numpy's order (``+0.0`` and ``-0.0``) and is numpy's ``max``
-    of the powers, written in a second pass. The margin is
+    a figure is not finite (an overflow). A peak power of zero is the sign
+    of its zeros when all have one (the pass counts the ``-0.0`` powers);
+    when both ``+0.0`` and ``-0.0`` occur, numpy's ``max`` picks one by its
+    order, so it is numpy's ``max`` of the powers, written in a second pass. The margin is
     written into ``scratch`` for the zig-zag of its active intervals, which
     runs only when the margin falls by more than its tolerance: in the same
     pass when the previous variant's did, else in a second pass.
@@ -968,7 +974,7 @@ def _figures_without_trace(
         return None
     n = f2.shape[0]
     ipar, fpar = _params(variant)
-    res = np.empty(21)
+    res = np.empty(22)
     # The margin is written when the previous variant needed it (a PO that falls), else only on a second pass.
     margin = scratch.get("margin", n) if scratch.falls else np.empty(0)
     none = np.empty(0)
@@ -984,10 +990,12 @@ def _figures_without_trace(
     tol_J = tol.tol_J(flow_J)
     if n_live == 0.0:
         power = 0.0
+    elif power == 0.0 and res[21] in (0.0, n_live):
+        power = -0.0 if res[21] else 0.0  # every live power is a zero of this sign: so is numpy's max
     elif power == 0.0:
         # numpy's max of +0.0 and -0.0 depends on its order: the powers again, as the array it takes the max of
         pw = scratch.get("power", n)
-        _quiet(fns[2], f2, v, dt, ipar, fpar, scratch.plans(n), gapped, none, pw, np.empty(21))
+        _quiet(fns[2], f2, v, dt, ipar, fpar, scratch.plans(n), gapped, none, pw, np.empty(22))
         power = float(np.max(pw[: int(n_live)]))
     series = variant.causality != "parallel"
     rms_f = math.sqrt(sum_sq / n) if series else 0.0
@@ -996,7 +1004,7 @@ def _figures_without_trace(
     scratch.falls = gen > tol_J
     if scratch.falls and margin.size == 0:
         margin = scratch.get("margin", n)
-        _quiet(fns[2], f2, v, dt, ipar, fpar, scratch.plans(n), gapped, margin, none, np.empty(21))
+        _quiet(fns[2], f2, v, dt, ipar, fpar, scratch.plans(n), gapped, margin, none, np.empty(22))
     falls = active_intervals(margin, tol_J) if scratch.falls else []
     intervals = [Interval(float(t_s[a]) if a >= 0 else t_start, float(t_s[b]), float(g)) for a, b, g in falls]
     after = Figures(

@@ -335,7 +335,14 @@ def _audit_arrays(t: np.ndarray, f: np.ndarray, v: np.ndarray) -> pocli.AuditRes
 
 @pytest.mark.skipif(_compiled_passes() is None, reason="numba not installed")
 @pytest.mark.parametrize(
-    "spec", ["series:beta=35,f_max=20", "series:beta=35,f_max=2", "hybrid:beta=35,f_max=20,v_max=0.05", "parallel"]
+    "spec",
+    [
+        "series:beta=35,f_max=20",
+        "series:beta=35,f_max=2",
+        "hybrid:beta=35,f_max=20,v_max=0.05",
+        "parallel",
+        "parallel:beta=35,v_max=0.05",
+    ],
 )
 def test_the_compiled_figures_pass_is_the_plain_python_one(spec: str) -> None:
     """The kernel's plain-Python source (the reference) and its compiled version give the same bits."""
@@ -347,16 +354,22 @@ def test_the_compiled_figures_pass_is_the_plain_python_one(spec: str) -> None:
     plans = _Scratch().plans(3000)
     outs = []
     for fn in (_figures_only, _compiled_passes()[2]):  # type: ignore[index]
-        margin, res = np.zeros(3000), np.empty(21)
+        margin, res = np.zeros(3000), np.empty(22)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             fn(f2, v, dt, ipar, fpar, plans, False, margin, np.empty(0), res)
         outs.append((margin, res))
     assert all(np.array_equal(a, b) for a, b in zip(*outs, strict=True))
-    assert outs[0][1][5] > 0  # the PC acted
+    res = outs[0][1]
+    tr = pocli.controller.run(variant, f2, v, dt, engine="python")
+    if res[5] == 0:  # a PC that never acts (its threshold is never crossed): a peak power of zero, and its sign
+        power = tr.dissipated_J / dt
+        assert res[3] == 0.0 and not power.any() and res[21] == np.count_nonzero(np.signbit(power))
+    else:
+        assert spec != "parallel:beta=35,v_max=0.05" and res[3] > 0.0
     # the saturation time: numpy's pairwise sum of dt over the clamped samples (zeros elsewhere)
-    sat = pocli.controller.run(variant, f2, v, dt, engine="python").saturated
-    assert outs[0][1][6] == sat.sum() and outs[0][1][20] == np.sum(np.where(sat, dt, 0.0))
+    sat = tr.saturated
+    assert res[6] == sat.sum() and res[20] == np.sum(np.where(sat, dt, 0.0))
     assert sat.any() or "f_max=2," not in spec + ","  # f_max=2 clamps on this run
 
 
