@@ -860,6 +860,28 @@ def _damper(
     return dd, gain, md + 4 * int(clamped)
 
 
+def _lean_step(
+    c: float,
+    q: float,
+    p: float,
+    vsq: float,
+    fsq: float,
+    vabs: float,
+    fabs: float,
+    h: float,
+    pars: tuple[bool, float, float, float, tuple[float, float, float, float, float, float]],
+    caus: int,
+    has_lim: bool,
+) -> tuple[float, float, float, float, int]:
+    """One sample of one PO without window or reset: ``(E, Eth sum, d, gain, flag)`` from ``C(n-1)``, its sum."""
+    lim_axis, beta, inv_beta, z2, lims = pars
+    use_series, qi = _split(caus, vsq, fsq, h, beta, inv_beta, z2)
+    cp = c + p * h
+    qn = q + qi
+    dd, gain, flag = _damper(cp, -qn, use_series, vsq, fsq, vabs, fabs, h, lim_axis, has_lim, lims)
+    return cp, qn, dd, gain, flag
+
+
 def _free_motion(fsq: float, h: float, quiet: float, f_free: float, t_free: float) -> tuple[float, bool]:
     """Free-motion detector on the whole force vector (Sec. VI): the quiet time and whether to reset."""
     if math.sqrt(fsq) < f_free:
@@ -896,17 +918,13 @@ def _lean_loop(
     Returns (C, Eth sum, time, smallest dt).
     """
     ce, ct, cd, cg = cols
-    lim_axis, beta, inv_beta, z2, lims = pars
     d = f2.shape[1]
     for k in range(f2.shape[0]):
         h = dt[k]
         time += h
         hmin = min(hmin, h)
         p, vsq, fsq, vabs, fabs = _reduce(f2, v, k, d)
-        use_series, qi = _split(caus, vsq, fsq, h, beta, inv_beta, z2)
-        cp = c + p * h
-        qn = q + qi
-        dd, gain, flag = _damper(cp, -qn, use_series, vsq, fsq, vabs, fabs, h, lim_axis, has_lim, lims)
+        cp, qn, dd, gain, flag = _lean_step(c, q, p, vsq, fsq, vabs, fabs, h, pars, caus, has_lim)
         buf[k, ct] = -qn  # ct == ce when there is no threshold column
         buf[k, ce] = cp
         buf[k, cd] = dd
@@ -917,7 +935,7 @@ def _lean_loop(
     return c, q, time, hmin
 
 
-_HELPERS = (_reduce, _split, _damper, _free_motion, _window_start, _lean_loop)
+_HELPERS = (_reduce, _split, _damper, _lean_step, _free_motion, _window_start, _lean_loop)
 
 
 def _pc_kernel(

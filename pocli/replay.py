@@ -33,10 +33,9 @@ from pocli.controller import (
     TwoPortTrace,
     _check_inputs,
     _compiled_kernel,
-    _damper,
     _huge_empty,
+    _lean_step,
     _params,
-    _split,
     check_two_port_variant,
     run,
     run_two_port,
@@ -516,6 +515,8 @@ def _compiled_passes() -> tuple[Callable[..., Any], ...] | None:
 
     register_jitable(inline="always")(_leaf_sum)
     register_jitable(inline="always")(_push)
+    register_jitable(inline="always")(_push_leaves)
+    register_jitable(inline="always")(_port_outputs)
     register_jitable(inline="always")(_figures_loop)
     only = njit_cached(_figures_only, error_model="numpy")  # the PC kernel's division model (every one guarded)
     fns = (first, compiled(_flow_pass), only, compiled(_pairwise_plan))
@@ -608,6 +609,44 @@ def _push(vals: FloatArray, depth: int, x: float, merges: int) -> int:
     return depth
 
 
+def _push_leaves(
+    v_sq: FloatArray,
+    v_s: FloatArray,
+    v_d: FloatArray,
+    depth: int,
+    t_sq: FloatArray,
+    t_s: FloatArray,
+    t_d: FloatArray,
+    m: int,
+    merges: int,
+    sq: bool,
+    sat: bool,
+) -> int:
+    """:func:`_push` one leaf of ``m`` numbers onto each of the figures' three sums: ``fpc**2`` (0.0 unless ``sq``),
+    the saturated samples' dt (0.0 unless one of them saturated: the sum of a leaf of zeros) and ``d``."""
+    _push(v_sq, depth, _leaf_sum(t_sq, m) if sq else 0.0, merges)
+    _push(v_s, depth, _leaf_sum(t_s, m) if sat else 0.0, merges)
+    return _push(v_d, depth, _leaf_sum(t_d, m), merges)
+
+
+def _port_outputs(
+    gain: float, mode: int, v: float, f2: float, f_max: float, v_max: float, series: bool, para: bool
+) -> tuple[float, float]:
+    """One sample's series PC force and parallel PC speed as :class:`PCTrace` forms them: ``fpc = alpha v``
+    clamped to ``f_max`` and ``min(|f2 / alpha|, v_max)`` (0.0 for an element the causality lacks)."""
+    x = 0.0
+    y = 0.0
+    if series:
+        a = gain if mode == 1 else 0.0
+        x = a * v
+        x = max(x, -f_max)
+        x = min(x, f_max)
+    if para:
+        g = gain if mode == 2 else 0.0
+        y = min(abs(g * f2), v_max)
+    return x, y
+
+
 def _first_pass(
     gain: FloatArray,
     energy: FloatArray,
@@ -664,16 +703,10 @@ def _first_pass(
             if code >= 4:
                 n_sat += 1
             t_s[k] = dt[i] if code >= 4 else 0.0
-            if series:
-                a = gain[i] if mode == 1 else 0.0
-                x = a * v[i]
-                x = max(x, -f_max)
-                x = min(x, f_max)
-                t_sq[k] = x * x
-                peak_f = max(peak_f, abs(x))
-            if para:
-                g = gain[i] if mode == 2 else 0.0
-                peak_v = max(peak_v, min(abs(g * f2[i]), v_max))
+            x, y = _port_outputs(gain[i], mode, v[i], f2[i], f_max, v_max, series, para)
+            t_sq[k] = x * x
+            peak_f = max(peak_f, abs(x))
+            peak_v = max(peak_v, y)
             d = diss[i]
             t_d[k] = d
             c = energy[i] + d
@@ -686,9 +719,7 @@ def _first_pass(
                 n_live += 1
                 if p > power or math.isnan(p):
                     power = p
-        _push(v_sq, vp, _leaf_sum(t_sq, m) if series else 0.0, merges[j])
-        _push(v_s, vp, _leaf_sum(t_s, m) if n_sat > sat0 else 0.0, merges[j])  # a leaf of zeros sums to 0.0
-        vp = _push(v_d, vp, _leaf_sum(t_d, m), merges[j])
+        vp = _push_leaves(v_sq, v_s, v_d, vp, t_sq, t_s, t_d, m, merges[j], series, n_sat > sat0)
         lo += m
     res[0] = peak_f
     res[1] = peak_v
@@ -725,7 +756,7 @@ def _figures_loop(
     margin: FloatArray,
     pw: FloatArray,
     res: FloatArray,
-    pars: tuple[float, float, float, tuple[float, float, float, float, float, float]],
+    pars: tuple[bool, float, float, float, tuple[float, float, float, float, float, float]],
     caus: int,
     has_lim: bool,
     has_thr: bool,
@@ -743,7 +774,7 @@ def _figures_loop(
     ``res`` (see :func:`_figures_only`) gets the figures and the final state.
     """
     lens, merges, flens, fmerges = plan
-    beta, inv_beta, z2, lims = pars
+    lims = pars[4]
     f_max = lims[4]
     v_max = lims[5]
     series = caus != 1
@@ -800,12 +831,8 @@ def _figures_loop(
             hmin = min(hmin, h)
             fi = f2[i]
             vi = v[i]
-            vsq = vi * vi
-            fsq = fi * fi
-            use_series, qi = _split(caus, vsq, fsq, h, beta, inv_beta, z2)
-            cp = c + (fi * vi) * h
-            qn = q + qi
-            dd, gain, flag = _damper(cp, -qn, use_series, vsq, fsq, abs(vi), abs(fi), h, True, has_lim, lims)
+            p_in = fi * vi
+            cp, qn, dd, gain, flag = _lean_step(c, q, p_in, vi * vi, fi * fi, abs(vi), abs(fi), h, pars, caus, has_lim)
             c = cp + dd
             q = qn
             # the figures: _first_pass on this sample
@@ -813,16 +840,10 @@ def _figures_loop(
             n_acting += mode != 0
             n_sat += flag >= 4
             t_s[k] = h if flag >= 4 else 0.0
-            if series:
-                a = gain if mode == 1 else 0.0
-                x = a * vi
-                x = max(x, -f_max)
-                x = min(x, f_max)
-                t_sq[k] = x * x
-                peak_f = max(peak_f, abs(x))
-            if para:
-                g = gain if mode == 2 else 0.0
-                peak_v = max(peak_v, min(abs(g * fi), v_max))
+            x, y = _port_outputs(gain, mode, vi, fi, f_max, v_max, series, para)
+            t_sq[k] = x * x
+            peak_f = max(peak_f, abs(x))
+            peak_v = max(peak_v, y)
             t_d[k] = dd
             # branch-free from here (selects): a mispredicted branch costs more than the arithmetic
             live = (not gapped) | (h > 0.0)
@@ -865,9 +886,7 @@ def _figures_loop(
                     fj += 1
                     fk = 0
             prev = c
-        _push(v_sq, vp, _leaf_sum(t_sq, m), merges[j])
-        _push(v_s, vp, _leaf_sum(t_s, m) if n_sat > sat0 else 0.0, merges[j])  # a leaf of zeros sums to 0.0
-        vp = _push(v_d, vp, _leaf_sum(t_d, m), merges[j])
+        vp = _push_leaves(v_sq, v_s, v_d, vp, t_sq, t_s, t_d, m, merges[j], True, n_sat > sat0)
         lo += m
     # PCTrace.carried_final_J of the last sample
     short = ((-qn if has_thr else 0.0) - cp) - dd
@@ -924,7 +943,7 @@ def _figures_only(
     f_max = fpar[1]
     v_max = fpar[4]
     lims = (fpar[3] * fpar[3], fpar[6] * fpar[6], fpar[2], fpar[5], f_max, v_max)
-    pars = (beta, 1.0 / beta if beta > 0.0 else 0.0, fpar[7] * fpar[7], lims)
+    pars = (True, beta, 1.0 / beta if beta > 0.0 else 0.0, fpar[7] * fpar[7], lims)  # one axis: |v| is the norm
     has_lim = f_max < math.inf or v_max < math.inf
     has_thr = beta > 0.0
     if caus == 0 and has_lim:
