@@ -518,6 +518,42 @@ class PCVariant:
         return new_state, out
 
 
+def _threshold_of(variant: PCVariant, f2: FloatArray, v: FloatArray, dt: FloatArray, credit0: float) -> FloatArray:
+    """``Eth(n)`` of one PO without window or reset, from the inputs (eq. 24): ``-(credit0 + sum_{k<=n} q(k))``.
+
+    ``q(k)`` is :func:`_split`'s increment with the kernel's operations and
+    in its order (``|v|^2`` summed over the axes from the first, ``beta |v|^2
+    dt``, ``|f2|^2 / beta dt``, the hybrid's smaller one as Python's ``min``
+    picks it) and ``np.cumsum`` adds them one after the other from ``credit0``
+    as the kernel does: the kernel's numbers bit for bit.
+    """
+    n = dt.shape[0]
+    beta = float(variant.beta)
+    inv_beta = 1.0 / beta if beta > 0.0 else 0.0
+
+    def sq(x: FloatArray) -> FloatArray:
+        x2 = x.reshape(n, -1)
+        out: FloatArray = x2[:, 0] * x2[:, 0]
+        for j in range(1, x2.shape[1]):
+            out += x2[:, j] * x2[:, j]
+        return out
+
+    if variant.causality == "series":
+        q = beta * sq(v)
+    elif variant.causality == "parallel":
+        q = inv_beta * sq(f2)
+    else:
+        a = beta * sq(v)
+        b = inv_beta * sq(f2)
+        q = np.where(b < a, b, a)  # min(a, b)
+    q *= dt
+    if n:
+        q[0] = credit0 + q[0]
+    np.cumsum(q, out=q)
+    np.negative(q, out=q)
+    return q
+
+
 _SCALARS = (float, int, np.floating, np.integer)
 _T = TypeVar("_T")
 
@@ -593,7 +629,10 @@ class PCTrace:
     ``axes="total"`` or a 1-D input and ``(n, d)`` for ``axes="per_axis"``.
     The PO quantities are strided views into one buffer; the port quantities,
     ``alpha``/``conductance`` (from ``gain``) and ``mode``/``saturated`` (from
-    ``flags``) are formed when first read.
+    ``flags``) are formed when first read, and so is ``threshold_J`` of one
+    PO without window or reset (``threshold_column`` None: the kernel does
+    not write it; it is formed from ``f2``, ``v``, ``dt`` and
+    ``credit_start_J``, the threshold sum before the first sample).
 
     Attributes
     ----------
@@ -639,15 +678,26 @@ class PCTrace:
     variant: PCVariant
     gain: FloatArray
     energy_J: FloatArray
-    threshold_J: FloatArray
+    threshold_column: FloatArray | None = field(repr=False)
     dissipated_po_J: FloatArray
     flags: Int8Array = field(repr=False)
     final_state: PCState
     f2: FloatArray = field(repr=False)
     v: FloatArray = field(repr=False)
+    dt: FloatArray | None = field(default=None, repr=False)
+    credit_start_J: float = 0.0
 
     def __len__(self) -> int:
         return int(self.gain.shape[0])
+
+    @cached_property
+    def threshold_J(self) -> FloatArray:
+        # The kernel's column, or (one PO without window or reset: the threshold sum is then a running sum of the
+        # inputs, which the kernel does not write) that sum formed here with the kernel's operations.
+        if self.threshold_column is not None:
+            return self.threshold_column
+        assert self.dt is not None
+        return _threshold_of(self.variant, self.f2, self.v, self.dt, self.credit_start_J)
 
     @cached_property
     def mode(self) -> Int8Array:
@@ -677,7 +727,9 @@ class PCTrace:
         if len(self) == 0:
             return 0.0
         last = slice(-1, None)
-        short = (self.threshold_J[last] - self.energy_J[last]) - self.dissipated_po_J[last]
+        # the threshold after the last sample is the final state's: no need to form the whole array
+        thr = self.threshold_J[last] if self.threshold_column is not None else -self.final_state.credit_J
+        short = (thr - self.energy_J[last]) - self.dissipated_po_J[last]
         flags = self.flags[last]
         held = (flags >= 4) | ((flags & 3) == MODE_IDLE)
         out: FloatArray = np.where(held & (short > 0.0), short, 0.0)
@@ -1428,8 +1480,11 @@ def run(
         hist_c[:h0] = state.hist_c
         hist_q[:h0] = state.hist_q
     # Column layout of the one output buffer (see _pc_kernel); no threshold
-    # column when it is identically 0.
-    has_thr = variant.beta > 0
+    # column when it is identically 0, nor for one PO without window or
+    # reset (the kernel's lean loop), whose threshold PCTrace forms from the
+    # inputs when it is read: 80 MB less to write per 10 M samples.
+    lean = variant.axes == "total" and not windowed and variant.reset == "none" and work.size == 0
+    has_thr = variant.beta > 0 and not lean
     names = ("energy", "thr", "diss", "gain")
     cols: dict[str, int] = {}
     width = 0
@@ -1488,22 +1543,31 @@ def run(
         view: FloatArray = buf[:, c] if squeeze else buf[:, c : c + m]
         return view
 
-    threshold = po("thr") if has_thr else np.zeros(n if squeeze else (n, m))
+    if has_thr:
+        threshold: FloatArray | None = po("thr")
+    elif variant.beta > 0:
+        threshold = None  # PCTrace.threshold_J, from the inputs
+    else:
+        threshold = np.zeros(n if squeeze else (n, m))
     # Views, so that marking them read-only leaves the caller's arrays alone.
     f2_in = (f2d[:, 0] if one_d else f2d).view()
     v_in = (v2d[:, 0] if one_d else v2d).view()
+    dt_in = dta.view()
     f2_in.flags.writeable = False
     v_in.flags.writeable = False
+    dt_in.flags.writeable = False
     return PCTrace(
         variant=variant,
         gain=po("gain"),
         energy_J=po("energy"),
-        threshold_J=threshold,
+        threshold_column=threshold,
         dissipated_po_J=po("diss"),
         flags=flags[:, 0] if squeeze else flags,
         final_state=new_state,
         f2=f2_in,
         v=v_in,
+        dt=dt_in,
+        credit_start_J=float(state.credit_J[0]),
     )
 
 

@@ -777,9 +777,44 @@ def test_large_outputs_start_at_a_huge_page_boundary() -> None:
     assert trace.energy_J.ctypes.data % (2 << 20) == 0
 
 
+LEAN_THRESHOLDS = ["series:beta=35,f_max=20", "parallel:beta=35,v_max=0.05", "hybrid:beta=35", "hybrid:beta=3,z_ref=4"]
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("dim", [1, 3])
+@pytest.mark.parametrize("spec", LEAN_THRESHOLDS)
+def test_a_threshold_formed_from_the_inputs_is_the_kernels_bit_for_bit(engine: Engine, dim: int, spec: str) -> None:
+    """One PO without window or reset: run() writes no threshold column, PCTrace forms it when read."""
+    n = 20_000 if engine == "numba" else 2_000
+    rng = np.random.default_rng(dim)
+    v = 0.2 * rng.standard_normal((n, dim))
+    f2 = -50.0 * v + 5.0 * rng.standard_normal((n, dim))
+    dt = rng.uniform(1e-4, 2e-3, n)
+    dt[n // 3 : n // 3 + 50] = 0.0  # a split time gap: no step
+    if dim == 1:
+        f2, v = f2[:, 0], v[:, 0]
+    variant = PCVariant.from_spec(spec)
+    # the same PO through the full loop, which writes the threshold column (a window longer than the run)
+    ref = run(PCVariant.from_spec(spec + ",window_s=1e9"), f2, v, dt, engine=engine, check=False)
+    got = run(variant, f2, v, dt, engine=engine, check=False)
+    assert got.threshold_column is None and ref.threshold_column is not None
+    assert ref.threshold_J.min() < -0.1  # a threshold that grows: not all zeros
+    assert_array_equal(got.threshold_J, ref.threshold_J)
+    assert_array_equal(got.carried_J, ref.carried_J)
+    assert got.carried_final_J == ref.carried_final_J
+    # continued from a state: the second piece starts from the first's threshold sum
+    k = n // 2
+    one = run(variant, f2[:k], v[:k], dt[:k], engine=engine, check=False)
+    two = run(variant, f2[k:], v[k:], dt[k:], engine=engine, check=False, state=one.final_state)
+    assert two.credit_start_J == one.final_state.credit_J[0] > 0.0
+    assert_array_equal(np.concatenate([one.threshold_J, two.threshold_J]), ref.threshold_J)
+
+
 def test_empty_input() -> None:
     trace = run(PCVariant(), np.zeros(0), np.zeros(0), np.zeros(0))
     assert len(trace) == 0 and trace.energy_J.shape == (0,)
+    thr = run(PCVariant(beta=2.0), np.zeros(0), np.zeros(0), np.zeros(0))
+    assert thr.threshold_J.shape == (0,) and thr.carried_final_J == 0.0
     assert math.isclose(trace.final_state.time_s, 0.0)
 
 
