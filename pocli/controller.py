@@ -532,7 +532,7 @@ def _threshold_of(variant: PCVariant, f2: FloatArray, v: FloatArray, dt: FloatAr
     inv_beta = 1.0 / beta if beta > 0.0 else 0.0
 
     def sq(x: FloatArray) -> FloatArray:
-        x2 = x.reshape(n, -1)
+        x2 = x if x.ndim == 2 else x[:, None]
         out: FloatArray = x2[:, 0] * x2[:, 0]
         for j in range(1, x2.shape[1]):
             out += x2[:, j] * x2[:, j]
@@ -745,9 +745,16 @@ class PCTrace:
         out: FloatArray = np.where(self.mode == MODE_PARALLEL, self.gain, 0.0)
         return out
 
-    def _port(self, gain: FloatArray, x: FloatArray, limit: float | None) -> FloatArray:
-        g = gain if (gain.ndim == x.ndim) else gain[:, None]
-        out: FloatArray = g * x
+    def _port(self, name: str, code: int, x: FloatArray, limit: float | None) -> FloatArray:
+        """``gain * x`` of the element ``code`` (``alpha`` or ``conductance``, by ``name``), clamped to ``limit``."""
+        out: FloatArray
+        if name not in self.__dict__ and self.gain.ndim == x.ndim:
+            # alpha (or conductance) not read yet: formed in the output array itself, then times x in place
+            out = np.where(self.mode == code, self.gain, 0.0)
+            np.multiply(out, x, out=out)
+        else:
+            gain = getattr(self, name)
+            out = (gain if (gain.ndim == x.ndim) else gain[:, None]) * x
         if limit is not None:
             # Rounding can put alpha * v one ulp past f_max. (In place: no second array of n.)
             np.maximum(out, -limit, out=out)
@@ -758,13 +765,13 @@ class PCTrace:
     def fpc(self) -> FloatArray:
         if self.variant.causality == "parallel":
             return np.zeros(self.v.shape)
-        return self._port(self.alpha, self.v, self.variant.f_max)
+        return self._port("alpha", MODE_SERIES, self.v, self.variant.f_max)
 
     @cached_property
     def vpc(self) -> FloatArray:
         if self.variant.causality == "series":
             return np.zeros(self.v.shape)
-        return self._port(self.conductance, self.f2, self.variant.v_max)
+        return self._port("conductance", MODE_PARALLEL, self.f2, self.variant.v_max)
 
     @cached_property
     def f_out(self) -> FloatArray:
