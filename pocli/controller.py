@@ -673,6 +673,10 @@ class PCTrace:
     final_state
         State after the last sample, to continue with :meth:`PCVariant.step`
         or another :func:`run`.
+    threshold_column
+        The kernel's ``Eth`` column, or None where ``threshold_J`` is formed
+        from ``f2``, ``v``, ``dt`` (the run's steps) and ``credit_start_J``
+        (the threshold sum of the state the run started from) when read.
     """
 
     variant: PCVariant
@@ -696,7 +700,8 @@ class PCTrace:
         # inputs, which the kernel does not write) that sum formed here with the kernel's operations.
         if self.threshold_column is not None:
             return self.threshold_column
-        assert self.dt is not None
+        if self.dt is None:
+            raise UsageError("a PCTrace without threshold_column needs dt (the run's steps) to form threshold_J")
         return _threshold_of(self.variant, self.f2, self.v, self.dt, self.credit_start_J)
 
     @cached_property

@@ -7,6 +7,7 @@ open-loop, a dual admittance example and a trajectory that stops.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import subprocess
@@ -808,6 +809,8 @@ def test_a_threshold_formed_from_the_inputs_is_the_kernels_bit_for_bit(engine: E
     two = run(variant, f2[k:], v[k:], dt[k:], engine=engine, check=False, state=one.final_state)
     assert two.credit_start_J == one.final_state.credit_J[0] > 0.0
     assert_array_equal(np.concatenate([one.threshold_J, two.threshold_J]), ref.threshold_J)
+    with pytest.raises(UsageError, match="without threshold_column needs dt"):
+        _ = dataclasses.replace(got, dt=None).threshold_J
 
 
 def test_empty_input() -> None:
