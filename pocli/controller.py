@@ -518,6 +518,42 @@ class PCVariant:
         return new_state, out
 
 
+def _threshold_of(variant: PCVariant, f2: FloatArray, v: FloatArray, dt: FloatArray, credit0: float) -> FloatArray:
+    """``Eth(n)`` of one PO without window or reset, from the inputs (eq. 24): ``-(credit0 + sum_{k<=n} q(k))``.
+
+    ``q(k)`` is :func:`_split`'s increment with the kernel's operations and
+    in its order (``|v|^2`` summed over the axes from the first, ``beta |v|^2
+    dt``, ``|f2|^2 / beta dt``, the hybrid's smaller one as Python's ``min``
+    picks it) and ``np.cumsum`` adds them one after the other from ``credit0``
+    as the kernel does: the kernel's numbers bit for bit.
+    """
+    n = dt.shape[0]
+    beta = float(variant.beta)
+    inv_beta = 1.0 / beta if beta > 0.0 else 0.0
+
+    def sq(x: FloatArray) -> FloatArray:
+        x2 = x if x.ndim == 2 else x[:, None]
+        out: FloatArray = x2[:, 0] * x2[:, 0]
+        for j in range(1, x2.shape[1]):
+            out += x2[:, j] * x2[:, j]
+        return out
+
+    if variant.causality == "series":
+        q = beta * sq(v)
+    elif variant.causality == "parallel":
+        q = inv_beta * sq(f2)
+    else:
+        a = beta * sq(v)
+        b = inv_beta * sq(f2)
+        q = np.where(b < a, b, a)  # min(a, b)
+    q *= dt
+    if n:
+        q[0] = credit0 + q[0]
+    np.cumsum(q, out=q)
+    np.negative(q, out=q)
+    return q
+
+
 _SCALARS = (float, int, np.floating, np.integer)
 _T = TypeVar("_T")
 
@@ -593,7 +629,10 @@ class PCTrace:
     ``axes="total"`` or a 1-D input and ``(n, d)`` for ``axes="per_axis"``.
     The PO quantities are strided views into one buffer; the port quantities,
     ``alpha``/``conductance`` (from ``gain``) and ``mode``/``saturated`` (from
-    ``flags``) are formed when first read.
+    ``flags``) are formed when first read, and so is ``threshold_J`` of one
+    PO without window or reset (``threshold_column`` None: the kernel does
+    not write it; it is formed from ``f2``, ``v``, ``dt`` and
+    ``credit_start_J``, the threshold sum before the first sample).
 
     Attributes
     ----------
@@ -634,20 +673,36 @@ class PCTrace:
     final_state
         State after the last sample, to continue with :meth:`PCVariant.step`
         or another :func:`run`.
+    threshold_column
+        The kernel's ``Eth`` column, or None where ``threshold_J`` is formed
+        from ``f2``, ``v``, ``dt`` (the run's steps) and ``credit_start_J``
+        (the threshold sum of the state the run started from) when read.
     """
 
     variant: PCVariant
     gain: FloatArray
     energy_J: FloatArray
-    threshold_J: FloatArray
+    threshold_column: FloatArray | None = field(repr=False)
     dissipated_po_J: FloatArray
     flags: Int8Array = field(repr=False)
     final_state: PCState
     f2: FloatArray = field(repr=False)
     v: FloatArray = field(repr=False)
+    dt: FloatArray | None = field(default=None, repr=False)
+    credit_start_J: float = 0.0
 
     def __len__(self) -> int:
         return int(self.gain.shape[0])
+
+    @cached_property
+    def threshold_J(self) -> FloatArray:
+        # The kernel's column, or (one PO without window or reset: the threshold sum is then a running sum of the
+        # inputs, which the kernel does not write) that sum formed here with the kernel's operations.
+        if self.threshold_column is not None:
+            return self.threshold_column
+        if self.dt is None:
+            raise UsageError("a PCTrace without threshold_column needs dt (the run's steps) to form threshold_J")
+        return _threshold_of(self.variant, self.f2, self.v, self.dt, self.credit_start_J)
 
     @cached_property
     def mode(self) -> Int8Array:
@@ -677,7 +732,9 @@ class PCTrace:
         if len(self) == 0:
             return 0.0
         last = slice(-1, None)
-        short = (self.threshold_J[last] - self.energy_J[last]) - self.dissipated_po_J[last]
+        # the threshold after the last sample is the final state's: no need to form the whole array
+        thr = self.threshold_J[last] if self.threshold_column is not None else -self.final_state.credit_J
+        short = (thr - self.energy_J[last]) - self.dissipated_po_J[last]
         flags = self.flags[last]
         held = (flags >= 4) | ((flags & 3) == MODE_IDLE)
         out: FloatArray = np.where(held & (short > 0.0), short, 0.0)
@@ -693,9 +750,16 @@ class PCTrace:
         out: FloatArray = np.where(self.mode == MODE_PARALLEL, self.gain, 0.0)
         return out
 
-    def _port(self, gain: FloatArray, x: FloatArray, limit: float | None) -> FloatArray:
-        g = gain if (gain.ndim == x.ndim) else gain[:, None]
-        out: FloatArray = g * x
+    def _port(self, name: str, code: int, x: FloatArray, limit: float | None) -> FloatArray:
+        """``gain * x`` of the element ``code`` (``alpha`` or ``conductance``, by ``name``), clamped to ``limit``."""
+        out: FloatArray
+        if name not in self.__dict__ and self.gain.ndim == x.ndim:
+            # alpha (or conductance) not read yet: formed in the output array itself, then times x in place
+            out = np.where(self.mode == code, self.gain, 0.0)
+            np.multiply(out, x, out=out)
+        else:
+            gain = getattr(self, name)
+            out = (gain if (gain.ndim == x.ndim) else gain[:, None]) * x
         if limit is not None:
             # Rounding can put alpha * v one ulp past f_max. (In place: no second array of n.)
             np.maximum(out, -limit, out=out)
@@ -706,13 +770,13 @@ class PCTrace:
     def fpc(self) -> FloatArray:
         if self.variant.causality == "parallel":
             return np.zeros(self.v.shape)
-        return self._port(self.alpha, self.v, self.variant.f_max)
+        return self._port("alpha", MODE_SERIES, self.v, self.variant.f_max)
 
     @cached_property
     def vpc(self) -> FloatArray:
         if self.variant.causality == "series":
             return np.zeros(self.v.shape)
-        return self._port(self.conductance, self.f2, self.variant.v_max)
+        return self._port("conductance", MODE_PARALLEL, self.f2, self.variant.v_max)
 
     @cached_property
     def f_out(self) -> FloatArray:
@@ -860,6 +924,28 @@ def _damper(
     return dd, gain, md + 4 * int(clamped)
 
 
+def _lean_step(
+    c: float,
+    q: float,
+    p: float,
+    vsq: float,
+    fsq: float,
+    vabs: float,
+    fabs: float,
+    h: float,
+    pars: tuple[bool, float, float, float, tuple[float, float, float, float, float, float]],
+    caus: int,
+    has_lim: bool,
+) -> tuple[float, float, float, float, int]:
+    """One sample of one PO without window or reset: ``(E, Eth sum, d, gain, flag)`` from ``C(n-1)``, its sum."""
+    lim_axis, beta, inv_beta, z2, lims = pars
+    use_series, qi = _split(caus, vsq, fsq, h, beta, inv_beta, z2)
+    cp = c + p * h
+    qn = q + qi
+    dd, gain, flag = _damper(cp, -qn, use_series, vsq, fsq, vabs, fabs, h, lim_axis, has_lim, lims)
+    return cp, qn, dd, gain, flag
+
+
 def _free_motion(fsq: float, h: float, quiet: float, f_free: float, t_free: float) -> tuple[float, bool]:
     """Free-motion detector on the whole force vector (Sec. VI): the quiet time and whether to reset."""
     if math.sqrt(fsq) < f_free:
@@ -896,17 +982,13 @@ def _lean_loop(
     Returns (C, Eth sum, time, smallest dt).
     """
     ce, ct, cd, cg = cols
-    lim_axis, beta, inv_beta, z2, lims = pars
     d = f2.shape[1]
     for k in range(f2.shape[0]):
         h = dt[k]
         time += h
         hmin = min(hmin, h)
         p, vsq, fsq, vabs, fabs = _reduce(f2, v, k, d)
-        use_series, qi = _split(caus, vsq, fsq, h, beta, inv_beta, z2)
-        cp = c + p * h
-        qn = q + qi
-        dd, gain, flag = _damper(cp, -qn, use_series, vsq, fsq, vabs, fabs, h, lim_axis, has_lim, lims)
+        cp, qn, dd, gain, flag = _lean_step(c, q, p, vsq, fsq, vabs, fabs, h, pars, caus, has_lim)
         buf[k, ct] = -qn  # ct == ce when there is no threshold column
         buf[k, ce] = cp
         buf[k, cd] = dd
@@ -917,7 +999,7 @@ def _lean_loop(
     return c, q, time, hmin
 
 
-_HELPERS = (_reduce, _split, _damper, _free_motion, _window_start, _lean_loop)
+_HELPERS = (_reduce, _split, _damper, _lean_step, _free_motion, _window_start, _lean_loop)
 
 
 def _pc_kernel(
@@ -1410,8 +1492,11 @@ def run(
         hist_c[:h0] = state.hist_c
         hist_q[:h0] = state.hist_q
     # Column layout of the one output buffer (see _pc_kernel); no threshold
-    # column when it is identically 0.
-    has_thr = variant.beta > 0
+    # column when it is identically 0, nor for one PO without window or
+    # reset (the kernel's lean loop), whose threshold PCTrace forms from the
+    # inputs when it is read: 80 MB less to write per 10 M samples.
+    lean = variant.axes == "total" and not windowed and variant.reset == "none" and work.size == 0
+    has_thr = variant.beta > 0 and not lean
     names = ("energy", "thr", "diss", "gain")
     cols: dict[str, int] = {}
     width = 0
@@ -1470,22 +1555,31 @@ def run(
         view: FloatArray = buf[:, c] if squeeze else buf[:, c : c + m]
         return view
 
-    threshold = po("thr") if has_thr else np.zeros(n if squeeze else (n, m))
+    if has_thr:
+        threshold: FloatArray | None = po("thr")
+    elif variant.beta > 0:
+        threshold = None  # PCTrace.threshold_J, from the inputs
+    else:
+        threshold = np.zeros(n if squeeze else (n, m))
     # Views, so that marking them read-only leaves the caller's arrays alone.
     f2_in = (f2d[:, 0] if one_d else f2d).view()
     v_in = (v2d[:, 0] if one_d else v2d).view()
+    dt_in = dta.view()
     f2_in.flags.writeable = False
     v_in.flags.writeable = False
+    dt_in.flags.writeable = False
     return PCTrace(
         variant=variant,
         gain=po("gain"),
         energy_J=po("energy"),
-        threshold_J=threshold,
+        threshold_column=threshold,
         dissipated_po_J=po("diss"),
         flags=flags[:, 0] if squeeze else flags,
         final_state=new_state,
         f2=f2_in,
         v=v_in,
+        dt=dt_in,
+        credit_start_J=float(state.credit_J[0]),
     )
 
 

@@ -33,10 +33,9 @@ from pocli.controller import (
     TwoPortTrace,
     _check_inputs,
     _compiled_kernel,
-    _damper,
     _huge_empty,
+    _lean_step,
     _params,
-    _split,
     check_two_port_variant,
     run,
     run_two_port,
@@ -417,7 +416,7 @@ def _figures_numpy(tr: PCTrace, dt: FloatArray, live: npt.NDArray[np.bool_] | No
         float(np.max(np.abs(vpc))) if vpc.size else 0.0,
         _peak_power(tr.dissipated_J, dt, live),
         int(np.count_nonzero(tr.mode)),
-        float(np.dot(saturated.astype(np.float64), dt)),
+        float(np.sum(np.where(saturated, dt, 0.0))),
         float(np.sum(tr.dissipated_J)),
     )
 
@@ -442,7 +441,7 @@ class _Scratch:
         """The pairwise plans (:func:`_pairwise_plan`) of n numbers and of n - 1: ``(lens, merges, ...)``."""
         if self.plan_n != n:
             fns = _compiled_passes()
-            make = fns[4] if fns is not None else _pairwise_plan
+            make = fns[3] if fns is not None else _pairwise_plan
             out = []
             for size in (n, n - 1):
                 lens = np.empty(size // 64 + 2, np.int64)
@@ -471,7 +470,7 @@ def _figures_fused(variant: PCVariant, tr: PCTrace, dt: FloatArray, gapped: bool
     fns = _compiled_passes()
     if fns is None:
         return None
-    first, flow_pass, sat_pass = fns[:3]
+    first, flow_pass = fns[:2]
     series = variant.causality != "parallel"
     para = variant.causality != "series"
     has_thr = variant.beta > 0
@@ -488,7 +487,7 @@ def _figures_fused(variant: PCVariant, tr: PCTrace, dt: FloatArray, gapped: bool
         lens, merges, margin, controlled, res,
     )  # fmt: skip
     sum_absd = _quiet(flow_pass, controlled, flens, fmerges)
-    peak_f, peak_v, c0, power, n_live, n_acting, n_sat, sum_sq, sum_d = (float(x) for x in res[:9])
+    peak_f, peak_v, c0, power, n_live, n_acting, _, sum_sq, sum_d, sat_s = (float(x) for x in res)
     flow_J = float(abs(np.float64(c0)) + sum_absd)
     rms_f = math.sqrt(sum_sq / n) if series else 0.0
     if n_live == 0.0:
@@ -496,11 +495,6 @@ def _figures_fused(variant: PCVariant, tr: PCTrace, dt: FloatArray, gapped: bool
     elif not (power != 0.0 and math.isfinite(power)):
         live = dt > 0.0 if gapped else None
         power = _peak_power(tr.dissipated_J, dt, live)
-    sat_s = 0.0
-    if n_sat > 0.0:
-        ones = controlled if has_thr else scratch.get("controlled", n)
-        sat_pass(tr.flags, ones)
-        sat_s = float(np.dot(ones, dt))
     return margin, flow_J, peak_f, rms_f, peak_v, power, int(n_acting), sat_s, sum_d
 
 
@@ -508,8 +502,8 @@ _PASSES: list[tuple[Callable[..., Any], ...]] = []
 
 
 def _compiled_passes() -> tuple[Callable[..., Any], ...] | None:
-    """The compiled :func:`_first_pass`, :func:`_flow_pass`, :func:`_saturated_as_float`, :func:`_figures_only`
-    and :func:`_pairwise_plan` (None without numba)."""
+    """The compiled :func:`_first_pass`, :func:`_flow_pass`, :func:`_figures_only` and :func:`_pairwise_plan`
+    (None without numba)."""
     if _PASSES:
         return _PASSES[0]
     first = compiled(_first_pass)
@@ -521,9 +515,11 @@ def _compiled_passes() -> tuple[Callable[..., Any], ...] | None:
 
     register_jitable(inline="always")(_leaf_sum)
     register_jitable(inline="always")(_push)
+    register_jitable(inline="always")(_push_leaves)
+    register_jitable(inline="always")(_port_outputs)
     register_jitable(inline="always")(_figures_loop)
     only = njit_cached(_figures_only, error_model="numpy")  # the PC kernel's division model (every one guarded)
-    fns = (first, compiled(_flow_pass), compiled(_saturated_as_float), only, compiled(_pairwise_plan))
+    fns = (first, compiled(_flow_pass), only, compiled(_pairwise_plan))
     _PASSES.append(fns)
     return fns
 
@@ -613,6 +609,44 @@ def _push(vals: FloatArray, depth: int, x: float, merges: int) -> int:
     return depth
 
 
+def _push_leaves(
+    v_sq: FloatArray,
+    v_s: FloatArray,
+    v_d: FloatArray,
+    depth: int,
+    t_sq: FloatArray,
+    t_s: FloatArray,
+    t_d: FloatArray,
+    m: int,
+    merges: int,
+    sq: bool,
+    sat: bool,
+) -> int:
+    """:func:`_push` one leaf of ``m`` numbers onto each of the figures' three sums: ``fpc**2`` (0.0 unless ``sq``),
+    the saturated samples' dt (0.0 unless one of them saturated: the sum of a leaf of zeros) and ``d``."""
+    _push(v_sq, depth, _leaf_sum(t_sq, m) if sq else 0.0, merges)
+    _push(v_s, depth, _leaf_sum(t_s, m) if sat else 0.0, merges)
+    return _push(v_d, depth, _leaf_sum(t_d, m), merges)
+
+
+def _port_outputs(
+    gain: float, mode: int, v: float, f2: float, f_max: float, v_max: float, series: bool, para: bool
+) -> tuple[float, float]:
+    """One sample's series PC force and parallel PC speed as :class:`PCTrace` forms them: ``fpc = alpha v``
+    clamped to ``f_max`` and ``min(|f2 / alpha|, v_max)`` (0.0 for an element the causality lacks)."""
+    x = 0.0
+    y = 0.0
+    if series:
+        a = gain if mode == 1 else 0.0
+        x = a * v
+        x = max(x, -f_max)
+        x = min(x, f_max)
+    if para:
+        g = gain if mode == 2 else 0.0
+        y = min(abs(g * f2), v_max)
+    return x, y
+
+
 def _first_pass(
     gain: FloatArray,
     energy: FloatArray,
@@ -639,7 +673,7 @@ def _first_pass(
     Writes ``controlled = E + d`` and ``margin = (E + d) - Eth`` (they may be
     one array when there is no threshold); ``res = [max |fpc|, max |vpc|,
     E(0) + d(0), max d/dt over live steps, live steps, acting, saturated,
-    sum fpc**2, sum d]``, the sums in numpy's pairwise order: the samples are
+    sum fpc**2, sum d, sum of dt where saturated]``, the sums in numpy's pairwise order: the samples are
     visited leaf by leaf of :func:`_pairwise_plan` (``lens``, ``merges``: the
     plan of n numbers).
     """
@@ -651,12 +685,15 @@ def _first_pass(
     n_sat = 0
     t_sq = np.empty(_BLOCK)
     t_d = np.empty(_BLOCK)
+    t_s = np.empty(_BLOCK)
     v_sq = np.empty(64)
     v_d = np.empty(64)
+    v_s = np.empty(64)
     vp = 0
     lo = 0
     for j in range(lens.shape[0]):
         m = lens[j]
+        sat0 = n_sat
         for k in range(m):
             i = lo + k
             code = flags[i]
@@ -665,16 +702,11 @@ def _first_pass(
                 n_acting += 1
             if code >= 4:
                 n_sat += 1
-            if series:
-                a = gain[i] if mode == 1 else 0.0
-                x = a * v[i]
-                x = max(x, -f_max)
-                x = min(x, f_max)
-                t_sq[k] = x * x
-                peak_f = max(peak_f, abs(x))
-            if para:
-                g = gain[i] if mode == 2 else 0.0
-                peak_v = max(peak_v, min(abs(g * f2[i]), v_max))
+            t_s[k] = dt[i] if code >= 4 else 0.0
+            x, y = _port_outputs(gain[i], mode, v[i], f2[i], f_max, v_max, series, para)
+            t_sq[k] = x * x
+            peak_f = max(peak_f, abs(x))
+            peak_v = max(peak_v, y)
             d = diss[i]
             t_d[k] = d
             c = energy[i] + d
@@ -687,8 +719,7 @@ def _first_pass(
                 n_live += 1
                 if p > power or math.isnan(p):
                     power = p
-        _push(v_sq, vp, _leaf_sum(t_sq, m) if series else 0.0, merges[j])
-        vp = _push(v_d, vp, _leaf_sum(t_d, m), merges[j])
+        vp = _push_leaves(v_sq, v_s, v_d, vp, t_sq, t_s, t_d, m, merges[j], series, n_sat > sat0)
         lo += m
     res[0] = peak_f
     res[1] = peak_v
@@ -699,6 +730,7 @@ def _first_pass(
     res[6] = n_sat
     res[7] = v_sq[0]
     res[8] = v_d[0]
+    res[9] = v_s[0]
 
 
 def _flow_pass(c: FloatArray, lens: npt.NDArray[np.int64], merges: npt.NDArray[np.int64]) -> float:
@@ -721,11 +753,10 @@ def _figures_loop(
     v: FloatArray,
     dt: FloatArray,
     plan: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64]],
-    sat: npt.NDArray[np.int8],
     margin: FloatArray,
     pw: FloatArray,
     res: FloatArray,
-    pars: tuple[float, float, float, tuple[float, float, float, float, float, float]],
+    pars: tuple[bool, float, float, float, tuple[float, float, float, float, float, float]],
     caus: int,
     has_lim: bool,
     has_thr: bool,
@@ -735,31 +766,30 @@ def _figures_loop(
 
     The same float operations as the kernel and then the figures' passes, in
     the same order, on values that stay in registers: no per-sample array is
-    written but three optional ones, each unless it is empty: ``sat`` gets the
-    kernel's flags (mode + 4 if saturated, for the saturation time: numpy's
-    ``dot`` of their 0/1 column with dt), ``margin`` the
+    written but two optional ones, each unless it is empty: ``margin`` the
     margin ``(E + d) - Eth`` (for the zig-zag of its active intervals) and
     ``pw[:live steps]`` the PC power ``d / dt`` of the live steps (for
     numpy's ``max`` of it, when that is a zero of either sign). ``plan`` is the pairwise plan of n numbers (the
-    sums of fpc**2 and d) and that of n - 1 (the flow, ``|diff(E + d)|``).
+    sums of fpc**2, d and the saturated samples' dt) and that of n - 1 (the flow, ``|diff(E + d)|``).
     ``res`` (see :func:`_figures_only`) gets the figures and the final state.
     """
     lens, merges, flens, fmerges = plan
-    beta, inv_beta, z2, lims = pars
+    lims = pars[4]
     f_max = lims[4]
     v_max = lims[5]
     series = caus != 1
     para = caus != 0
-    write_sat = sat.shape[0] > 0
     write_margin = margin.shape[0] > 0
     write_pw = pw.shape[0] > 0
     inf = math.inf
     t_sq = np.zeros(_BLOCK)
     t_d = np.empty(_BLOCK)
     t_f = np.empty(_BLOCK)
+    t_s = np.empty(_BLOCK)
     v_sq = np.empty(64)
     v_d = np.empty(64)
     v_f = np.empty(64)
+    v_s = np.empty(64)
     vp = 0
     fvp = 0
     fj = 0
@@ -772,6 +802,7 @@ def _figures_loop(
     peak_v = 0.0
     power = -inf
     n_live = 0
+    neg0 = 0
     n_acting = 0
     n_sat = 0
     e_min = inf
@@ -791,6 +822,7 @@ def _figures_loop(
     lo = 0
     for j in range(lens.shape[0]):
         m = lens[j]
+        sat0 = n_sat
         for k in range(m):
             i = lo + k
             # the PC: _lean_loop's step, one axis (_reduce's d == 1 case)
@@ -799,30 +831,19 @@ def _figures_loop(
             hmin = min(hmin, h)
             fi = f2[i]
             vi = v[i]
-            vsq = vi * vi
-            fsq = fi * fi
-            use_series, qi = _split(caus, vsq, fsq, h, beta, inv_beta, z2)
-            cp = c + (fi * vi) * h
-            qn = q + qi
-            dd, gain, flag = _damper(cp, -qn, use_series, vsq, fsq, abs(vi), abs(fi), h, True, has_lim, lims)
+            p_in = fi * vi
+            cp, qn, dd, gain, flag = _lean_step(c, q, p_in, vi * vi, fi * fi, abs(vi), abs(fi), h, pars, caus, has_lim)
             c = cp + dd
             q = qn
             # the figures: _first_pass on this sample
             mode = flag & 3
             n_acting += mode != 0
             n_sat += flag >= 4
-            if write_sat:
-                sat[i] = flag
-            if series:
-                a = gain if mode == 1 else 0.0
-                x = a * vi
-                x = max(x, -f_max)
-                x = min(x, f_max)
-                t_sq[k] = x * x
-                peak_f = max(peak_f, abs(x))
-            if para:
-                g = gain if mode == 2 else 0.0
-                peak_v = max(peak_v, min(abs(g * fi), v_max))
+            t_s[k] = h if flag >= 4 else 0.0
+            x, y = _port_outputs(gain, mode, vi, fi, f_max, v_max, series, para)
+            t_sq[k] = x * x
+            peak_f = max(peak_f, abs(x))
+            peak_v = max(peak_v, y)
             t_d[k] = dd
             # branch-free from here (selects): a mispredicted branch costs more than the arithmetic
             live = (not gapped) | (h > 0.0)
@@ -835,6 +856,8 @@ def _figures_loop(
                 if write_pw:
                     pw[n_live] = p  # overwritten by the next live step unless this one is live
                 power = p if live and p > power else power
+                # -0.0 powers: while the peak is -inf or a zero, every live step's power is computed here
+                neg0 += live and p == 0.0 and math.copysign(1.0, p) < 0.0
             n_live += live
             # the controlled PO's margin (E + d) - Eth: pocli.observer._scan on it (finite: e_min = inf is e[0])
             mg = c - (-qn if has_thr else 0.0)
@@ -863,8 +886,7 @@ def _figures_loop(
                     fj += 1
                     fk = 0
             prev = c
-        _push(v_sq, vp, _leaf_sum(t_sq, m), merges[j])
-        vp = _push(v_d, vp, _leaf_sum(t_d, m), merges[j])
+        vp = _push_leaves(v_sq, v_s, v_d, vp, t_sq, t_s, t_d, m, merges[j], True, n_sat > sat0)
         lo += m
     # PCTrace.carried_final_J of the last sample
     short = ((-qn if has_thr else 0.0) - cp) - dd
@@ -889,6 +911,8 @@ def _figures_loop(
     res[17] = c
     res[18] = time
     res[19] = hmin
+    res[20] = v_s[0]
+    res[21] = neg0
 
 
 def _figures_only(
@@ -899,7 +923,6 @@ def _figures_only(
     fpar: FloatArray,
     plan: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64]],
     gapped: bool,
-    sat: npt.NDArray[np.int8],
     margin: FloatArray,
     pw: FloatArray,
     res: FloatArray,
@@ -912,28 +935,29 @@ def _figures_only(
     steps, live steps, acting, saturated, sum fpc**2, sum d, sum |diff(E +
     d)|, min margin, its index, largest fall of the margin, its start and end
     index, final margin, carried energy after the last sample, final C, final
-    time, smallest dt]``.
+    time, smallest dt, sum of dt where saturated, live steps whose power is -0.0 (counted while the peak power
+    is a zero)]``.
     """
     caus = ipar[0]
     beta = fpar[0]
     f_max = fpar[1]
     v_max = fpar[4]
     lims = (fpar[3] * fpar[3], fpar[6] * fpar[6], fpar[2], fpar[5], f_max, v_max)
-    pars = (beta, 1.0 / beta if beta > 0.0 else 0.0, fpar[7] * fpar[7], lims)
+    pars = (True, beta, 1.0 / beta if beta > 0.0 else 0.0, fpar[7] * fpar[7], lims)  # one axis: |v| is the norm
     has_lim = f_max < math.inf or v_max < math.inf
     has_thr = beta > 0.0
     if caus == 0 and has_lim:
-        _figures_loop(f2, v, dt, plan, sat, margin, pw, res, pars, 0, True, has_thr, gapped)
+        _figures_loop(f2, v, dt, plan, margin, pw, res, pars, 0, True, has_thr, gapped)
     elif caus == 0:
-        _figures_loop(f2, v, dt, plan, sat, margin, pw, res, pars, 0, False, has_thr, gapped)
+        _figures_loop(f2, v, dt, plan, margin, pw, res, pars, 0, False, has_thr, gapped)
     elif caus == 1 and has_lim:
-        _figures_loop(f2, v, dt, plan, sat, margin, pw, res, pars, 1, True, has_thr, gapped)
+        _figures_loop(f2, v, dt, plan, margin, pw, res, pars, 1, True, has_thr, gapped)
     elif caus == 1:
-        _figures_loop(f2, v, dt, plan, sat, margin, pw, res, pars, 1, False, has_thr, gapped)
+        _figures_loop(f2, v, dt, plan, margin, pw, res, pars, 1, False, has_thr, gapped)
     elif has_lim:
-        _figures_loop(f2, v, dt, plan, sat, margin, pw, res, pars, 2, True, has_thr, gapped)
+        _figures_loop(f2, v, dt, plan, margin, pw, res, pars, 2, True, has_thr, gapped)
     else:
-        _figures_loop(f2, v, dt, plan, sat, margin, pw, res, pars, 2, False, has_thr, gapped)
+        _figures_loop(f2, v, dt, plan, margin, pw, res, pars, 2, False, has_thr, gapped)
 
 
 def _lean(variant: PCVariant, x: FloatArray | None, f2: FloatArray, n: int) -> bool:
@@ -956,9 +980,10 @@ def _figures_without_trace(
     """A variant's figures, its ``after`` figures and carried energy from :func:`_figures_only` (None: not here).
 
     None when numba is missing, or when the figures need the trace after all:
-    a figure is not finite (an overflow). A peak power of zero whose sign
-    may depend on numpy's order (``+0.0`` and ``-0.0``) and is numpy's ``max``
-    of the powers, written in a second pass. The margin is
+    a figure is not finite (an overflow). A peak power of zero is the sign
+    of its zeros when all have one (the pass counts the ``-0.0`` powers);
+    when both ``+0.0`` and ``-0.0`` occur, numpy's ``max`` picks one by its
+    order, so it is numpy's ``max`` of the powers, written in a second pass. The margin is
     written into ``scratch`` for the zig-zag of its active intervals, which
     runs only when the margin falls by more than its tolerance: in the same
     pass when the previous variant's did, else in a second pass.
@@ -968,40 +993,37 @@ def _figures_without_trace(
         return None
     n = f2.shape[0]
     ipar, fpar = _params(variant)
-    sat = scratch.get("flags", n, np.int8) if _can_saturate(variant) else np.empty(0, np.int8)
-    res = np.empty(20)
+    res = np.empty(22)
     # The margin is written when the previous variant needed it (a PO that falls), else only on a second pass.
     margin = scratch.get("margin", n) if scratch.falls else np.empty(0)
     none = np.empty(0)
-    _quiet(fns[3], f2, v, dt, ipar, fpar, scratch.plans(n), gapped, sat, margin, none, res)
+    _quiet(fns[2], f2, v, dt, ipar, fpar, scratch.plans(n), gapped, margin, none, res)
     if not gapped and not (math.isfinite(res[17]) and math.isfinite(res[18]) and res[19] > 0.0):
         _check_inputs(f2, v, dt)  # run()'s check after the kernel: raises unless the sums merely overflowed
     if not np.isfinite(res).all():
         return None  # an overflow: the trace's figures, as numpy gives them
-    peak_f, peak_v, c0, power, n_live, n_acting, n_sat, sum_sq, sum_d, sum_absd = (float(r) for r in res[:10])
+    peak_f, peak_v, c0, power, n_live, n_acting, _, sum_sq, sum_d, sum_absd = (float(r) for r in res[:10])
     e_min, i_min, gen, g0, g1, e_last, carried = (float(r) for r in res[10:17])
+    sat_s = float(res[20])
     flow_J = float(abs(np.float64(c0)) + sum_absd)
     tol_J = tol.tol_J(flow_J)
     if n_live == 0.0:
         power = 0.0
+    elif power == 0.0 and res[21] in (0.0, n_live):
+        power = -0.0 if res[21] else 0.0  # every live power is a zero of this sign: so is numpy's max
     elif power == 0.0:
         # numpy's max of +0.0 and -0.0 depends on its order: the powers again, as the array it takes the max of
         pw = scratch.get("power", n)
-        _quiet(fns[3], f2, v, dt, ipar, fpar, scratch.plans(n), gapped, none, none, pw, np.empty(20))
+        _quiet(fns[2], f2, v, dt, ipar, fpar, scratch.plans(n), gapped, none, pw, np.empty(22))
         power = float(np.max(pw[: int(n_live)]))
     series = variant.causality != "parallel"
     rms_f = math.sqrt(sum_sq / n) if series else 0.0
-    sat_s = 0.0
-    if n_sat > 0.0:
-        ones = scratch.get("ones", n)
-        fns[2](sat, ones)  # the 0/1 column PCTrace.saturated.astype(float) is, for numpy's dot
-        sat_s = float(np.dot(ones, dt))
     t_start = float(t_s[0])
     # the zig-zag finds a fall only where the margin falls by more than tol_J: not at all unless gen does
     scratch.falls = gen > tol_J
     if scratch.falls and margin.size == 0:
         margin = scratch.get("margin", n)
-        _quiet(fns[3], f2, v, dt, ipar, fpar, scratch.plans(n), gapped, none, margin, none, np.empty(20))
+        _quiet(fns[2], f2, v, dt, ipar, fpar, scratch.plans(n), gapped, margin, none, np.empty(22))
     falls = active_intervals(margin, tol_J) if scratch.falls else []
     intervals = [Interval(float(t_s[a]) if a >= 0 else t_start, float(t_s[b]), float(g)) for a, b, g in falls]
     after = Figures(
@@ -1013,11 +1035,6 @@ def _figures_without_trace(
     return fig, after, carried
 
 
-def _can_saturate(variant: PCVariant) -> bool:
-    """Whether a limit can clamp the PC (else no sample is saturated: the capacity is infinite)."""
-    return any(x is not None for x in (variant.f_max, variant.v_max, variant.alpha_max, variant.g_max))
-
-
 def _quiet(fn: Callable[..., Any], *args: Any) -> Any:
     """Call a compiled pass; its first call compiles or loads the cache, and numba's IR inlining of the helpers
     warns and changes nothing (NumbaIRAssumptionWarning, as for the PC kernel): keep that out of the output."""
@@ -1026,12 +1043,6 @@ def _quiet(fn: Callable[..., Any], *args: Any) -> Any:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", NumbaIRAssumptionWarning)
         return fn(*args)
-
-
-def _saturated_as_float(flags: npt.NDArray[np.int8], out: FloatArray) -> None:
-    """``out = (flags >= 4) as float64``: ``PCTrace.saturated.astype(np.float64)`` (numba-compilable)."""
-    for i in range(flags.shape[0]):
-        out[i] = 1.0 if flags[i] >= 4 else 0.0
 
 
 def _peak_power(dissipated_J: FloatArray, dt: FloatArray, live: npt.NDArray[np.bool_] | None) -> float:
