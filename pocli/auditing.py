@@ -15,7 +15,7 @@ from pocli.errors import NetworkFileError, RecordingError, UsageError
 from pocli.findings import Finding, diagnose
 from pocli.network import Block, BoundNetwork, Network, NetworkOrigin, sidecars_for
 from pocli.observer import Figures, Observation, Tolerances, load_compiled, observe
-from pocli.recording import Recording
+from pocli.recording import Recording, median
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -75,7 +75,7 @@ class AuditResult:
 
     @property
     def sample_rate_hz(self) -> float:
-        step = float(np.median(np.diff(self.bound.t_ns))) * 1e-9 if self.samples > 1 else 0.0
+        step = float(median(np.diff(self.bound.t_ns))) * 1e-9 if self.samples > 1 else 0.0
         return 1.0 / step if step > 0 else 0.0
 
     def block(self, name: str) -> Figures:

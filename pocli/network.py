@@ -1361,7 +1361,7 @@ def _near(name: str, options: Any) -> str:
 
 
 def _median_step(s: Signal) -> int:
-    return int(np.median(np.diff(s.t_ns))) if len(s) > 1 else 0
+    return int(median(np.diff(s.t_ns))) if len(s) > 1 else 0
 
 
 def _hold(s: Signal, t: npt.NDArray[np.int64]) -> tuple[FloatArray, int, float, float]:

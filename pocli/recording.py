@@ -28,6 +28,10 @@ def median(x: npt.NDArray[Any]) -> np.float64:
     sorts last, and makes the median NaN), then the mean of the middle ones.
     """
     n = x.shape[0]
+    if x.ndim == 1 and n:
+        held = _majority(x)
+        if held is not None:
+            return held
     if x.ndim != 1 or n == 0 or x.dtype.kind != "f":
         return np.float64(np.median(x))  # integers, and the edge cases, do not reach numpy.ma
     h = n // 2
@@ -36,6 +40,27 @@ def median(x: npt.NDArray[Any]) -> np.float64:
     if np.isnan(part[-1]):
         return np.float64(part[-1])
     return np.float64(np.mean(part[h - 1 : h + 1] if n % 2 == 0 else part[h : h + 1]))
+
+
+def _majority(x: npt.NDArray[Any]) -> np.float64 | None:
+    """The median of ``x`` when its middle element fills more than half of it (a steady clock), else ``None``.
+
+    Equal values more than half the array long hold both middle order
+    statistics, so ``np.median`` is their mean ``(v + v) / 2 = v``: one
+    comparison pass instead of a partition. Not for a float ``0`` (``-0.0``
+    and ``0.0`` compare equal but need not give ``np.median``'s sign), a huge
+    float (``v + v`` would overflow) or an array holding a NaN.
+    """
+    if x.dtype.kind not in "iu" and x.dtype != np.float64:
+        return None
+    v = x[x.shape[0] // 2]
+    if x.dtype.kind == "f" and not (v != 0.0 and abs(v) < 1e300):  # also refuses a NaN middle
+        return None
+    if 2 * int(np.count_nonzero(x == v)) <= x.shape[0]:
+        return None
+    if x.dtype.kind == "f" and np.isnan(x.max()):
+        return None
+    return np.float64(v)
 
 
 @dataclass(frozen=True)
@@ -357,16 +382,16 @@ def clean_clock(t_ns: IntArray, name: str, t0_ns: int) -> tuple[npt.NDArray[np.i
             ts_sorted = ts_sorted[keep]
             steps = np.diff(ts_sorted)
     if ts_sorted.shape[0] >= 2:
-        median = float(np.median(steps))  # int64 steps: no numpy.ma
-        if float(steps.max()) > GAP_FACTOR * median:
-            gaps = np.flatnonzero(steps > GAP_FACTOR * median) + 1
+        median_step = float(median(steps))
+        if float(steps.max()) > GAP_FACTOR * median_step:
+            gaps = np.flatnonzero(steps > GAP_FACTOR * median_step) + 1
             r, ts = _locations(rows[gaps], t_ns, t0_ns)
             longest = float(steps.max()) * 1e-9
             issues.append(
                 DataIssue(
                     "time_gap",
                     f"{gaps.size} gaps longer than {GAP_FACTOR:g}x the median step "
-                    f"({median * 1e-9:.6g} s), the longest {longest:.6g} s; "
+                    f"({median_step * 1e-9:.6g} s), the longest {longest:.6g} s; "
                     "the audit integrates across a gap only when it is shorter than [audit] max_gap_s "
                     "(default 10x the median step); longer gaps are split (time_gap_split)",
                     name,

@@ -304,6 +304,22 @@ def _raw_view(matrix: ByteMatrix, offset: int, name: str, count: int | None, lit
     return values[:, 0] if count is None else values
 
 
+def _fill(out: FloatArray, matrix: ByteMatrix, offset: int, name: str, count: int | None, little: bool) -> None:
+    """``out[:] = `` the field's values as float64 (:func:`_raw_view` converted), the same bits.
+
+    An array of float64 already in this machine's byte order is copied as one
+    opaque ``8 * count``-byte item per message: one strided copy instead of
+    numpy's element loop over a short inner axis (the cast would copy the
+    same bytes, NaN payloads included).
+    """
+    dtype = np.dtype(("<" if little else ">") + _DTYPES[name])
+    if count and dtype == out.dtype and matrix.strides[1] == 1 and out.flags.c_contiguous:
+        item = f"V{dtype.itemsize * count}"
+        out.view(item)[:, 0] = matrix[:, offset : offset + dtype.itemsize * count].view(item)[:, 0]
+        return
+    out[...] = _raw_view(matrix, offset, name, count, little)
+
+
 def _column(matrix: ByteMatrix, offset: int, name: str, count: int | None, little: bool) -> FloatArray:
     return np.asarray(_raw_view(matrix, offset, name, count, little), dtype=np.float64)
 
@@ -801,7 +817,7 @@ def _try_fixed(
             return None, {}
         rows_here = int(block.shape[0])
         for key, offset, name, count in plan.wanted:
-            columns[key][at : at + rows_here] = _raw_view(block, offset, name, count, layout.little_endian)
+            _fill(columns[key][at : at + rows_here], block, offset, name, count, layout.little_endian)
         at += rows_here
     _split_runs(plan, columns)
     # Check against rosbags on the first, middle and last message.
@@ -874,7 +890,7 @@ class StreamDecoder:
             return False
         at = self.filled
         for key, offset, name, count in plan.wanted:
-            self.columns[key][at : at + n] = _raw_view(block, offset, name, count, layout.little_endian)
+            _fill(self.columns[key][at : at + n], block, offset, name, count, layout.little_endian)
         self.log_ns[at : at + n] = log_ns
         for i in self._check:
             if at <= i < at + n:

@@ -46,6 +46,7 @@ from pocli.io.cdr import (
 from pocli.io.msgdefs import normalize_msgtype, plain_typesdict
 from pocli.io.msgpath import parse_message_path, split_topic
 from pocli.recording import DataIssue, Recording, Signal, SignalSource, TopicInfo, clean_clock
+from pocli.recording import median as median_of
 from pocli.units import parse_unit
 
 __all__ = [
@@ -469,7 +470,7 @@ def _clock(
         raise UsageError(f"time source {want!r} is not known; use 'header' or 'log'")
     if header_ns is not None and len(header_ns):
         offset = data.log_ns - header_ns
-        median = float(np.median(offset)) * 1e-9
+        median = float(median_of(offset)) * 1e-9
         worst = float(np.max(np.abs(offset))) * 1e-9
         if want == "log":
             return data.log_ns, "log", issues, median
