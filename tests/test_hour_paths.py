@@ -12,8 +12,10 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -107,3 +109,123 @@ def test_fill_equals_the_cast_bit_for_bit(
     cdr._fill(got[1 : n + 1], m, offset, name, count, little)
     assert got[1 : n + 1].tobytes() == want.tobytes()  # the same bits, NaN payloads included
     assert got[0].tobytes() == got[-1].tobytes() == np.full(shape[1:], 7.0).tobytes()  # nothing else written
+
+
+def _wrench_mcap(path: Path, stamps: list[tuple[int, int]], chunk_size: int) -> Path:
+    """One WrenchStamped topic ``/w`` written by mcap_ros2, message ``k`` with header stamp ``stamps[k]``."""
+    from mcap_ros2.writer import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    typ = "geometry_msgs/msg/WrenchStamped"
+    text, _ = get_typestore(Stores.ROS2_HUMBLE).generate_msgdef(typ, ros_version=2)
+    with path.open("wb") as fh:
+        w = Writer(fh, chunk_size=chunk_size)
+        schema = w.register_msgdef(typ, text)
+        for k, (sec, nsec) in enumerate(stamps):
+            t = T0 + k * 1_000_000
+            f = {"x": float(k), "y": -1.0, "z": 0.5}
+            msg = {
+                "header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": "tool0"},
+                "wrench": {"force": f, "torque": f},
+            }
+            w.write_message("/w", schema, msg, log_time=t, publish_time=t)
+        w.finish()
+    return path
+
+
+T0 = 1_700_000_000_000_000_000
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    st.lists(st.tuples(st.integers(-(2**31), 2**31 - 1), st.integers(0, 2**32 - 1)), min_size=1, max_size=60)
+    | st.integers(1, 60).map(lambda n: [((T0 + k * 10**6) // 10**9, (T0 + k * 10**6) % 10**9) for k in range(n)]),
+    st.sampled_from([200, 4096]),
+    st.booleans(),
+)
+def test_int64_stamps_equal_the_float64_round_trip(
+    tmp_path: Path, stamps: list[tuple[int, int]], chunk_size: int, stream: bool
+) -> None:
+    # Asking for the stamp's fields as signals keeps the float64 columns (the path before int64 stamps):
+    # the clock, its issues and the header - log offset must be the same either way.
+    from pocli.io import ReadOptions
+    from pocli.io.mcap import _recording, _Scanner
+
+    path = _wrench_mcap(tmp_path / "w.mcap", stamps, chunk_size)
+    got = {}
+    for wanted in (("/w.wrench.force",), ("/w.wrench.force", "/w.header.stamp.sec", "/w.header.stamp.nanosec")):
+        scanner = _Scanner(path, wanted)
+        if not stream:
+            scanner.no_stream = set(range(1 << 16))
+        contents = scanner.run()
+        assert bool(contents.streamed) is stream
+        if stream:  # the int64 stamps only when no plan asks for the stamp's fields
+            (st_,) = contents.streamed.values()
+            assert st_.decoder.plan is not None and (st_.decoder.plan.stamp is not None) is (len(wanted) == 1)
+        got[len(wanted)] = _recording(path, contents, ReadOptions(wanted=wanted))
+    new, old = got[1], got[3]
+    sig_new, sig_old = new["/w.wrench.force"], old["/w.wrench.force"]
+    assert sig_new.t_ns.tobytes() == sig_old.t_ns.tobytes()
+    assert sig_new.values.tobytes() == sig_old.values.tobytes()
+    kept = [i for i in old.issues if ".header.stamp." not in i.signal]  # not the stamp signals' own clocks
+    assert [(i.code, i.message, i.count, i.rows) for i in new.issues] == [
+        (i.code, i.message, i.count, i.rows) for i in kept
+    ]
+    assert new.topics["/w"].header_log_offset_s == old.topics["/w"].header_log_offset_s
+    assert new.signal_sources == {"/w.wrench.force": old.signal_sources["/w.wrench.force"]}
+    # And the stamps themselves: sec * 1e9 + nanosec in int64, as written.
+    want = np.array([s for s, _ in stamps], np.int64) * 1_000_000_000 + np.array([n for _, n in stamps], np.int64)
+    if new.signal_sources["/w.wrench.force"].time_source == "header":
+        assert set(sig_new.t_ns.tolist()) == set(want.tolist())
+
+
+_CUSTOM = """std_msgs/Header header
+float64 x
+float64 y
+================================================================================
+MSG: std_msgs/Header
+builtin_interfaces/Time stamp
+string frame_id
+================================================================================
+MSG: builtin_interfaces/Time
+int32 sec
+uint32 nanosec
+"""
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    st.lists(st.tuples(st.integers(-(2**31), 2**31 - 1), st.integers(0, 2**32 - 1)), min_size=3, max_size=40),
+    st.booleans(),
+)
+def test_int64_stamps_of_a_custom_type_are_checked_against_rosbags(
+    tmp_path: Path, stamps: list[tuple[int, int]], stream: bool
+) -> None:
+    # A type pocli does not know is decoded vectorised only if rosbags agrees on the first, middle and last
+    # message, stamp included: with the stamp as int64 ns its fields are read from those messages' bytes.
+    from mcap_ros2.writer import Writer
+
+    from pocli.io import ReadOptions
+    from pocli.io.cdr import FIXED_DECODER
+    from pocli.io.mcap import _recording, _Scanner
+
+    path = tmp_path / "c.mcap"
+    with path.open("wb") as fh:
+        w = Writer(fh, chunk_size=300)
+        schema = w.register_msgdef("pocli_test/msg/Stamped", _CUSTOM)
+        for k, (sec, nsec) in enumerate(stamps):
+            t = T0 + k * 1_000_000
+            header = {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": "a"}
+            w.write_message("/c", schema, {"header": header, "x": k * 0.5, "y": -1.0}, log_time=t, publish_time=t)
+        w.finish()
+    got = {}
+    for wanted in (("/c.x",), ("/c.x", "/c.header.stamp.sec", "/c.header.stamp.nanosec")):
+        scanner = _Scanner(path, wanted)
+        if not stream:
+            scanner.no_stream = set(range(1 << 16))
+        got[len(wanted)] = _recording(path, scanner.run(), ReadOptions(wanted=wanted))
+    new, old = got[1], got[3]
+    assert new.topics["/c"].decoder == old.topics["/c"].decoder == FIXED_DECODER  # rosbags agreed, both ways
+    assert new["/c.x"].t_ns.tobytes() == old["/c.x"].t_ns.tobytes()
+    assert new["/c.x"].values.tobytes() == old["/c.x"].values.tobytes()
+    assert new.topics["/c"].header_log_offset_s == old.topics["/c"].header_log_offset_s

@@ -31,7 +31,7 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -112,6 +112,11 @@ _HEADER_CHAINS: tuple[tuple[Element, ...], tuple[Element, ...]] = (
     ("header", "stamp", "sec"),
     ("header", "stamp", "nanosec"),
 )
+# The ``columns`` key of the header stamps as int64 ns, read straight from the messages (no field chain
+# starts with "\0", and a group key has more elements): for a stamp no plan asks for as a signal.
+STAMP_NS: tuple[Element, ...] = ("\0stamp_ns",)
+# Stamp field types whose float64 round trip (the per-message path's columns) is exact: read as integers.
+_EXACT_INTS = frozenset({"int8", "uint8", "int16", "uint16", "int32", "uint32"})
 
 
 @dataclass
@@ -553,12 +558,12 @@ def decode_topic(data: TopicData, plans: Sequence[Plan], source: str, strict: bo
     names: dict[tuple[Element, ...], tuple[str, ...]] = {}
     if data.decoded is not None:
         columns, names = data.decoded
-        lacking = [c for c in chains if c not in columns]
+        lacking = [c for c in chains if c not in columns and not (STAMP_NS in columns and c in _HEADER_CHAINS)]
         if lacking:  # a StreamDecoder is built from the same plans: this cannot happen
             raise AssertionError(f"streamed columns lack {lacking[0]!r}")
         decoder = FIXED_DECODER
     elif data.encoding in ("cdr", "ros1") and n:
-        columns, names = _try_fixed(data, chains, names_chains, groups)
+        columns, names = _try_fixed(data, chains, names_chains, groups, _stamp_only(data, plans))
         if columns is not None:
             decoder = FIXED_DECODER
     if columns is not None and decoder == FIXED_DECODER and is_standard(data.typesdict, data.typename):
@@ -616,7 +621,9 @@ def decode_topic(data: TopicData, plans: Sequence[Plan], source: str, strict: bo
             width = widths.pop() if widths else 0
             columns[chain] = np.stack(rows).reshape(n, width) if n else np.empty((0, width))
     header_ns: IntArray | None = None
-    if header:
+    if header and STAMP_NS in columns:
+        header_ns = cast(IntArray, columns[STAMP_NS])
+    elif header:
         sec = columns[_HEADER_CHAINS[0]].astype(np.int64)
         nsec = columns[_HEADER_CHAINS[1]].astype(np.int64)
         header_ns = sec * 1_000_000_000 + nsec
@@ -699,6 +706,8 @@ class _FixedPlan:
     ranges: list[tuple[int, int]]
     runs: list[tuple[tuple[tuple[Element, ...], ...], int, str]]
     wanted: list[tuple[tuple[Element, ...], int, str, int | None]]
+    stamp: tuple[int, str, int, str] | None = None
+    """``(sec offset, type, nanosec offset, type)`` of a header stamp read as int64 ns (:data:`STAMP_NS`)."""
 
 
 def _fixed_plan(
@@ -707,8 +716,14 @@ def _fixed_plan(
     chains: Mapping[tuple[Element, ...], int | None],
     names_chains: set[tuple[Element, ...]],
     groups: Sequence[tuple[tuple[Element, ...], ...]],
+    stamp_only: bool = False,
 ) -> _FixedPlan | None:
-    """The fixed layout of ``first`` and the columns to read, or ``None`` (decode per message)."""
+    """The fixed layout of ``first`` and the columns to read, or ``None`` (decode per message).
+
+    With ``stamp_only`` (no plan asks for the header stamp's fields as signals)
+    an integer ``sec`` and ``nanosec`` become one int64 ns column
+    (:data:`STAMP_NS`) instead of two float64 columns converted back after.
+    """
     try:
         layout = compute_layout(first, data.typesdict, data.typename, data.encoding)
     except (ValueError, KeyError, TypeError):
@@ -737,13 +752,51 @@ def _fixed_plan(
             if where is None:
                 return None
             wanted.append((c, *where))
-    return _FixedPlan(layout, head, names, ranges, runs, wanted)
+    stamp = None
+    if stamp_only:
+        found = {key: (offset, name) for key, offset, name, count in wanted if count is None}
+        sec, nsec = (found.get(c) for c in _HEADER_CHAINS)
+        if sec is not None and nsec is not None and {sec[1], nsec[1]} <= _EXACT_INTS:
+            stamp = (*sec, *nsec)
+            wanted = [w for w in wanted if w[0] not in _HEADER_CHAINS]
+    return _FixedPlan(layout, head, names, ranges, runs, wanted, stamp)
+
+
+def _stamp_only(data: TopicData, plans: Sequence[Plan]) -> bool:
+    """Whether the topic's header stamp is read for its clock only (no plan names ``sec`` or ``nanosec``)."""
+    asked = {leaf.chain for p in plans for leaf in p.resolved.leaves}
+    return has_header(data) and not asked.intersection(_HEADER_CHAINS)
+
+
+def _fill_stamps(out: IntArray, matrix: ByteMatrix, stamp: tuple[int, str, int, str], little: bool) -> None:
+    """``out[:] = sec * 1_000_000_000 + nanosec`` in int64, what the float64 columns gave converted back.
+
+    Both are integers of at most 32 bits (:data:`_EXACT_INTS`): exact in
+    float64, so ``float64 -> int64`` of them is the integer itself.
+    """
+    sec_at, sec_name, nsec_at, nsec_name = stamp
+    np.copyto(out, _raw_view(matrix, sec_at, sec_name, None, little), casting="safe")
+    out *= 1_000_000_000
+    out += _raw_view(matrix, nsec_at, nsec_name, None, little)
 
 
 def _columns_for(plan: _FixedPlan, total: int) -> dict[tuple[Element, ...], FloatArray]:
-    return {
+    columns = {
         key: np.empty((total,) if count is None else (total, count), np.float64) for key, _, _, count in plan.wanted
     }
+    if plan.stamp is not None:
+        columns[STAMP_NS] = cast(FloatArray, np.empty(total, np.int64))  # int64 ns under its own key
+    return columns
+
+
+def _fill_block(plan: _FixedPlan, columns: dict[tuple[Element, ...], FloatArray], block: ByteMatrix, at: int) -> None:
+    """Rows ``at:at + len(block)`` of every column from one block of messages of the plan's layout."""
+    n = int(block.shape[0])
+    little = plan.layout.little_endian
+    for key, offset, name, count in plan.wanted:
+        _fill(columns[key][at : at + n], block, offset, name, count, little)
+    if plan.stamp is not None:
+        _fill_stamps(cast(IntArray, columns[STAMP_NS][at : at + n]), block, plan.stamp, little)
 
 
 def _split_runs(plan: _FixedPlan, columns: dict[tuple[Element, ...], FloatArray]) -> None:
@@ -775,7 +828,7 @@ def _agrees(
         msg = _deserializer(data)(raw)
         for chain, count in chains.items():
             want = np.asarray(_float_row(_get(msg, chain), count), dtype=np.float64)
-            got_i = columns[chain][i]
+            got_i = columns[chain][i] if chain in columns else _value_of(raw, layout, chain)
             if want.shape != np.shape(got_i) or want.tobytes() != np.asarray(got_i).tobytes():
                 return False
     except Exception:  # any disagreement means: decode per message
@@ -783,11 +836,21 @@ def _agrees(
     return True
 
 
+def _value_of(raw: bytes, layout: Layout, chain: tuple[Element, ...]) -> FloatArray:
+    """A scalar field of one message as the float64 column would hold it (a stamp read as int64 ns)."""
+    where = _locate(layout, chain)
+    if where is None:
+        raise KeyError(chain)
+    column = _column(np.frombuffer(raw, np.uint8)[None, :], *where, layout.little_endian)
+    return cast(FloatArray, column[0])
+
+
 def _try_fixed(
     data: TopicData,
     chains: Mapping[tuple[Element, ...], int | None],
     names_chains: set[tuple[Element, ...]],
     groups: Sequence[tuple[tuple[Element, ...], ...]] = (),
+    stamp_only: bool = False,
 ) -> tuple[dict[tuple[Element, ...], FloatArray] | None, dict[tuple[Element, ...], tuple[str, ...]]]:
     """The vectorised path, checked against rosbags; ``(None, {})`` when it does not apply.
 
@@ -802,7 +865,7 @@ def _try_fixed(
         blocks = None if stacked is None else [stacked]
     if not blocks:
         return None, {}
-    plan = _fixed_plan(blocks[0][0].tobytes(), data, chains, names_chains, groups)
+    plan = _fixed_plan(blocks[0][0].tobytes(), data, chains, names_chains, groups, stamp_only)
     if plan is None:
         return None, {}
     layout, head = plan.layout, plan.head
@@ -815,10 +878,8 @@ def _try_fixed(
             return None, {}
         if not _same_layout(block, layout):
             return None, {}
-        rows_here = int(block.shape[0])
-        for key, offset, name, count in plan.wanted:
-            _fill(columns[key][at : at + rows_here], block, offset, name, count, layout.little_endian)
-        at += rows_here
+        _fill_block(plan, columns, block, at)
+        at += int(block.shape[0])
     _split_runs(plan, columns)
     # Check against rosbags on the first, middle and last message.
     n = total
@@ -849,6 +910,7 @@ class StreamDecoder:
         self.shell = shell
         self.total = total
         self.chains, self.names_chains, self.groups = _wanted_chains(shell, plans)
+        self.stamp_only = _stamp_only(shell, plans)
         self.plan: _FixedPlan | None = None
         self.columns: dict[tuple[Element, ...], FloatArray] = {}
         self.log_ns = np.empty(total, np.int64)
@@ -877,7 +939,9 @@ class StreamDecoder:
             return False
         if self.plan is None:
             self.first = block[0].tobytes()
-            self.plan = _fixed_plan(self.first, self.shell, self.chains, self.names_chains, self.groups)
+            self.plan = _fixed_plan(
+                self.first, self.shell, self.chains, self.names_chains, self.groups, self.stamp_only
+            )
             if self.plan is None:
                 return False
             self.columns = _columns_for(self.plan, self.total)
@@ -889,8 +953,7 @@ class StreamDecoder:
         if not _same_layout(block, layout):
             return False
         at = self.filled
-        for key, offset, name, count in plan.wanted:
-            _fill(self.columns[key][at : at + n], block, offset, name, count, layout.little_endian)
+        _fill_block(plan, self.columns, block, at)
         self.log_ns[at : at + n] = log_ns
         for i in self._check:
             if at <= i < at + n:
