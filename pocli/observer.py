@@ -930,10 +930,10 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
         link_figs.append(fig)
 
     open_ports = [bp.port.key for bp in bound.ports if bp.port.key not in connected]
-    total = np.zeros_like(t_s)
-    for e in block_e.values():
-        total += e
-    for e in link_e.values():
+    terms = [*block_e.values(), *link_e.values()]
+    # 0 + E as E + 0.0 (IEEE addition commutes; -0.0 becomes 0.0 either way): no pass writing zeros first.
+    total = np.add(terms[0], 0.0) if terms else np.zeros_like(t_s)
+    for e in terms[1:]:
         total += e
     for key in open_ports:
         total -= port_e[key]

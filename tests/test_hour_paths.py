@@ -229,3 +229,25 @@ def test_int64_stamps_of_a_custom_type_are_checked_against_rosbags(
     assert new["/c.x"].t_ns.tobytes() == old["/c.x"].t_ns.tobytes()
     assert new["/c.x"].values.tobytes() == old["/c.x"].values.tobytes()
     assert new.topics["/c"].header_log_offset_s == old.topics["/c"].header_log_offset_s
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.lists(st.integers(-(2**63), 2**63 - 1) | st.sampled_from([-(2**63), 2**63 - 1, 0, -1]), min_size=1, max_size=30)
+)
+def test_max_abs_is_numpys(values: list[int]) -> None:
+    # The header - log offset's largest magnitude, INT64_MIN (whose abs wraps) included.
+    from pocli.io.pipeline import _max_abs
+
+    x = np.array(values, dtype=np.int64)
+    got, want = _max_abs(x), np.max(np.abs(x))
+    assert got == want and float(got) == float(want)
+
+
+@settings(max_examples=300, deadline=None)
+@given(arrays(np.float64, st.integers(0, 30), elements=_FLOATS))
+def test_residual_start_is_zeros_plus_e(e: np.ndarray) -> None:
+    # The Tellegen residual starts as E + 0.0 instead of zeros then += E: the same bits (-0.0, NaN payloads).
+    want = np.zeros_like(e)
+    want += e
+    assert np.add(e, 0.0).tobytes() == want.tobytes()

@@ -460,6 +460,17 @@ def _merge(
     )
 
 
+def _max_abs(x: IntArray) -> np.int64:
+    """``np.max(np.abs(x))`` of a non-empty int64 array, from its minimum and maximum (no ``abs`` copy).
+
+    An ``INT64_MIN`` (whose ``abs`` wraps to itself) takes numpy's own path.
+    """
+    lo, hi = x.min(), x.max()
+    if lo == np.iinfo(np.int64).min:
+        return np.int64(np.max(np.abs(x)))
+    return np.int64(max(hi, -lo))
+
+
 def _clock(
     data: TopicData, header_ns: IntArray | None, options: ReadOptions
 ) -> tuple[IntArray, str, list[DataIssue], float | None]:
@@ -471,10 +482,10 @@ def _clock(
     if header_ns is not None and len(header_ns):
         offset = data.log_ns - header_ns
         median = float(median_of(offset)) * 1e-9
-        worst = float(np.max(np.abs(offset))) * 1e-9
+        worst = float(_max_abs(offset)) * 1e-9
         if want == "log":
             return data.log_ns, "log", issues, median
-        if bool(np.all(header_ns == 0)):
+        if header_ns[0] == 0 and not header_ns.any():  # every stamp 0 (the first decides most topics)
             issues.append(
                 DataIssue(
                     "header_stamp_zero",
