@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -257,8 +258,6 @@ def test_residual_start_is_zeros_plus_e(e: np.ndarray) -> None:
 def test_prefetch_shortens_the_switch_interval_only_while_it_runs(monkeypatch: pytest.MonkeyPatch) -> None:
     # Worker threads get the GIL back quickly while chunks decompress; the interval is restored after,
     # also when the reader stops early (an error in a chunk closes the generator).
-    import sys
-
     from pocli.io import mcap
 
     monkeypatch.setattr(mcap.os, "cpu_count", lambda: 2)
@@ -272,3 +271,59 @@ def test_prefetch_shortens_the_switch_interval_only_while_it_runs(monkeypatch: p
     assert next(jobs) == 0 and sys.getswitchinterval() <= mcap._SWITCH_S
     jobs.close()
     assert sys.getswitchinterval() == before
+
+
+_FAULTS = """
+import resource, sys
+import numpy as np
+sys.path.insert(0, {root!r})
+if {tune}:
+    from pocli._memory import tune_malloc
+    assert tune_malloc()
+a = np.ones(2_500_000)  # 20 MB, below the raised mmap threshold
+del a
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+b = np.ones(2_500_000)
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+def test_tuned_malloc_reuses_freed_memory_without_page_faults() -> None:
+    # A freed 20 MB array's pages are reused by the next one instead of unmapped and faulted in again.
+    import subprocess
+
+    root = str(Path(__file__).resolve().parents[1])
+    faults = {}
+    for tune in (False, True):
+        out = subprocess.run(
+            [sys.executable, "-c", _FAULTS.format(root=root, tune=tune)], check=False, capture_output=True, text=True
+        )
+        assert out.returncode == 0, out.stderr
+        faults[tune] = int(out.stdout)
+    assert faults[True] < 100 < faults[False]
+
+
+def test_tune_malloc_leaves_the_users_own_settings(monkeypatch: pytest.MonkeyPatch) -> None:
+    from pocli import _memory
+
+    _memory.tune_malloc.cache_clear()
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "0")
+    try:
+        assert _memory.tune_malloc() is False
+    finally:
+        _memory.tune_malloc.cache_clear()
+
+
+def test_only_a_large_input_tunes_malloc(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from pocli import auditing
+
+    calls: list[int] = []
+    monkeypatch.setattr(auditing, "tune_malloc", lambda: calls.append(1) or True)
+    monkeypatch.setattr(auditing, "load_compiled", lambda: None)
+    run = Path(__file__).parent.parent / "sample_logs" / "wall-sine-pc.csv"
+    auditing.audit_file(run)
+    assert calls == []
+    monkeypatch.setattr(auditing, "WARM_UP_BYTES", 1)
+    auditing.audit_file(run)
+    assert calls == [1]
