@@ -702,6 +702,20 @@ def figures(name: str, kind: str, e: FloatArray, flow_J: float | None, t_s: Floa
     )
 
 
+def argmax_abs(x: FloatArray) -> int:
+    """``np.argmax(np.abs(x))`` of a non-empty array from its argmax and argmin (no ``abs`` copy).
+
+    The largest magnitude is the maximum's or the minimum's, first found at
+    their first index (the earlier one when both have it); a NaN, which both
+    return first, is numpy's answer too.
+    """
+    i, j = int(np.argmax(x)), int(np.argmin(x))
+    a, b = abs(float(x[i])), abs(float(x[j]))
+    if math.isnan(a) or a == b:
+        return min(i, j)
+    return i if a > b else j
+
+
 def flow(e: FloatArray) -> float:
     """``sum |p| dt`` of an observer, from its increments (E(0) = p(0) dt_0)."""
     if e.size == 0:
@@ -937,7 +951,7 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
         total += e
     for key in open_ports:
         total -= port_e[key]
-    i_res = int(np.argmax(np.abs(total))) if total.size else 0
+    i_res = argmax_abs(total) if total.size else 0
     residual_J = float(abs(total[i_res])) if total.size else 0.0
     total_flow = float(sum(flows.values()))
     return Observation(

@@ -345,7 +345,9 @@ def clean_clock(t_ns: IntArray, name: str, t0_ns: int) -> tuple[npt.NDArray[np.i
         return rows, issues
     steps = np.diff(t_ns)
     ts_sorted = t_ns
-    if steps.min() <= 0:
+    lo = steps.min()
+    if lo <= 0:
+        lo = None  # the steps change below
         back = np.flatnonzero(steps < 0) + 1
         if back.size:
             r, ts = _locations(back, t_ns, t0_ns)
@@ -382,11 +384,13 @@ def clean_clock(t_ns: IntArray, name: str, t0_ns: int) -> tuple[npt.NDArray[np.i
             ts_sorted = ts_sorted[keep]
             steps = np.diff(ts_sorted)
     if ts_sorted.shape[0] >= 2:
-        median_step = float(median(steps))
-        if float(steps.max()) > GAP_FACTOR * median_step:
+        hi = steps.max()
+        # One step throughout (a steady clock): that is the median, without a pass to find it.
+        median_step = float(hi) if lo is not None and lo == hi else float(median(steps))
+        if float(hi) > GAP_FACTOR * median_step:
             gaps = np.flatnonzero(steps > GAP_FACTOR * median_step) + 1
             r, ts = _locations(rows[gaps], t_ns, t0_ns)
-            longest = float(steps.max()) * 1e-9
+            longest = float(hi) * 1e-9
             issues.append(
                 DataIssue(
                     "time_gap",

@@ -242,7 +242,7 @@ def test_max_abs_is_numpys(values: list[int]) -> None:
     from pocli.io.pipeline import _max_abs
 
     x = np.array(values, dtype=np.int64)
-    got, want = _max_abs(x), np.max(np.abs(x))
+    got, want = _max_abs(x, x.min(), x.max()), np.max(np.abs(x))
     assert got == want and float(got) == float(want)
 
 
@@ -327,3 +327,19 @@ def test_only_a_large_input_tunes_malloc(tmp_path: Path, monkeypatch: pytest.Mon
     monkeypatch.setattr(auditing, "WARM_UP_BYTES", 1)
     auditing.audit_file(run)
     assert calls == [1]
+
+
+@settings(max_examples=500, deadline=None)
+@given(arrays(np.float64, st.integers(1, 30), elements=_FLOATS | st.sampled_from([5.0, -5.0, np.inf, -np.inf])))
+def test_argmax_abs_is_numpys(x: np.ndarray) -> None:
+    # Where the Tellegen residual is largest: the same row as np.argmax(np.abs(x)), NaN, +-0 and ties included.
+    from pocli.observer import argmax_abs
+
+    assert argmax_abs(x) == int(np.argmax(np.abs(x)))
+
+
+@given(st.integers(-(2**63), 2**63 - 1), st.integers(1, 9))
+def test_a_constant_offset_is_its_own_median(v: int, n: int) -> None:
+    # The clock shortcuts take min == max as the median: np.median's float of it.
+    x = np.full(n, v, dtype=np.int64)
+    assert float(x.min()) == float(np.median(x))

@@ -460,12 +460,11 @@ def _merge(
     )
 
 
-def _max_abs(x: IntArray) -> np.int64:
-    """``np.max(np.abs(x))`` of a non-empty int64 array, from its minimum and maximum (no ``abs`` copy).
+def _max_abs(x: IntArray, lo: np.int64, hi: np.int64) -> np.int64:
+    """``np.max(np.abs(x))`` of a non-empty int64 array from its minimum and maximum (no ``abs`` copy).
 
     An ``INT64_MIN`` (whose ``abs`` wraps to itself) takes numpy's own path.
     """
-    lo, hi = x.min(), x.max()
     if lo == np.iinfo(np.int64).min:
         return np.int64(np.max(np.abs(x)))
     return np.int64(max(hi, -lo))
@@ -481,8 +480,10 @@ def _clock(
         raise UsageError(f"time source {want!r} is not known; use 'header' or 'log'")
     if header_ns is not None and len(header_ns):
         offset = data.log_ns - header_ns
-        median = float(median_of(offset)) * 1e-9
-        worst = float(_max_abs(offset)) * 1e-9
+        lo, hi = offset.min(), offset.max()
+        # One offset throughout (stamps taken at logging): that is the median, without a pass to find it.
+        median = (float(lo) if lo == hi else float(median_of(offset))) * 1e-9
+        worst = float(_max_abs(offset, lo, hi)) * 1e-9
         if want == "log":
             return data.log_ns, "log", issues, median
         if header_ns[0] == 0 and not header_ns.any():  # every stamp 0 (the first decides most topics)
