@@ -291,13 +291,20 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
 def test_tuned_malloc_reuses_freed_memory_without_page_faults() -> None:
     # A freed 20 MB array's pages are reused by the next one instead of unmapped and faulted in again.
+    import os
     import subprocess
 
     root = str(Path(__file__).resolve().parents[1])
+    # Not the user's settings, nor those a library set in this process (distributed sets MALLOC_TRIM_THRESHOLD_).
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
     faults = {}
     for tune in (False, True):
         out = subprocess.run(
-            [sys.executable, "-c", _FAULTS.format(root=root, tune=tune)], check=False, capture_output=True, text=True
+            [sys.executable, "-c", _FAULTS.format(root=root, tune=tune)],
+            check=False,
+            capture_output=True,
+            text=True,
+            env=env,
         )
         assert out.returncode == 0, out.stderr
         faults[tune] = int(out.stdout)
