@@ -255,24 +255,6 @@ def test_residual_start_is_zeros_plus_e(e: np.ndarray) -> None:
     assert np.add(e, 0.0).tobytes() == want.tobytes()
 
 
-def test_prefetch_shortens_the_switch_interval_only_while_it_runs(monkeypatch: pytest.MonkeyPatch) -> None:
-    # Worker threads get the GIL back quickly while chunks decompress; the interval is restored after,
-    # also when the reader stops early (an error in a chunk closes the generator).
-    from pocli.io import mcap
-
-    monkeypatch.setattr(mcap.os, "cpu_count", lambda: 2)
-    before = sys.getswitchinterval()
-    got = list(mcap._prefetch(lambda k: (k, sys.getswitchinterval()), list(range(6)), weight=lambda _: 1))
-    assert [k for k, _ in got] == list(range(6))  # in order
-    seen = [s for _, s in got]
-    assert max(seen) <= mcap._SWITCH_S < before
-    assert sys.getswitchinterval() == before
-    jobs = mcap._prefetch(lambda k: k, list(range(6)), weight=lambda _: 1)
-    assert next(jobs) == 0 and sys.getswitchinterval() <= mcap._SWITCH_S
-    jobs.close()
-    assert sys.getswitchinterval() == before
-
-
 _FAULTS = """
 import resource, sys
 import numpy as np

@@ -48,7 +48,6 @@ import itertools
 import mmap
 import os
 import struct
-import sys
 import zlib
 from collections import deque
 from collections.abc import Callable, Generator, Sequence
@@ -106,10 +105,6 @@ _MSG_HEAD = 9 + 22  # record header + message fields before the payload
 # Decompressed chunks held at once (besides the one being gathered): count and bytes.
 _AHEAD = 4
 _AHEAD_BYTES = 256 << 20
-# The interpreter's GIL switch interval while worker threads decompress (the default is 5 ms): a worker
-# whose zstd or CRC call returns waits for the GIL until the main thread, busy decoding, hands it over;
-# a shorter interval keeps the workers busy (benchmarks/bench_hour.py).
-_SWITCH_S = 0.0005
 
 
 @dataclass(frozen=True)
@@ -1146,24 +1141,12 @@ def _prefetch(
     zstd, lz4 and zlib's CRC release the GIL, so the next chunks decompress and
     are checked while the current one is gathered; at most ``ahead`` chunks and
     ``_AHEAD_BYTES`` of claimed output (at least one chunk) are in flight, which
-    bounds the memory. While it runs, the GIL switch interval is ``_SWITCH_S``
-    (restored after, also when the caller stops early).
+    bounds the memory.
     """
     workers = min(ahead, os.cpu_count() or 1)
     if workers < 2 or len(items) < 2:
         yield from (fn(item) for item in items)
         return
-    switch = sys.getswitchinterval()
-    sys.setswitchinterval(min(switch, _SWITCH_S))
-    try:
-        yield from _prefetched(fn, items, weight, ahead, workers)
-    finally:
-        sys.setswitchinterval(switch)
-
-
-def _prefetched(
-    fn: Callable[[_T], Any], items: Sequence[_T], weight: Callable[[_T], int], ahead: int, workers: int
-) -> Generator[Any, None, None]:
     with ThreadPoolExecutor(max_workers=workers) as pool:
         pending: deque[tuple[Future[Any], int]] = deque()
         it = iter(items)
