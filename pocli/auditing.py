@@ -10,12 +10,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from pocli._jit import WARM_UP_BYTES
+from pocli._memory import tune_malloc
 from pocli._schema import SCHEMA_VERSION
 from pocli.errors import NetworkFileError, RecordingError, UsageError
 from pocli.findings import Finding, diagnose
 from pocli.network import Block, BoundNetwork, Network, NetworkOrigin, sidecars_for
 from pocli.observer import Figures, Observation, Tolerances, load_compiled, observe
-from pocli.recording import Recording
+from pocli.recording import Recording, median
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -75,7 +76,7 @@ class AuditResult:
 
     @property
     def sample_rate_hz(self) -> float:
-        step = float(np.median(np.diff(self.bound.t_ns))) * 1e-9 if self.samples > 1 else 0.0
+        step = float(median(np.diff(self.bound.t_ns))) * 1e-9 if self.samples > 1 else 0.0
         return 1.0 / step if step > 0 else 0.0
 
     def block(self, name: str) -> Figures:
@@ -410,6 +411,7 @@ def audit_file(
         net = network if isinstance(network, Network) else resolve_network(p, network, ports, joint_ports, urdf)
     run = None if several else p
     if run is not None and run.is_file() and run.stat().st_size >= WARM_UP_BYTES:
+        tune_malloc()  # fewer fresh pages for the chunks and arrays of a long run
         load_compiled()  # numba's import and cache, while the file is read
     recording = net.read(run, time_source=time_source, time_column=time_column, time_unit=time_unit, rate_hz=rate_hz)
     tol = _tolerances_from(net, tol_abs_J=tol_abs_J, tol_rel=tol_rel, tol_residual_rel=tol_residual_rel)

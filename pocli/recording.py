@@ -38,6 +38,10 @@ def median(x: npt.NDArray[Any]) -> np.float64:
     sorts last, and makes the median NaN), then the mean of the middle ones.
     """
     n = x.shape[0]
+    if x.ndim == 1 and n:
+        held = _majority(x)
+        if held is not None:
+            return held
     if x.ndim != 1 or n == 0 or x.dtype.kind != "f":
         return np.float64(np.median(x))  # integers, and the edge cases, do not reach numpy.ma
     h = n // 2
@@ -58,6 +62,27 @@ def distinct_count(x: npt.NDArray[Any]) -> int:
     nan = int(np.count_nonzero(np.isnan(s))) if s.dtype.kind == "f" else 0  # NaNs sort last
     s = s[: s.size - nan]
     return (1 + int(np.count_nonzero(s[1:] != s[:-1])) if s.size else 0) + (1 if nan else 0)
+
+
+def _majority(x: npt.NDArray[Any]) -> np.float64 | None:
+    """The median of ``x`` when its middle element fills more than half of it (a steady clock), else ``None``.
+
+    Equal values more than half the array long hold both middle order
+    statistics, so ``np.median`` is their mean ``(v + v) / 2 = v``: one
+    comparison pass instead of a partition. Not for a float ``0`` (``-0.0``
+    and ``0.0`` compare equal but need not give ``np.median``'s sign), a huge
+    float (``v + v`` would overflow) or an array holding a NaN.
+    """
+    if x.dtype.kind not in "iu" and x.dtype != np.float64:
+        return None
+    v = x[x.shape[0] // 2]
+    if x.dtype.kind == "f" and not (v != 0.0 and abs(v) < 1e300):  # also refuses a NaN middle
+        return None
+    if 2 * int(np.count_nonzero(x == v)) <= x.shape[0]:
+        return None
+    if x.dtype.kind == "f" and np.isnan(x.max()):
+        return None
+    return np.float64(v)
 
 
 @dataclass(frozen=True)
@@ -342,7 +367,9 @@ def clean_clock(t_ns: IntArray, name: str, t0_ns: int) -> tuple[npt.NDArray[np.i
         return rows, issues
     steps = np.diff(t_ns)
     ts_sorted = t_ns
-    if steps.min() <= 0:
+    lo = steps.min()
+    if lo <= 0:
+        lo = None  # the steps change below
         back = np.flatnonzero(steps < 0) + 1
         if back.size:
             r, ts = _locations(back, t_ns, t0_ns)
@@ -379,16 +406,18 @@ def clean_clock(t_ns: IntArray, name: str, t0_ns: int) -> tuple[npt.NDArray[np.i
             ts_sorted = ts_sorted[keep]
             steps = np.diff(ts_sorted)
     if ts_sorted.shape[0] >= 2:
-        median = float(np.median(steps))  # int64 steps: no numpy.ma
-        if float(steps.max()) > GAP_FACTOR * median:
-            gaps = np.flatnonzero(steps > GAP_FACTOR * median) + 1
+        hi = steps.max()
+        # One step throughout (a steady clock): that is the median, without a pass to find it.
+        median_step = float(hi) if lo is not None and lo == hi else float(median(steps))
+        if float(hi) > GAP_FACTOR * median_step:
+            gaps = np.flatnonzero(steps > GAP_FACTOR * median_step) + 1
             r, ts = _locations(rows[gaps], t_ns, t0_ns)
-            longest = float(steps.max()) * 1e-9
+            longest = float(hi) * 1e-9
             issues.append(
                 DataIssue(
                     "time_gap",
                     f"{gaps.size} gaps longer than {GAP_FACTOR:g}x the median step "
-                    f"({median * 1e-9:.6g} s), the longest {longest:.6g} s; "
+                    f"({median_step * 1e-9:.6g} s), the longest {longest:.6g} s; "
                     "the audit integrates across a gap only when it is shorter than [audit] max_gap_s "
                     "(default 10x the median step); longer gaps are split (time_gap_split)",
                     name,
