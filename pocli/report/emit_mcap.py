@@ -40,8 +40,11 @@ payloads with mcap_ros2's encoder).
 from __future__ import annotations
 
 import json
+import os
 import struct
+import threading
 import zlib
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from fractions import Fraction
@@ -359,34 +362,43 @@ def _message(channel: int, seq: int, t: int, data: bytes) -> bytes:
 class _Chunks:
     """Writes Chunk records (zstd, with the CRC of the uncompressed records) and keeps their index entries.
 
-    A chunk is compressed on a worker thread (zstd releases the GIL) while the
-    caller computes its CRC and builds the next one (the two threads take
-    about the same time); records reach the file in order.
+    Each chunk's CRC and compression run on one of ``workers`` threads (zlib
+    and zstd release the GIL), so they use the other cores while the caller
+    builds the next chunks; at most ``workers`` chunks wait, and records reach
+    the file in order.
     """
 
-    def __init__(self, fh: Any, level: int) -> None:
-        import zstandard
-
+    def __init__(self, fh: Any, level: int, workers: int) -> None:
         self.fh = fh
-        self.zstd = zstandard.ZstdCompressor(level=level)
+        self.level = level
         self.index: list[bytes] = []
-        self.pool = ThreadPoolExecutor(max_workers=1)
-        self.pending: tuple[Future[bytes], int, int, int, int] | None = None
+        self.workers = workers
+        self.pool = ThreadPoolExecutor(max_workers=self.workers)
+        # A ZstdCompressor is not thread safe: one per worker thread.
+        self.local = threading.local()
+        self.pending: deque[tuple[Future[tuple[bytes, int]], U8Array, int, int]] = deque()
+        self.spare: list[U8Array] = []  # buffers of written chunks, free to build another chunk in
 
-    def _pack(self, records: bytes | memoryview) -> bytes:
-        return self.zstd.compress(records)
+    def _pack(self, records: U8Array) -> tuple[bytes, int]:
+        zstd = getattr(self.local, "zstd", None)
+        if zstd is None:
+            import zstandard
 
-    def write(self, records: bytes | memoryview, start: int, end: int) -> None:
-        crc = zlib.crc32(records)  # while the worker compresses the previous chunk
-        self.flush()
-        self.pending = (self.pool.submit(self._pack, records), len(records), crc, start, end)
+            zstd = self.local.zstd = zstandard.ZstdCompressor(level=self.level)
+        view = memoryview(records)  # type: ignore[arg-type]  # numpy has the buffer protocol, its stubs do not say so
+        return zstd.compress(view), zlib.crc32(view)
 
-    def flush(self) -> None:
-        if self.pending is None:
-            return
-        future, size, crc, start, end = self.pending
-        self.pending = None
-        packed = future.result()
+    def write(self, records: U8Array, start: int, end: int) -> None:
+        """Queue the chunk of ``records`` (read by a worker, so not to be changed until it is in :attr:`spare`)."""
+        while len(self.pending) >= self.workers:
+            self._write_oldest()
+        self.pending.append((self.pool.submit(self._pack, records), records, start, end))
+
+    def _write_oldest(self) -> None:
+        future, records, start, end = self.pending.popleft()
+        packed, crc = future.result()
+        size = records.nbytes
+        self.spare.append(records)
         offset = self.fh.tell()
         body = struct.pack("<QQQI", start, end, size, crc) + _string("zstd")
         # The record length covers the body, the byte-array length and the compressed records.
@@ -406,7 +418,8 @@ class _Chunks:
 
     def close(self) -> None:
         try:
-            self.flush()
+            while self.pending:
+                self._write_oldest()
         finally:
             self.pool.shutdown(wait=True, cancel_futures=True)
 
@@ -420,6 +433,7 @@ def emit_mcap(
     encoding: str = "cdr",
     chunk_size: int = 4 * 1024 * 1024,
     level: int = 1,
+    threads: int | None = None,
 ) -> Path:
     """Write the energies, findings and summary of an audit as channels of an MCAP file.
 
@@ -449,6 +463,10 @@ def emit_mcap(
         MCAP chunk size in bytes (uncompressed, approximately).
     level
         zstd compression level.
+    threads
+        Threads that compress the chunks and compute their CRCs while this one
+        builds the next (default: the number of CPUs, at most 4). The file is
+        the same whatever the number.
 
     Returns
     -------
@@ -457,6 +475,8 @@ def emit_mcap(
     """
     if every < 1:
         raise UsageError(f"--emit-mcap: every must be >= 1, not {every}")
+    if threads is not None and threads < 1:
+        raise UsageError(f"--emit-mcap: threads must be >= 1, not {threads}")
     if encoding not in ENCODINGS:
         raise UsageError(f"--emit-mcap-encoding: {encoding!r} is not one of {', '.join(ENCODINGS)}")
     p = Path(path)
@@ -600,17 +620,21 @@ def emit_mcap(
     row_template = np.frombuffer(template, dtype=np.uint8)
     rows_per_chunk = max(1, chunk_size // max(row_bytes, 1))
 
-    def rows_records(a: int, b: int, mat: U8Array) -> None:
-        """Write the Message records of kept rows a..b into ``mat`` (m, row_bytes): one record per stream and row."""
+    def rows_records(a: int, b: int, mat: U8Array, fresh: bool = True) -> None:
+        """Write the Message records of kept rows a..b into ``mat`` (m, row_bytes): one record per stream and row.
+
+        ``fresh=False``: ``mat`` holds rows written before (its constant bytes are those of the template).
+        """
         k: _Sel = slice(a, b) if every == 1 else idx[a:b]
         m = b - a
         g = np.arange(a, b, dtype=np.int64)
-        shift = g * n_streams + np.searchsorted(before, g, side="right")
+        seq = (g * n_streams + np.searchsorted(before, g, side="right")).astype(np.uint32)  # wraps at 2^32
         log = kept_t[a:b].astype(np.uint64)
-        mat[:] = row_template
+        if fresh:
+            mat[:] = row_template
         rows = mat.view(row_dtype).reshape(m)
         for c, st in enumerate(streams):
-            rows[f"seq{c}"] = (shift + c) & 0xFFFFFFFF
+            np.add(seq, np.uint32(c), out=rows[f"seq{c}"])
             rows[f"log{c}"] = log
             rows[f"pub{c}"] = log
             for i, (_, _, values) in enumerate(st.columns):
@@ -622,7 +646,7 @@ def emit_mcap(
     with atomic_path(p, what="--emit-mcap") as tmp, tmp.open("wb") as fh:
         fh.write(_MAGIC)
         fh.write(_record(_HEADER, _string(PROFILE) + _string("pocli")))
-        chunks = _Chunks(fh, level)
+        chunks = _Chunks(fh, level, threads or min(4, os.cpu_count() or 1))
         try:
             j = 0
             starts = list(range(0, n_rows, rows_per_chunk)) or [0]
@@ -647,7 +671,15 @@ def emit_mcap(
                     pieces.append((cut, b))
                     times += [int(kept_t[cut]), int(kept_t[b - 1])]
                 sizes = [len(x) if isinstance(x, bytes) else (x[1] - x[0]) * row_bytes for x in pieces]
-                buf = np.empty(sum(sizes), dtype=np.uint8)  # a new array each chunk, read by the worker only
+                if pieces == [(a, a + rows_per_chunk)]:
+                    # A chunk of whole rows only (most of them): built in the buffer of a chunk already
+                    # written, whose constant bytes are those of the row template already.
+                    chunks.spare = [x for x in chunks.spare if x.nbytes == sizes[0]]
+                    buf = chunks.spare.pop() if chunks.spare else np.tile(row_template, rows_per_chunk)
+                    rows_records(a, a + rows_per_chunk, buf.reshape(-1, row_bytes), fresh=False)
+                    chunks.write(buf, times[0], times[-1])
+                    continue
+                buf = np.empty(sum(sizes), dtype=np.uint8)
                 at = 0
                 for x, size in zip(pieces, sizes, strict=True):
                     if isinstance(x, bytes):
@@ -655,7 +687,7 @@ def emit_mcap(
                     else:
                         rows_records(x[0], x[1], buf[at : at + size].reshape(-1, row_bytes))
                     at += size
-                chunks.write(buf.data, times[0], times[-1])
+                chunks.write(buf, times[0], times[-1])
         finally:
             chunks.close()
         fh.write(_record(_DATA_END, struct.pack("<I", 0)))

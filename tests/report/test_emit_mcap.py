@@ -188,6 +188,34 @@ def test_every_and_pc_force_hook(result: Any, tmp_path: Path, encoding: str) -> 
         emit_mcap(result, tmp_path / "x.mcap", pc_forces={"bad": np.zeros(3)})
     with pytest.raises(UsageError, match=r"--emit-mcap '.*missing.*' cannot be written"):
         emit_mcap(result, tmp_path / "missing" / "x.mcap")
+    with pytest.raises(UsageError, match="threads must be >= 1, not 0"):
+        emit_mcap(result, tmp_path / "x.mcap", threads=0)
+
+
+@pytest.mark.parametrize("encoding", ENCODINGS)
+def test_the_file_is_the_same_whatever_the_threads(result: Any, tmp_path: Path, encoding: str) -> None:
+    """Chunks compressed on 1, 2 or 5 threads, their buffers reused: the same bytes, CRCs valid, in order.
+
+    With 1.5 kB chunks the run is a few hundred chunks, most of them of whole rows (built in the
+    buffer of a chunk already written), some with a finding or the setup records in them.
+    """
+    forces = {"series": np.linspace(-1.0, 1.0, result.samples)}
+    files = [
+        emit_mcap(result, tmp_path / f"t{k}.mcap", pc_forces=forces, chunk_size=1500, encoding=encoding, threads=k)
+        for k in (1, 2, 5)
+    ]
+    data = [f.read_bytes() for f in files]
+    assert data[0] == data[1] == data[2]
+    msgs, _, stats = _everything(files[0])
+    assert stats.chunk_count > 200
+    assert [m[3] for m in msgs] == list(range(len(msgs)))  # sequence numbers in file order: nothing reordered
+    per_sample = [m for m in msgs if m[0] == "/pocli/replay/series/pc_force"]
+    assert [m[1] for m in per_sample] == result.bound.t_ns.tolist()
+    if encoding == "cdr":
+        got = np.array([np.frombuffer(m[4], "<f8", offset=12)[0] for m in per_sample])
+    else:
+        got = np.array([m[4]["force_N"][0] for m in per_sample])
+    assert np.array_equal(got, forces["series"])  # the values of every chunk, none from a reused buffer's past
 
 
 def _reference_emit(
