@@ -7,7 +7,9 @@ Also the CPU time of each (all threads: the audit's CSV parser and the
 emitter's compression thread both use the second core), whose ratio moves less
 than the wall-clock one when other jobs share the machine.
 ``--encoding cdr|json`` picks the per-sample encoding (default: the tree's default;
-a tree before ``--emit-mcap-encoding`` wrote JSON).
+a tree before ``--emit-mcap-encoding`` wrote JSON), ``--level`` the zstd level and
+``--threads`` the compression threads (default: one per CPU, at most 4; a tree
+before issue 10's part 4 has no such parameter and compresses on one thread).
 
 The pocli tree measured is the one on ``sys.path``, so the same script measures
 another checkout::
@@ -40,6 +42,8 @@ def main() -> None:
     ap.add_argument("--hours", type=float, default=1.0)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--encoding", choices=("cdr", "json"), help="per-sample encoding (default: the tree's)")
+    ap.add_argument("--level", type=int, help="zstd level (default: the tree's)")
+    ap.add_argument("--threads", type=int, help="compression threads (default: the tree's)")
     ap.add_argument("--json", action="store_true", help="print the figures as one JSON line")
     args = ap.parse_args()
 
@@ -51,7 +55,8 @@ def main() -> None:
     emits: list[float] = []
     audit_cpu: list[float] = []
     emit_cpu: list[float] = []
-    options = {"encoding": args.encoding} if args.encoding else {}
+    given = {"encoding": args.encoding, "level": args.level, "threads": args.threads}
+    options = {k: v for k, v in given.items() if v is not None}
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "energy.mcap"
         result = None
@@ -85,6 +90,8 @@ def main() -> None:
         "emit_cpu_s": statistics.median(emit_cpu),
         "cpu_ratio": statistics.median(emit_cpu) / statistics.median(audit_cpu),
         "encoding": args.encoding or "default",
+        "level": args.level,
+        "threads": args.threads,
         "us_per_message": emit_s / messages * 1e6,
         "file_MB": size / 1e6,
     }

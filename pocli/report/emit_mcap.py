@@ -32,9 +32,11 @@ bytes of :func:`json_numbers`), so their Message records are built in bulk
 with numpy, a chunk at a time, and the records of the file (Header, Schema,
 Channel, Chunk, DataEnd, the summary's Schema/Channel/Statistics/ChunkIndex
 groups, SummaryOffset, Footer; https://mcap.dev/spec) are written here, with
-no per-message Python objects. The messages are those the mcap library's
-writer writes (tests/report/test_emit_mcap.py compares them one by one, CDR
-payloads with mcap_ros2's encoder).
+no per-message Python objects. Most chunks are built in the buffer of a chunk
+already written (its constant bytes stay), and compressed and CRC'd on worker
+threads, one per CPU (zstd and zlib release the GIL). The messages are those
+the mcap library's writer writes (tests/report/test_emit_mcap.py compares them
+one by one, CDR payloads with mcap_ros2's encoder).
 """
 
 from __future__ import annotations
@@ -432,7 +434,7 @@ def emit_mcap(
     pc_forces: Mapping[str, npt.ArrayLike] | None = None,
     encoding: str = "cdr",
     chunk_size: int = 4 * 1024 * 1024,
-    level: int = 1,
+    level: int = -1,
     threads: int | None = None,
 ) -> Path:
     """Write the energies, findings and summary of an audit as channels of an MCAP file.
@@ -440,6 +442,8 @@ def emit_mcap(
     The Message records are built in bulk with numpy (every per-sample
     payload has a fixed width) and written in zstd chunks with chunk indexes
     and statistics, as the mcap library's writer does without message indexes.
+    The chunks are compressed, and their CRCs computed, on ``threads`` threads
+    while this one builds the next.
 
     Parameters
     ----------
@@ -462,7 +466,9 @@ def emit_mcap(
     chunk_size
         MCAP chunk size in bytes (uncompressed, approximately).
     level
-        zstd compression level.
+        zstd compression level. The default -1 (zstd's fastest strategy
+        without entropy-coded literals) compresses about a tenth faster than
+        level 1 for a file about 5 % larger (docs/report.md).
     threads
         Threads that compress the chunks and compute their CRCs while this one
         builds the next (default: the number of CPUs, at most 4). The file is
