@@ -7,9 +7,10 @@ Also the CPU time of each (all threads: the audit's CSV parser and the
 emitter's compression thread both use the second core), whose ratio moves less
 than the wall-clock one when other jobs share the machine.
 ``--encoding cdr|json`` picks the per-sample encoding (default: the tree's default;
-a tree before ``--emit-mcap-encoding`` wrote JSON), ``--level`` the zstd level and
-``--threads`` the compression threads (default: one per CPU, at most 4; a tree
-before issue 10's part 4 has no such parameter and compresses on one thread).
+a tree before ``--emit-mcap-encoding`` wrote JSON), ``--level`` the zstd level,
+``--compression zstd|lz4`` that of the chunks and ``--threads`` the compression
+threads (default: one per CPU, at most 4; a tree before issue 10's part 4 has
+no ``threads`` or ``compression`` parameter and compresses zstd on one thread).
 
 The pocli tree measured is the one on ``sys.path``, so the same script measures
 another checkout::
@@ -43,6 +44,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--encoding", choices=("cdr", "json"), help="per-sample encoding (default: the tree's)")
     ap.add_argument("--level", type=int, help="zstd level (default: the tree's)")
+    ap.add_argument("--compression", choices=("zstd", "lz4"), help="of the chunks (default: the tree's, zstd)")
     ap.add_argument("--threads", type=int, help="compression threads (default: the tree's)")
     ap.add_argument("--json", action="store_true", help="print the figures as one JSON line")
     args = ap.parse_args()
@@ -55,7 +57,7 @@ def main() -> None:
     emits: list[float] = []
     audit_cpu: list[float] = []
     emit_cpu: list[float] = []
-    given = {"encoding": args.encoding, "level": args.level, "threads": args.threads}
+    given = {"encoding": args.encoding, "level": args.level, "threads": args.threads, "compression": args.compression}
     options = {k: v for k, v in given.items() if v is not None}
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "energy.mcap"
@@ -92,6 +94,7 @@ def main() -> None:
         "encoding": args.encoding or "default",
         "level": args.level,
         "threads": args.threads,
+        "compression": args.compression,
         "us_per_message": emit_s / messages * 1e6,
         "file_MB": size / 1e6,
     }

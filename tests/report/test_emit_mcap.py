@@ -190,6 +190,32 @@ def test_every_and_pc_force_hook(result: Any, tmp_path: Path, encoding: str) -> 
         emit_mcap(result, tmp_path / "missing" / "x.mcap")
     with pytest.raises(UsageError, match="threads must be >= 1, not 0"):
         emit_mcap(result, tmp_path / "x.mcap", threads=0)
+    with pytest.raises(UsageError, match=r"compression 'bz2' is not one of zstd, lz4"):
+        emit_mcap(result, tmp_path / "x.mcap", compression="bz2")
+
+
+def test_lz4_chunks_hold_the_same_messages(result: Any, tmp_path: Path) -> None:
+    """``compression="lz4"``: lz4 frames in every chunk and its index, CRCs valid, the zstd file's messages."""
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    from pocli.io import read
+
+    lz4 = emit_mcap(result, tmp_path / "lz4.mcap", chunk_size=5000, compression="lz4")
+    zstd = emit_mcap(result, tmp_path / "zstd.mcap", chunk_size=5000)
+    with lz4.open("rb") as fh:
+        kinds = {r.compression for r in StreamReader(fh, emit_chunks=True).records if isinstance(r, Chunk)}
+    with lz4.open("rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None
+    assert kinds == {ci.compression for ci in summary.chunk_indexes} == {"lz4"}
+    got, got_meta, got_stats = _everything(lz4)
+    want, want_meta, want_stats = _everything(zstd)
+    assert got == want and got_meta == want_meta and got_stats == want_stats
+    assert got_stats.chunk_count > 10
+    a, b = read(lz4), read(zstd)  # pocli's own reader decompresses lz4 chunks too
+    for name, sig in b.signals.items():
+        assert np.array_equal(a.signals[name].values, sig.values, equal_nan=True), name
 
 
 @pytest.mark.parametrize("encoding", ENCODINGS)
