@@ -477,9 +477,8 @@ def emit_mcap(
         without entropy-coded literals) compresses about a tenth faster than
         level 1 for a file about 5 % larger (docs/report.md).
     compression
-        Of the chunks: ``"zstd"`` (the default) or ``"lz4"`` (about a fifth
-        less CPU to compress, a file about 1.6 times larger; ``level`` is then
-        unused).
+        Of the chunks: ``"zstd"`` (the default) or ``"lz4"`` (about 15 % less
+        CPU in all, a file about 1.5 times larger; ``level`` is then unused).
     threads
         Threads that compress the chunks and compute their CRCs while this one
         builds the next (default: the number of CPUs, at most 4). The file is
