@@ -432,6 +432,13 @@ class _Chunks:
             self.pool.shutdown(wait=True, cancel_futures=True)
 
 
+def _cpus() -> int:
+    """The CPUs this process may run on (its affinity mask where the OS has one)."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return os.cpu_count() or 1
+
+
 def emit_mcap(
     result: AuditResult,
     path: str | Path,
@@ -481,8 +488,8 @@ def emit_mcap(
         CPU in all, a file about 1.5 times larger; ``level`` is then unused).
     threads
         Threads that compress the chunks and compute their CRCs while this one
-        builds the next (default: the number of CPUs, at most 4). The file is
-        the same whatever the number.
+        builds the next (default: the CPUs this process may use, at most 4).
+        The file is the same whatever the number.
 
     Returns
     -------
@@ -664,7 +671,7 @@ def emit_mcap(
     with atomic_path(p, what="--emit-mcap") as tmp, tmp.open("wb") as fh:
         fh.write(_MAGIC)
         fh.write(_record(_HEADER, _string(PROFILE) + _string("pocli")))
-        chunks = _Chunks(fh, compression, level, threads or min(4, os.cpu_count() or 1))
+        chunks = _Chunks(fh, compression, level, threads or min(4, _cpus()))
         try:
             j = 0
             starts = list(range(0, n_rows, rows_per_chunk)) or [0]
