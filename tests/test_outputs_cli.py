@@ -274,16 +274,16 @@ def test_an_mcap_writer_crash_half_way_keeps_the_previous_file(
 
     out = ws / "out.mcap"
     out.write_bytes(b"previous mcap")
-    real = emit_mcap._Chunks.flush
+    real = emit_mcap._Chunks._write_oldest
     temps: list[str] = []
 
     def crash_at_the_first_chunk(self: emit_mcap._Chunks) -> None:
-        if self.pending is not None:  # the header is written, the first chunk is on its way
+        if self.pending:  # the header is written, the first chunk is compressed and on its way to the file
             temps.extend(p.name for p in ws.glob(".out.mcap.*.part"))
             raise RuntimeError("crash half way")
         real(self)
 
-    monkeypatch.setattr(emit_mcap._Chunks, "flush", crash_at_the_first_chunk)
+    monkeypatch.setattr(emit_mcap._Chunks, "_write_oldest", crash_at_the_first_chunk)
     assert main(["audit", str(ws / "run.csv"), "--emit-mcap", str(out), "-q"]) == 70
     assert "crash half way" in _err(capsys)
     assert len(temps) == 1  # the new bytes went to a temporary file beside the target
