@@ -188,6 +188,60 @@ def test_every_and_pc_force_hook(result: Any, tmp_path: Path, encoding: str) -> 
         emit_mcap(result, tmp_path / "x.mcap", pc_forces={"bad": np.zeros(3)})
     with pytest.raises(UsageError, match=r"--emit-mcap '.*missing.*' cannot be written"):
         emit_mcap(result, tmp_path / "missing" / "x.mcap")
+    with pytest.raises(UsageError, match="threads must be >= 1, not 0"):
+        emit_mcap(result, tmp_path / "x.mcap", threads=0)
+    with pytest.raises(UsageError, match=r"compression 'bz2' is not one of zstd, lz4"):
+        emit_mcap(result, tmp_path / "x.mcap", compression="bz2")
+
+
+def test_lz4_chunks_hold_the_same_messages(result: Any, tmp_path: Path) -> None:
+    """``compression="lz4"``: lz4 frames in every chunk and its index, CRCs valid, the zstd file's messages."""
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    from pocli.io import read
+
+    lz4 = emit_mcap(result, tmp_path / "lz4.mcap", chunk_size=5000, compression="lz4")
+    zstd = emit_mcap(result, tmp_path / "zstd.mcap", chunk_size=5000)
+    with lz4.open("rb") as fh:
+        kinds = {r.compression for r in StreamReader(fh, emit_chunks=True).records if isinstance(r, Chunk)}
+    with lz4.open("rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None
+    assert kinds == {ci.compression for ci in summary.chunk_indexes} == {"lz4"}
+    got, got_meta, got_stats = _everything(lz4)
+    want, want_meta, want_stats = _everything(zstd)
+    assert got == want and got_meta == want_meta and got_stats == want_stats
+    assert got_stats.chunk_count > 10
+    a, b = read(lz4), read(zstd)  # pocli's own reader decompresses lz4 chunks too
+    for name, sig in b.signals.items():
+        assert np.array_equal(a.signals[name].values, sig.values, equal_nan=True), name
+
+
+@pytest.mark.parametrize("encoding", ENCODINGS)
+def test_the_file_is_the_same_whatever_the_threads(result: Any, tmp_path: Path, encoding: str) -> None:
+    """Chunks compressed on 1, 2 or 5 threads, their buffers reused: the same bytes, CRCs valid, in order.
+
+    With 1.5 kB chunks the run is a few hundred chunks, most of them of whole rows (built in the
+    buffer of a chunk already written), some with a finding or the setup records in them.
+    """
+    forces = {"series": np.linspace(-1.0, 1.0, result.samples)}
+    files = [
+        emit_mcap(result, tmp_path / f"t{k}.mcap", pc_forces=forces, chunk_size=1500, encoding=encoding, threads=k)
+        for k in (1, 2, 5)
+    ]
+    data = [f.read_bytes() for f in files]
+    assert data[0] == data[1] == data[2]
+    msgs, _, stats = _everything(files[0])
+    assert stats.chunk_count > 200
+    assert [m[3] for m in msgs] == list(range(len(msgs)))  # sequence numbers in file order: nothing reordered
+    per_sample = [m for m in msgs if m[0] == "/pocli/replay/series/pc_force"]
+    assert [m[1] for m in per_sample] == result.bound.t_ns.tolist()
+    if encoding == "cdr":
+        got = np.array([np.frombuffer(m[4], "<f8", offset=12)[0] for m in per_sample])
+    else:
+        got = np.array([m[4]["force_N"][0] for m in per_sample])
+    assert np.array_equal(got, forces["series"])  # the values of every chunk, none from a reused buffer's past
 
 
 def _reference_emit(
