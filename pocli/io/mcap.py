@@ -48,7 +48,6 @@ import itertools
 import mmap
 import os
 import struct
-import zlib
 from collections import deque
 from collections.abc import Callable, Generator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -60,6 +59,7 @@ from typing import Any, TypeVar
 import numpy as np
 import numpy.typing as npt
 
+from pocli._crc import crc32
 from pocli.errors import RecordingError
 from pocli.io import ReadOptions
 from pocli.io.buffers import rows
@@ -314,7 +314,7 @@ class _Scanner:
         finally:
             data.release()
             _release(mm, chunk.data_start, chunk.data_end)
-        if chunk.uncompressed_crc and not chunk.cut and zlib.crc32(records) != chunk.uncompressed_crc:
+        if chunk.uncompressed_crc and not chunk.cut and crc32(records) != chunk.uncompressed_crc:
             return None, "crc"
         return records, ""
 
@@ -507,7 +507,7 @@ class _Scanner:
             return None
         if not 8 <= summary_start <= footer or (offset_start and not summary_start <= offset_start <= footer):
             raise _IndexMismatchError("the footer points outside the file")
-        if summary_crc and zlib.crc32(mm[summary_start : footer + 9 + 16]) != summary_crc:
+        if summary_crc and crc32(mm[summary_start : footer + 9 + 16]) != summary_crc:
             raise _IndexMismatchError("the summary section does not match its CRC")
         end = offset_start if offset_start else footer
         chunks: list[_ChunkIndex] = []
@@ -1113,7 +1113,7 @@ def _file_crc(mm: Any, end: int, step: int = 64 << 20) -> int:
         for a in range(0, end, step):
             b = min(a + step, end)
             with view[a:b] as piece:
-                crc = zlib.crc32(piece, crc)
+                crc = crc32(piece, crc)
             _release(mm, a, b)
     return crc
 
@@ -1138,8 +1138,9 @@ def _prefetch(
 ) -> Generator[Any, None, None]:
     """``map(fn, items)`` with a few items worked on ahead on worker threads.
 
-    zstd, lz4 and zlib's CRC release the GIL, so the next chunks decompress and
-    are checked while the current one is gathered; at most ``ahead`` chunks and
+    zstd, lz4 and zlib's CRC release the GIL (ISA-L's CRC is fast enough not
+    to need to), so the next chunks decompress and are checked while the
+    current one is gathered; at most ``ahead`` chunks and
     ``_AHEAD_BYTES`` of claimed output (at least one chunk) are in flight, which
     bounds the memory.
     """

@@ -228,7 +228,7 @@ def test_stale_statistics_are_reported_not_used(tmp_path: Path) -> None:
     assert rec.metadata["container_reader"] == "pocli (summary indexes, numpy)"
 
 
-def test_a_summary_that_fails_its_crc_is_not_trusted(tmp_path: Path) -> None:
+def test_a_summary_that_fails_its_crc_is_not_trusted(tmp_path: Path, crc_path: str) -> None:
     clean, a = write_three(tmp_path / "clean.mcap")
     buf = bytearray(clean.read_bytes())
     _, _, records = _summary(bytes(buf))
@@ -256,8 +256,18 @@ def _flip_in_chunk(path: Path, out: Path, back: int = 200, which: int = 0) -> Pa
     return out
 
 
+@pytest.fixture(params=["zlib", "isal"])
+def crc_path(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    """Each CRC check once with zlib's CRC and once with ISA-L's (pocli._crc; the files here are small)."""
+    from pocli import _crc
+
+    if request.param == "isal":
+        monkeypatch.setattr(_crc, "FAST_BYTES", 0)
+    return str(request.param)
+
+
 @pytest.mark.parametrize("indexed", [True, False])
-def test_a_chunk_that_fails_its_crc_is_left_out_and_reported(tmp_path: Path, indexed: bool) -> None:
+def test_a_chunk_that_fails_its_crc_is_left_out_and_reported(tmp_path: Path, indexed: bool, crc_path: str) -> None:
     clean, a = write_three(tmp_path / "clean.mcap", compression="")
     # Indexed: the first chunk (it holds the schemas and channels, which the summary repeats).
     # Walked (summary cut off): the second, since without the first no channel is defined at all.
@@ -299,7 +309,7 @@ def test_a_zstd_chunk_with_corrupt_bytes_never_gives_wrong_numbers(tmp_path: Pat
 
 
 @pytest.mark.parametrize("indexed", [True, False])
-def test_data_section_crc(tmp_path: Path, indexed: bool) -> None:
+def test_data_section_crc(tmp_path: Path, indexed: bool, crc_path: str) -> None:
     clean, a = write_three(tmp_path / "clean.mcap", data_crcs=True)
     if not indexed:  # cut off the summary: the walk meets DataEnd and checks it
         data = clean.read_bytes()
