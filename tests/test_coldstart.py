@@ -37,6 +37,7 @@ HEAVY = (
     "yaml",  # a ROS 2 bag's metadata.yaml in the plain style: pocli.io.bagmeta
     "fractions",  # a gate's fleet statistic only (with decimal)
     "decimal",
+    "isal",  # CRCs of 1 MiB or more only (pocli._crc)
 )
 
 # Runs the CLI in this interpreter, then prints its exit code and which heavy packages (and the few standard
