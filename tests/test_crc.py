@@ -15,16 +15,17 @@ from hypothesis import strategies as st
 from pocli import _crc
 
 
-@pytest.fixture
-def fast_for_all(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Every input takes the large-input path."""
-    monkeypatch.setattr(_crc, "FAST_BYTES", 0)
+@pytest.fixture(autouse=True)
+def loaded(monkeypatch: pytest.MonkeyPatch) -> None:
+    """ISA-L's CRC loaded, as for a large file (and unloaded after)."""
+    monkeypatch.setattr(_crc, "_loaded", [])
+    _crc.load(_crc.LOAD_BYTES)
 
 
 @settings(max_examples=300, deadline=None)
 @given(data=st.binary(max_size=5000), value=st.integers(0, 2**32 - 1), cut=st.integers(0, 64))
 def test_the_fast_crc_is_zlibs_for_any_bytes_and_start_value(data: bytes, value: int, cut: int) -> None:
-    fast = _crc._fast()
+    (fast,) = _crc._loaded
     assert fast is not zlib.crc32  # ISA-L is installed with the test extras (a core dependency here)
     assert fast(data, value) == zlib.crc32(data, value)
     view = memoryview(data)[min(cut, len(data)) :]  # an unaligned view, as the reader passes
@@ -53,10 +54,14 @@ def test_large_inputs_and_the_threshold(tmp_path: Path) -> None:
 def test_without_isal_the_crc_is_zlibs(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(sys.modules, "isal", None)
     monkeypatch.setitem(sys.modules, "isal.isal_zlib", None)
-    _crc._fast.cache_clear()
-    try:
-        assert _crc._fast() is zlib.crc32
-        raw = bytes(range(256)) * (_crc.FAST_BYTES // 256 + 1)
-        assert _crc.crc32(raw, 99) == zlib.crc32(raw, 99)
-    finally:
-        _crc._fast.cache_clear()
+    monkeypatch.setattr(_crc, "_loaded", [])
+    _crc.load(10 * _crc.LOAD_BYTES)
+    assert _crc._loaded == [zlib.crc32]
+    raw = bytes(range(256)) * (_crc.FAST_BYTES // 256 + 1)
+    assert _crc.crc32(raw, 99) == zlib.crc32(raw, 99)
+
+
+def test_a_small_file_keeps_zlibs_crc(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(_crc, "_loaded", [])
+    _crc.load(_crc.LOAD_BYTES - 1)
+    assert _crc._loaded == []

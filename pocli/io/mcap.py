@@ -60,6 +60,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pocli._crc import crc32
+from pocli._crc import load as load_crc
 from pocli.errors import RecordingError
 from pocli.io import ReadOptions
 from pocli.io.buffers import rows
@@ -910,6 +911,7 @@ class _Scanner:
             raise RecordingError(f"{self.where!r} cannot be read ({err.strerror}); check the path") from err
         if size == 0:
             raise RecordingError(f"{self.where!r} is empty (0 bytes); re-record or re-export it")
+        load_crc(size)
         with self.path.open("rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
             if size < 8 or bytes(mm[:8]) != MAGIC:
                 raise RecordingError(

@@ -261,8 +261,11 @@ def crc_path(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) ->
     """Each CRC check once with zlib's CRC and once with ISA-L's (pocli._crc; the files here are small)."""
     from pocli import _crc
 
+    monkeypatch.setattr(_crc, "_loaded", [])
     if request.param == "isal":
+        _crc.load(_crc.LOAD_BYTES)
         monkeypatch.setattr(_crc, "FAST_BYTES", 0)
+        monkeypatch.setattr(_crc, "LOAD_BYTES", 0)
     return str(request.param)
 
 
