@@ -34,7 +34,8 @@ Channel, Chunk, DataEnd, the summary's Schema/Channel/Statistics/ChunkIndex
 groups, SummaryOffset, Footer; https://mcap.dev/spec) are written here, with
 no per-message Python objects. Most chunks are built in the buffer of a chunk
 already written (its constant bytes stay), and compressed and CRC'd on worker
-threads, one per CPU (zstd and zlib release the GIL). The messages are those
+threads, one per CPU (zstd and zlib release the GIL; the CRC of a large
+file is ISA-L's, :mod:`pocli._crc`). The messages are those
 the mcap library's writer writes (tests/report/test_emit_mcap.py compares them
 one by one, CDR payloads with mcap_ros2's encoder).
 """
@@ -57,6 +58,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
+from pocli._crc import crc32
+from pocli._crc import load as load_crc
 from pocli.errors import UsageError
 from pocli.outputs import atomic_path
 
@@ -366,7 +369,8 @@ class _Chunks:
     """Writes Chunk records (zstd or lz4, with the CRC of the uncompressed records) and keeps their index entries.
 
     Each chunk's CRC and compression run on one of ``workers`` threads (zlib,
-    zstd and lz4 release the GIL), so they use the other cores while the caller
+    zstd and lz4 release the GIL; ISA-L's CRC, for a large file, is fast
+    enough not to need to), so they use the other cores while the caller
     builds the next chunks; at most ``workers`` chunks wait, and records reach
     the file in order.
     """
@@ -388,13 +392,13 @@ class _Chunks:
         if self.compression == "lz4":
             import lz4.frame
 
-            return lz4.frame.compress(view), zlib.crc32(view)  # the frame format, as MCAP's lz4 chunks are
+            return lz4.frame.compress(view), crc32(view)  # the frame format, as MCAP's lz4 chunks are
         zstd = getattr(self.local, "zstd", None)
         if zstd is None:
             import zstandard
 
             zstd = self.local.zstd = zstandard.ZstdCompressor(level=self.level)
-        return zstd.compress(view), zlib.crc32(view)
+        return zstd.compress(view), crc32(view)
 
     def write(self, records: U8Array, start: int, end: int) -> None:
         """Queue the chunk of ``records`` (read by a worker, so not to be changed until it is in :attr:`spare`)."""
@@ -671,6 +675,7 @@ def emit_mcap(
     with atomic_path(p, what="--emit-mcap") as tmp, tmp.open("wb") as fh:
         fh.write(_MAGIC)
         fh.write(_record(_HEADER, _string(PROFILE) + _string("pocli")))
+        load_crc(n_rows * row_bytes)  # ISA-L's CRC for a large file (pocli._crc)
         chunks = _Chunks(fh, compression, level, threads or min(4, _cpus()))
         try:
             j = 0

@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 import json
 import tempfile
+import zlib
 from collections import defaultdict
 from dataclasses import replace
 from pathlib import Path
@@ -242,6 +243,20 @@ def test_the_file_is_the_same_whatever_the_threads(result: Any, tmp_path: Path, 
     else:
         got = np.array([m[4]["force_N"][0] for m in per_sample])
     assert np.array_equal(got, forces["series"])  # the values of every chunk, none from a reused buffer's past
+
+
+def test_the_file_is_the_same_with_isa_l_crcs(result: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The CRCs of a large file's chunks are ISA-L's (pocli._crc): here forced on this small one, the same bytes."""
+    from pocli import _crc
+
+    plain = emit_mcap(result, tmp_path / "zlib.mcap", chunk_size=1500)
+    monkeypatch.setattr(_crc, "_loaded", [])
+    monkeypatch.setattr(_crc, "LOAD_BYTES", 0)
+    monkeypatch.setattr(_crc, "FAST_BYTES", 0)
+    fast = emit_mcap(result, tmp_path / "isal.mcap", chunk_size=1500)
+    assert _crc._loaded and _crc._loaded[0] is not zlib.crc32
+    assert fast.read_bytes() == plain.read_bytes()
+    _everything(fast)  # read back with every CRC validated
 
 
 def _reference_emit(
