@@ -38,6 +38,7 @@ HEAVY = (
     "fractions",  # a gate's fleet statistic only (with decimal)
     "decimal",
     "isal",  # CRCs of 1 MiB or more only (pocli._crc)
+    "concurrent.futures",  # an MCAP of 8 MiB or more to decompress (pocli.io.mcap._THREADED_BYTES)
 )
 
 # Runs the CLI in this interpreter, then prints its exit code and which heavy packages (and the few standard

@@ -50,14 +50,16 @@ import os
 import struct
 from collections import deque
 from collections.abc import Callable, Generator, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
+
+if TYPE_CHECKING:
+    from concurrent.futures import Future
 
 from pocli._crc import crc32
 from pocli._crc import load as load_crc
@@ -106,6 +108,9 @@ _MSG_HEAD = 9 + 22  # record header + message fields before the payload
 # Decompressed chunks held at once (besides the one being gathered): count and bytes.
 _AHEAD = 4
 _AHEAD_BYTES = 256 << 20
+# Less than this to decompress and check is read on the calling thread (no pool to start, no
+# concurrent.futures to import: a small file's start-up).
+_THREADED_BYTES = 8 << 20
 
 
 @dataclass(frozen=True)
@@ -733,17 +738,25 @@ class _Scanner:
             return False  # chunks without message indexes, or channels only in the data section: walk
         heads = self.verify_layout(mm, size, chunks)
         data_crc: Future[int] | None = None
-        pool: ThreadPoolExecutor | None = None
+        pool = None
+        crc_ok = True
         if self.data_end is not None and self.data_end[1] and not self.sample:
-            # The data-section CRC reads the whole file: on a thread of its own, alongside.
-            pool = ThreadPoolExecutor(max_workers=1)
-            data_crc = pool.submit(_file_crc, mm, self.data_end[0])
+            if self.data_end[0] < _THREADED_BYTES:
+                crc_ok = _file_crc(mm, self.data_end[0]) == self.data_end[1]
+            else:
+                # The data-section CRC reads the whole file: on a thread of its own, alongside.
+                from concurrent.futures import ThreadPoolExecutor
+
+                pool = ThreadPoolExecutor(max_workers=1)
+                data_crc = pool.submit(_file_crc, mm, self.data_end[0])
         try:
             self.indexed_chunks(mm, chunks, heads, message_count)
         finally:
             if pool is not None:
                 pool.shutdown(wait=True)
-        if data_crc is not None and self.data_end is not None and data_crc.result() != self.data_end[1]:
+        if data_crc is not None and self.data_end is not None:
+            crc_ok = data_crc.result() == self.data_end[1]
+        if not crc_ok:
             self.problem(
                 "crc_mismatch",
                 f"{self.where!r}: the data section does not match the CRC of its DataEnd record "
@@ -1147,9 +1160,11 @@ def _prefetch(
     bounds the memory.
     """
     workers = min(ahead, os.cpu_count() or 1)
-    if workers < 2 or len(items) < 2:
+    if workers < 2 or len(items) < 2 or sum(weight(item) for item in items) < _THREADED_BYTES:
         yield from (fn(item) for item in items)
         return
+    from concurrent.futures import ThreadPoolExecutor
+
     with ThreadPoolExecutor(max_workers=workers) as pool:
         pending: deque[tuple[Future[Any], int]] = deque()
         it = iter(items)
