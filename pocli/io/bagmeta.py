@@ -41,6 +41,13 @@ _NULLS = ("null", "Null", "NULL", "~")
 _SPECIAL = {w.lower() for w in ("yes", "no", "on", "off", "y", "n", "true", "false", "null", "<<", "=")}
 
 
+# Bounds of what the subset takes on (anything past them is PyYAML's, whose C loader has no such
+# limits): a writer's metadata.yaml is a few kB, a few levels deep, with short wrapped strings.
+_MAX_CHARS = 1 << 20
+_MAX_DEPTH = 32
+_MAX_WRAPS = 64
+
+
 class _NotPlainError(Exception):
     """The text is outside the subset: PyYAML reads it."""
 
@@ -96,7 +103,7 @@ class _Lines:
 
     def __init__(self, text: str) -> None:
         # Printable ASCII only (PyYAML refuses some other characters), no tabs, CRs or comments.
-        if not text.isascii() or not text.replace("\n", "").isprintable() or "#" in text:
+        if len(text) > _MAX_CHARS or not text.isascii() or not text.replace("\n", "").isprintable() or "#" in text:
             raise _NotPlainError
         self.rows: list[tuple[int, str]] = []
         self.escaped: list[bool] = []
@@ -107,6 +114,7 @@ class _Lines:
             self.rows.append((len(line) - len(line.lstrip(" ")), content))
             self.escaped.append((len(line) - len(line.rstrip("\\"))) % 2 == 1)  # ends in an escaped line break
         self.pos = 0
+        self.depth = 0
 
     def document(self) -> dict[str, Any]:
         if not self.rows or self.rows[0][0] != 0:
@@ -118,6 +126,15 @@ class _Lines:
 
     def mapping(self, indent: int, first: str | None = None) -> dict[str, Any]:
         """A block mapping whose keys sit at ``indent``; ``first``: its first line's content, already taken."""
+        if self.depth >= _MAX_DEPTH:
+            raise _NotPlainError  # deeper than a writer nests (and never near Python's recursion limit)
+        self.depth += 1
+        try:
+            return self._mapping(indent, first)
+        finally:
+            self.depth -= 1
+
+    def _mapping(self, indent: int, first: str | None) -> dict[str, Any]:
         out: dict[str, Any] = {}
         while True:
             if first is None:
@@ -133,7 +150,6 @@ class _Lines:
             if m is None or m.group(1).lower() in _SPECIAL:
                 raise _NotPlainError
             out[m.group(1)] = self.value(indent) if m.group(2) is None else self.inline(m.group(2), indent)
-
     def inline(self, value: str, indent: int) -> Any:
         """A value on its key's (or dash's) line: a scalar, or a double-quoted string the writer wrapped.
 
@@ -141,9 +157,11 @@ class _Lines:
         the end of the line), which drops the break and the next line's indentation;
         any other line break inside quotes folds to a space, which is PyYAML's to do.
         """
+        wraps = 0
         while value.startswith('"') and self.escaped[self.pos - 1] and _DOUBLE.fullmatch(value) is None:
-            if self.pos == len(self.rows) or self.rows[self.pos][0] <= indent:
-                raise _NotPlainError
+            wraps += 1
+            if wraps > _MAX_WRAPS or self.pos == len(self.rows) or self.rows[self.pos][0] <= indent:
+                raise _NotPlainError  # (a string wrapped over more lines than a writer wraps: PyYAML's, linear)
             value = value[:-1] + self.rows[self.pos][1]
             self.pos += 1
         return _scalar(value)

@@ -146,3 +146,22 @@ def test_metadata_outside_the_subset_is_read_by_pyyaml_with_its_error(tmp_path: 
     # A comment, then the same document: PyYAML reads it, the same data as without the comment.
     text = (LOGS / "excalibur-delay-nopc-ros2" / "metadata.yaml").read_text()
     assert _typed(load_metadata("# written by hand\n" + text)) == _typed(load_metadata(text))
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        # 700 levels: past the subset's depth (and past where a recursive parser would hit Python's limit).
+        "a:\n" + "".join(" " * (2 * i + 2) + f"k{i}:\n" for i in range(700)) + " " * 1402 + "v: 1\n",
+        # A double-quoted string wrapped over 8000 lines (re-matching it per line would be quadratic).
+        'a: "' + "".join("x" * 40 + "\\\n  " for _ in range(8000)) + 'y"\n',
+        # Longer than a writer's metadata.yaml could be.
+        "a:\n" + "".join(f"  k{i}: {i}\n" for i in range(100_000)),
+    ],
+    ids=["deep", "long-wrapped-string", "large"],
+)
+def test_hostile_but_valid_metadata_goes_to_pyyaml_with_its_data(text: str) -> None:
+    """A bag's metadata.yaml past the subset's bounds is PyYAML's to read: the same data, no RecursionError."""
+    with pytest.raises(_NotPlainError):
+        _Lines(text).document()
+    assert load_metadata(text) == yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
