@@ -19,7 +19,10 @@ breaks (as PyYAML writes a long one); ``[]`` and ``{}``; a plain string alone on
 the line after its key (a long value the writer wrapped); and the null of an
 empty value. Anything else (comments, tabs, anchors, tags, block scalars, flow
 collections with items, other spellings of booleans, floats, timestamps, a key
-that is a boolean word, non-ASCII text) goes to PyYAML.
+that is a boolean word, non-ASCII text) goes to PyYAML, and so does a text
+past the subset's bounds (over 1 MiB, mappings nested over 32 deep, a string
+wrapped over more than 64 lines), which a writer never produces and a hostile
+bag could use to make a recursive, re-matching parser slow or crash.
 """
 
 from __future__ import annotations
