@@ -15,8 +15,10 @@ for at most once.
 
 Only on Linux with glibc, once per process, and never over the user's own
 ``MALLOC_MMAP_THRESHOLD_`` / ``MALLOC_TRIM_THRESHOLD_`` settings; ctypes is
-imported only when it runs (``pocli audit`` of a file from
-``pocli._jit.WARM_UP_BYTES``).
+imported only when it runs. A process-wide setting, so only the CLI makes
+it (``pocli`` with an input file of ``pocli._jit.WARM_UP_BYTES`` or more,
+:func:`pocli.cli.main`); the library (``audit_file`` in a notebook or a
+service) leaves the host process's allocator as it is.
 """
 
 from __future__ import annotations

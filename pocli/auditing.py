@@ -10,7 +10,6 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from pocli._jit import WARM_UP_BYTES
-from pocli._memory import tune_malloc
 from pocli._schema import SCHEMA_VERSION
 from pocli.errors import NetworkFileError, RecordingError, UsageError
 from pocli.findings import Finding, diagnose
@@ -411,7 +410,6 @@ def audit_file(
         net = network if isinstance(network, Network) else resolve_network(p, network, ports, joint_ports, urdf)
     run = None if several else p
     if run is not None and run.is_file() and run.stat().st_size >= WARM_UP_BYTES:
-        tune_malloc()  # fewer fresh pages for the chunks and arrays of a long run
         load_compiled()  # numba's import and cache, while the file is read
     recording = net.read(run, time_source=time_source, time_column=time_column, time_unit=time_unit, rate_hz=rate_hz)
     tol = _tolerances_from(net, tol_abs_J=tol_abs_J, tol_rel=tol_rel, tol_residual_rel=tol_residual_rel)

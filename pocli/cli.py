@@ -1030,6 +1030,28 @@ def _stdout_guarded(fn: _Main) -> _Main:
     return cast(_Main, guarded)
 
 
+def _tune_for_large_inputs(argv: Sequence[str]) -> None:
+    """glibc malloc's thresholds raised for this process (pocli._memory) when an input file is large.
+
+    A process-wide setting, so the CLI, which owns its process, makes it; the
+    library (audit_file in a notebook or service) leaves the host's allocator alone.
+    """
+    from pocli._jit import WARM_UP_BYTES
+
+    for arg in argv:
+        if arg.startswith("-"):
+            continue
+        try:
+            large = os.stat(arg).st_size >= WARM_UP_BYTES
+        except (OSError, ValueError):
+            continue
+        if large:
+            from pocli._memory import tune_malloc
+
+            tune_malloc()
+            return
+
+
 @_stdout_guarded
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``pocli`` console script; returns the exit status."""
@@ -1040,6 +1062,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if handler is None:
         parser.print_help()
         return EXIT_INPUT
+    _tune_for_large_inputs(argv)
     try:
         from pocli.io import verification
 

@@ -304,17 +304,21 @@ def test_tune_malloc_leaves_the_users_own_settings(monkeypatch: pytest.MonkeyPat
         _memory.tune_malloc.cache_clear()
 
 
-def test_only_a_large_input_tunes_malloc(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from pocli import auditing
+def test_only_the_cli_with_a_large_input_tunes_malloc(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # A process-wide setting: the CLI makes it for a large input; the library never does.
+    from pocli import _jit, _memory, auditing, cli
 
     calls: list[int] = []
-    monkeypatch.setattr(auditing, "tune_malloc", lambda: calls.append(1) or True)
-    monkeypatch.setattr(auditing, "load_compiled", lambda: None)
+    monkeypatch.setattr(_memory, "tune_malloc", lambda: calls.append(1) or True)
     run = Path(__file__).parent.parent / "sample_logs" / "wall-sine-pc.csv"
+    assert cli.main(["audit", str(run), "-q"]) in (0, 1)
+    assert calls == []
+    monkeypatch.setattr(_jit, "WARM_UP_BYTES", 1)
+    monkeypatch.setattr(auditing, "WARM_UP_BYTES", 1)
+    monkeypatch.setattr(auditing, "load_compiled", lambda: None)
     auditing.audit_file(run)
     assert calls == []
-    monkeypatch.setattr(auditing, "WARM_UP_BYTES", 1)
-    auditing.audit_file(run)
+    assert cli.main(["audit", str(run), "-q"]) in (0, 1)
     assert calls == [1]
 
 
