@@ -677,6 +677,11 @@ class PCTrace:
         The kernel's ``Eth`` column, or None where ``threshold_J`` is formed
         from ``f2``, ``v``, ``dt`` (the run's steps) and ``credit_start_J``
         (the threshold sum of the state the run started from) when read.
+
+    The trace holds read-only views of the inputs ``f2``, ``v`` and ``dt``
+    (no copies of the run's arrays): the port quantities and ``threshold_J``
+    are formed from them when first read, so the caller must not change
+    those arrays in place until it has read what it needs.
     """
 
     variant: PCVariant
