@@ -28,13 +28,8 @@ WRENCH, TWIST, POSE = (
 WANTED = ("/w.wrench.force", "/w.wrench.torque.z", "/t.twist.angular")
 
 
-@pytest.fixture(autouse=True, params=["worker threads", "calling thread"])
-def _read_threads(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Every test twice: chunks decompressed and checked on worker threads (as a large file is), and on the
-    calling thread (as a file under pocli.io.mcap._THREADED_BYTES is)."""
-    from pocli.io import mcap
-
-    monkeypatch.setattr(mcap, "_THREADED_BYTES", 0 if request.param == "worker threads" else 1 << 62)
+# Every test twice: the MCAP read on worker threads and on the calling thread (tests/io/conftest.py).
+pytestmark = pytest.mark.usefixtures("mcap_read_threads")
 
 
 def _write(path: Path, plan: list[tuple[str, str, int]], *, chunk_size: int, frames: dict[str, Any]) -> Path:

@@ -28,13 +28,8 @@ ROOT = Path(__file__).resolve().parents[2]
 WRENCH, TWIST = "geometry_msgs/msg/WrenchStamped", "geometry_msgs/msg/TwistStamped"
 
 
-@pytest.fixture(autouse=True, params=["worker threads", "calling thread"])
-def _read_threads(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Every test twice: chunks decompressed and checked on worker threads (as a large file is), and on the
-    calling thread (as a file under pocli.io.mcap._THREADED_BYTES is)."""
-    from pocli.io import mcap
-
-    monkeypatch.setattr(mcap, "_THREADED_BYTES", 0 if request.param == "worker threads" else 1 << 62)
+# Every test twice: the MCAP read on worker threads and on the calling thread (tests/io/conftest.py).
+pytestmark = pytest.mark.usefixtures("mcap_read_threads")
 
 
 def _store() -> Any:
