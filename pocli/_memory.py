@@ -19,6 +19,15 @@ imported only when it runs. A process-wide setting, so only the CLI makes
 it (``pocli`` with an input file of ``pocli._jit.WARM_UP_BYTES`` or more,
 :func:`pocli.cli.main`); the library (``audit_file`` in a notebook or a
 service) leaves the host process's allocator as it is.
+
+:func:`small_pages` is the CLI's other setting for a large input: numpy's
+advice to back its arrays of 4 MiB or more with transparent huge pages is
+turned off. An audit touches most of its memory once (the hour: about
+700 MB), and on a VM that hands freed memory back to its host (free page
+reporting: Firecracker, this CI machine), a fresh 2 MiB huge page costs the
+host's faults as well: the hour audit's system time went 0.97-1.87 s -> 0.46-0.60 s
+with 4 KiB pages (4 alternated runs; 182 k faults instead of 43 k). A user's
+own ``NUMPY_MADVISE_HUGEPAGE`` is left as set.
 """
 
 from __future__ import annotations
@@ -27,7 +36,7 @@ import functools
 import os
 import sys
 
-__all__ = ["MMAP_THRESHOLD_BYTES", "TRIM_THRESHOLD_BYTES", "tune_malloc"]
+__all__ = ["MMAP_THRESHOLD_BYTES", "TRIM_THRESHOLD_BYTES", "small_pages", "tune_malloc"]
 
 MMAP_THRESHOLD_BYTES = 32 << 20
 TRIM_THRESHOLD_BYTES = 64 << 20
@@ -61,3 +70,22 @@ def tune_malloc() -> bool:
     return bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)) and bool(
         mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES)
     )
+
+
+@functools.cache
+def small_pages() -> bool:
+    """Stop numpy advising huge pages for its large arrays in this process; ``True`` if it was on.
+
+    ``False`` (and nothing changed) when the environment sets
+    ``NUMPY_MADVISE_HUGEPAGE`` itself, or when this numpy has no such switch.
+    """
+    if "NUMPY_MADVISE_HUGEPAGE" in os.environ:
+        return False
+    try:
+        from numpy._core.multiarray import _set_madvise_hugepage  # type: ignore[attr-defined]
+    except ImportError:  # numpy 1.x
+        try:
+            from numpy.core.multiarray import _set_madvise_hugepage  # type: ignore[no-redef]
+        except ImportError:
+            return False
+    return bool(_set_madvise_hugepage(False))

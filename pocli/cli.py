@@ -1031,10 +1031,11 @@ def _stdout_guarded(fn: _Main) -> _Main:
 
 
 def _tune_for_large_inputs(argv: Sequence[str]) -> None:
-    """glibc malloc's thresholds raised for this process (pocli._memory) when an input file is large.
+    """glibc malloc's thresholds raised, and numpy's huge pages off, for this process when an input file is large.
 
-    A process-wide setting, so the CLI, which owns its process, makes it; the
-    library (audit_file in a notebook or service) leaves the host's allocator alone.
+    Process-wide settings (pocli._memory), so the CLI, which owns its process,
+    makes them; the library (audit_file in a notebook or service) leaves the
+    host's allocator and numpy alone.
     """
     from pocli._jit import WARM_UP_BYTES
 
@@ -1046,9 +1047,10 @@ def _tune_for_large_inputs(argv: Sequence[str]) -> None:
         except (OSError, ValueError):
             continue
         if large:
-            from pocli._memory import tune_malloc
+            from pocli._memory import small_pages, tune_malloc
 
             tune_malloc()
+            small_pages()
             return
 
 

@@ -304,12 +304,78 @@ def test_tune_malloc_leaves_the_users_own_settings(monkeypatch: pytest.MonkeyPat
         _memory.tune_malloc.cache_clear()
 
 
+_PAGES = """
+import os, resource, sys
+sys.path.insert(0, {root!r})
+import numpy as np
+from pocli._memory import small_pages
+print(int(small_pages()))
+if {measure}:
+    keep = [np.ones(1)]
+    for _ in range(3):  # grow into fresh memory: each 32 MB array faulted in
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        keep.append(np.ones(4_000_000))
+        faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+    print(faults)
+from numpy._core.multiarray import _set_madvise_hugepage
+print(int(_set_madvise_hugepage(False)))  # numpy's advice as small_pages left it
+"""
+
+
+def _pages(env_set: str | None, measure: bool = False) -> list[int]:
+    import os
+    import subprocess
+
+    root = str(Path(__file__).resolve().parents[1])
+    env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
+    if env_set is not None:
+        env["NUMPY_MADVISE_HUGEPAGE"] = env_set
+    out = subprocess.run(
+        [sys.executable, "-c", _PAGES.format(root=root, measure=measure)],
+        check=False,
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    assert out.returncode == 0, out.stderr
+    return [int(x) for x in out.stdout.split()]
+
+
+def _thp() -> str:
+    try:
+        text = Path("/sys/kernel/mm/transparent_hugepage/enabled").read_text()
+    except OSError:
+        return ""
+    return text.split("[", 1)[1].split("]", 1)[0] if "[" in text else ""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="transparent huge pages")
+def test_small_pages_turns_numpys_huge_page_advice_off_once() -> None:
+    # numpy advises huge pages by default: small_pages turns that off (True) and it stays off.
+    assert _pages(None) == [1, 0]
+    # The user's own NUMPY_MADVISE_HUGEPAGE is left as set, on or off.
+    assert _pages("1") == [0, 1]
+    assert _pages("0") == [0, 0]
+
+
+@pytest.mark.skipif(_thp() != "madvise", reason="numpy's advice decides only when THP is 'madvise'")
+def test_small_pages_backs_a_fresh_array_with_4k_pages() -> None:
+    # A fresh 32 MB array: ~7800 faults of 4 KiB after small_pages(); with numpy's advice (the user's
+    # NUMPY_MADVISE_HUGEPAGE=1, which small_pages leaves alone) a few hundred at most.
+    turned, small, _ = _pages(None, measure=True)
+    kept, huge, advice = _pages("1", measure=True)
+    assert (turned, kept, advice) == (1, 0, 1)
+    assert small > 7000
+    assert huge < 2000
+
+
 def test_only_the_cli_with_a_large_input_tunes_malloc(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    # A process-wide setting: the CLI makes it for a large input; the library never does.
+    # Process-wide settings: the CLI makes them for a large input; the library never does.
     from pocli import _jit, _memory, auditing, cli
 
     calls: list[int] = []
     monkeypatch.setattr(_memory, "tune_malloc", lambda: calls.append(1) or True)
+    monkeypatch.setattr(_memory, "small_pages", lambda: calls.append(1) or True)
     run = Path(__file__).parent.parent / "sample_logs" / "wall-sine-pc.csv"
     assert cli.main(["audit", str(run), "-q"]) in (0, 1)
     assert calls == []
@@ -319,7 +385,7 @@ def test_only_the_cli_with_a_large_input_tunes_malloc(tmp_path: Path, monkeypatc
     auditing.audit_file(run)
     assert calls == []
     assert cli.main(["audit", str(run), "-q"]) in (0, 1)
-    assert calls == [1]
+    assert calls == [1, 1]
 
 
 @settings(max_examples=500, deadline=None)
