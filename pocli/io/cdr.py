@@ -930,7 +930,8 @@ class StreamDecoder:
 
         The matrix is the chunk's messages of this channel gathered in one copy
         (:func:`pocli.io.buffers.rows`): one pass over the chunk, then every
-        field is read out of that small, cache-resident copy.
+        field is read out of that small, cache-resident copy. The same as
+        :meth:`prefill` at the next row, then :meth:`commit`.
         """
         n = int(block.shape[0])
         if not n:
@@ -939,22 +940,45 @@ class StreamDecoder:
             return False
         if self.plan is None:
             self.first = block[0].tobytes()
-            self.plan = _fixed_plan(
-                self.first, self.shell, self.chains, self.names_chains, self.groups, self.stamp_only
-            )
-            if self.plan is None:
+            plan = _fixed_plan(self.first, self.shell, self.chains, self.names_chains, self.groups, self.stamp_only)
+            if plan is None:
                 return False
-            self.columns = _columns_for(self.plan, self.total)
+            # The columns before the plan: a worker thread that sees the plan sees them (prefill).
+            self.columns = _columns_for(plan, self.total)
+            self.plan = plan
+        return bool(self.prefill(block, log_ns, self.filled)) and self.commit(block, self.filled)
+
+    def prefill(self, block: ByteMatrix, log_ns: npt.NDArray[np.integer[Any]], at: int) -> bool | None:
+        """Check one chunk's messages and decode them into rows ``at:at + n``, without counting them.
+
+        For a reader that decodes chunks on worker threads, each at the row
+        the verified index gives it; :meth:`commit` then counts them, in file
+        order. Threads may prefill disjoint rows at once. ``None``: not tried
+        (no layout yet, which the first :meth:`feed` fixes, or rows past the
+        total); ``False``: the messages do not fit the layout (nothing written).
+        """
         plan = self.plan
-        layout = plan.layout
+        n = int(block.shape[0])
+        if plan is None or at + n > self.total:
+            return None
         # Encapsulation and axis names must repeat in every message, and the length prefixes.
         if not _repeats(block, plan.ranges, plan.head):
             return False
-        if not _same_layout(block, layout):
+        if not _same_layout(block, plan.layout):
             return False
-        at = self.filled
         _fill_block(plan, self.columns, block, at)
         self.log_ns[at : at + n] = log_ns
+        return True
+
+    def commit(self, block: ByteMatrix, at: int) -> bool:
+        """Count the messages :meth:`prefill` put at row ``at`` as the next ones fed.
+
+        ``False`` (nothing counted) if ``at`` is not the next row (a chunk
+        before them was left out): then :meth:`feed` them.
+        """
+        if at != self.filled:
+            return False
+        n = int(block.shape[0])
         for i in self._check:
             if at <= i < at + n:
                 self._kept[i] = block[i - at].tobytes()

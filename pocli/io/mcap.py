@@ -66,6 +66,7 @@ from pocli._crc import load as load_crc
 from pocli.errors import RecordingError
 from pocli.io import ReadOptions
 from pocli.io.buffers import rows
+from pocli.io.cdr import ByteMatrix, StreamDecoder
 from pocli.io.compression import DEFAULT_MAX_CHUNK_BYTES, ChunkError, decompress
 from pocli.io.pipeline import Channel, RawMessages, Streamed, build_recording, stream_channel, wants_topic
 from pocli.recording import DataIssue, Recording
@@ -789,28 +790,48 @@ class _Scanner:
                     total += n
 
         streams = self.streams(todo, sizes)
+        # The row of each streamed channel's first message in each chunk read, if no chunk is left out.
+        places: dict[int, list[tuple[int, StreamDecoder, int]]] = {}
+        rows_at = dict.fromkeys(streams, 0)
+        for k, _ in todo:
+            places[k] = [(cid, streams[cid].decoder, rows_at[cid]) for cid in streams if sizes[k].get(cid)]
+            for cid in streams:
+                rows_at[cid] += sizes[k].get(cid, 0)
 
-        def unpack(item: tuple[int, _ChunkIndex]) -> tuple[bytes | None, str]:
-            return self.unpack(mm, heads[item[1].start])
+        def check(item: tuple[int, _ChunkIndex]) -> _Checked:
+            # On the worker thread that decompressed the chunk, while it is in that core's cache.
+            k, ci = item
+            records, why = self.unpack(mm, heads[ci.start])
+            if records is None:
+                return _Checked(None, why)
+            ent = self.message_indexes(mm, ci)
+            buf = np.frombuffer(records, dtype=np.uint8)
+            found = self.verify_entries(buf, records, ci.start, ent)
+            blocks: dict[int, _Prefilled] = {}
+            for cid, decoder, at in places[k]:
+                entry = found.get(cid)
+                got = _block(buf, records, entry) if entry is not None else None
+                if got is not None:
+                    blocks[cid] = (*got, at if decoder.prefill(*got, at) else None)
+            return _Checked(records, why, ent, buf, found, blocks)
 
-        jobs = _prefetch(unpack, todo, weight=lambda item: item[1].uncompressed_size)
+        jobs = _prefetch(check, todo, weight=lambda item: item[1].uncompressed_size)
         try:
-            for (k, ci), (records, why) in zip(todo, jobs, strict=True):
+            for (k, ci), checked in zip(todo, jobs, strict=True):
                 n_chunk = sum(sizes[k].values())
+                records = checked.records
                 if records is None:
-                    self.excluded(heads[ci.start], why, n_chunk)
+                    self.excluded(heads[ci.start], checked.why, n_chunk)
                     continue
-                ent = self.message_indexes(mm, ci)
-                buf = np.frombuffer(records, dtype=np.uint8)
-                found = self.verify_entries(buf, records, ci.start, ent)
-                for cid, e in ent.items():
+                buf = checked.buf
+                for cid, e in checked.entries.items():
                     counts[cid] = counts.get(cid, 0) + int(e.shape[0])
                 total += n_chunk
-                for cid, entry in found.items():
+                for cid, entry in checked.found.items():
                     if self.wanted(cid):
                         st = streams.get(cid)
                         if st is not None:
-                            if _feed(st, buf, records, entry):
+                            if _feed(st, buf, records, entry, checked.blocks.get(cid)):
                                 continue
                             if st.decoder.filled:  # decoded in bulk so far, but not this chunk: read it again raw
                                 raise _StreamFallbackError(cid)
@@ -964,6 +985,31 @@ class _Scanner:
         return self.out
 
 
+_Prefilled = tuple[ByteMatrix, npt.NDArray[np.integer[Any]], int | None]
+"""A channel's messages in a chunk (:func:`_block`) and the row a worker thread decoded them at, if it did."""
+
+
+class _Checked:
+    """A chunk as a worker thread left it: its records (``None``: left out, and why), checked index entries."""
+
+    __slots__ = ("blocks", "buf", "entries", "found", "records", "why")
+
+    def __init__(
+        self,
+        records: bytes | None,
+        why: str,
+        entries: dict[int, npt.NDArray[np.uint64]] | None = None,
+        buf: npt.NDArray[np.uint8] | None = None,
+        found: dict[int, _Found] | None = None,
+        blocks: dict[int, _Prefilled] | None = None,
+    ) -> None:
+        self.records, self.why = records, why
+        self.entries = entries or {}
+        self.buf = buf if buf is not None else np.empty(0, np.uint8)
+        self.found = found or {}
+        self.blocks = blocks or {}
+
+
 class _Found:
     """One channel's verified index entries in a chunk: payload offsets, lengths and log times.
 
@@ -1091,20 +1137,48 @@ def _message_heads(
     )
 
 
-def _feed(st: Streamed, buf: npt.NDArray[np.uint8], records: bytes, found: _Found) -> bool:
-    """One chunk's messages of a channel into its decoder; ``False`` if they are not all of one size."""
+def _block(
+    buf: npt.NDArray[np.uint8], records: bytes, found: _Found
+) -> tuple[ByteMatrix, npt.NDArray[np.integer[Any]]] | None:
+    """A channel's messages in a chunk as an ``(n, size)`` byte matrix, and their log times.
+
+    ``None`` if they are not all of one size. A strided run is a view of the
+    chunk; other messages are gathered in one copy.
+    """
     n = found.n
-    if not n:
-        return True
     if found.run is not None:
         first, step, rec = found.run
         block = np.ndarray((n, rec - _MSG_HEAD), np.uint8, buffer=records, offset=first + _MSG_HEAD, strides=(step, 1))
-        return st.decoder.feed(block, found.rows[:, 0])
+        return block, found.rows[:, 0]
     lens = found.lens
     size = int(lens[0])
     if int(lens.min()) != size or int(lens.max()) != size:
-        return False
-    return st.decoder.feed(rows(buf, found.offs + _MSG_HEAD, size), found.log_ns)
+        return None
+    return rows(buf, found.offs + _MSG_HEAD, size), found.log_ns
+
+
+def _feed(
+    st: Streamed,
+    buf: npt.NDArray[np.uint8],
+    records: bytes,
+    found: _Found,
+    done: _Prefilled | None = None,
+) -> bool:
+    """One chunk's messages of a channel into its decoder; ``False`` if they are not all of one size.
+
+    ``done``: what a worker thread made of them (:func:`_block`, and the row
+    :meth:`StreamDecoder.prefill` put them at, if it did); they are counted
+    there if that is the next row, else fed here.
+    """
+    if not found.n:
+        return True
+    if done is None:
+        got = _block(buf, records, found)
+        return got is not None and st.decoder.feed(*got)
+    block, log_ns, at = done
+    if at is not None and st.decoder.commit(block, at):
+        return True
+    return st.decoder.feed(block, log_ns)
 
 
 def _pipeline_channel(contents: McapContents, ch: _Channel) -> Channel:
@@ -1180,7 +1254,7 @@ def _prefetch(
             held -= w
             try:
                 yield future.result()
-            except GeneratorExit:
+            except BaseException:  # the caller stops, or the item failed: the items queued are not worked on
                 for f, _ in pending:
                     f.cancel()
                 raise
