@@ -775,9 +775,9 @@ def _fill_stamps(out: IntArray, matrix: ByteMatrix, stamp: tuple[int, str, int, 
     float64, so ``float64 -> int64`` of them is the integer itself.
     """
     sec_at, sec_name, nsec_at, nsec_name = stamp
-    np.copyto(out, _raw_view(matrix, sec_at, sec_name, None, little), casting="safe")
-    out *= 1_000_000_000
-    out += _raw_view(matrix, nsec_at, nsec_name, None, little)
+    # Two passes: each field is widened to int64 inside the ufunc (safe casts), no copy of it first.
+    np.multiply(_raw_view(matrix, sec_at, sec_name, None, little), 1_000_000_000, out=out, dtype=np.int64)
+    np.add(out, _raw_view(matrix, nsec_at, nsec_name, None, little), out=out, casting="safe")
 
 
 def _columns_for(plan: _FixedPlan, total: int) -> dict[tuple[Element, ...], FloatArray]:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib
+import threading
 from typing import Any
 
 from pocli.errors import RecordingError
@@ -73,6 +74,20 @@ def check_claim(codec: str, claimed: int, compressed: int, *, limit: int, where:
 
 def _module(name: str) -> Any:
     return importlib.import_module(name)
+
+
+_local = threading.local()
+
+
+def _zstd_decompressor(zstandard: Any) -> Any:
+    """This thread's ``ZstdDecompressor`` (one a thread: it is not thread-safe; each call resets it).
+
+    Making one costs about 40 us (its context), as much as a tenth of a 1 MiB chunk's decompression.
+    """
+    dctx = getattr(_local, "zstd", None)
+    if dctx is None:
+        dctx = _local.zstd = zstandard.ZstdDecompressor()
+    return dctx
 
 
 def decompress(
@@ -159,7 +174,7 @@ def _decompress(codec: str, data: bytes | memoryview, claimed: int, partial: boo
             raise _OverClaimError
         if size >= 0 and not partial:
             # The frame states its size and it is within the claim: one call, no copy.
-            return bytes(zstandard.ZstdDecompressor().decompress(data, max_output_size=claimed))
+            return bytes(_zstd_decompressor(zstandard).decompress(data, max_output_size=claimed))
         reader = zstandard.ZstdDecompressor().stream_reader(memoryview(data), read_across_frames=True)
         if not partial:
             return bytes(reader.read(claimed + 1))
