@@ -109,6 +109,8 @@ _MSG_HEAD = 9 + 22  # record header + message fields before the payload
 # Decompressed chunks held at once (besides the one being gathered): count and bytes.
 _AHEAD = 4
 _AHEAD_BYTES = 256 << 20
+# The file bytes behind the chunks read are checked (CRC) and their pages dropped in steps of this.
+_PASS_STEP = 8 << 20
 # Less than this to decompress and check is read on the calling thread (no pool to start, no
 # concurrent.futures to import: a small file's start-up).
 _THREADED_BYTES = 8 << 20
@@ -304,11 +306,12 @@ class _Scanner:
 
     # -- chunks ---------------------------------------------------------------
 
-    def unpack(self, mm: Any, chunk: _Chunk) -> tuple[bytes | None, str]:
+    def unpack(self, mm: Any, chunk: _Chunk, keep_pages: bool = False) -> tuple[bytes | None, str]:
         """The verified records of a chunk, or ``(None, why)``; runs on worker threads.
 
         Decompression and the CRC both release the GIL, so chunks are checked
-        while the main thread gathers the previous one.
+        while the main thread gathers the previous one. The chunk's file pages
+        are dropped after, unless ``keep_pages`` (the caller drops them).
         """
         # A view of the mapped file, not a copy; released before the map can be closed.
         data = memoryview(mm)[chunk.data_start : chunk.data_end]
@@ -320,7 +323,8 @@ class _Scanner:
             return None, str(err)
         finally:
             data.release()
-            _release(mm, chunk.data_start, chunk.data_end)
+            if not keep_pages:
+                _release(mm, chunk.data_start, chunk.data_end)
         if chunk.uncompressed_crc and not chunk.cut and crc32(records) != chunk.uncompressed_crc:
             return None, "crc"
         return records, ""
@@ -622,17 +626,16 @@ class _Scanner:
         """Index entries per channel of a chunk, from its MessageIndex headers (checked by :meth:`verify_layout`)."""
         return {cid: struct.unpack_from("<I", mm, off + 11)[0] // 16 for cid, off in ci.message_index_offsets.items()}
 
-    def message_indexes(self, mm: Any, ci: _ChunkIndex) -> dict[int, npt.NDArray[np.uint64]]:
+    @staticmethod
+    def message_indexes(mm: Any, ci: _ChunkIndex) -> dict[int, npt.NDArray[np.uint64]]:
         """``(log_time, offset)`` rows of each channel of a chunk (verified by :meth:`verify_layout`).
 
-        The rows are copied out of the map and the index's file pages dropped after.
+        The rows are copied out of the map (its pages are dropped by :class:`_Passed`).
         """
         out: dict[int, npt.NDArray[np.uint64]] = {}
         for cid, off in ci.message_index_offsets.items():
             (n,) = struct.unpack_from("<I", mm, off + 11)
             out[cid] = np.frombuffer(mm[off + 15 : off + 15 + n], dtype="<u8").reshape(-1, 2)
-        index_start = ci.start + ci.length
-        _release(mm, index_start, index_start + ci.message_index_length)
         return out
 
     def verify_entries(
@@ -738,25 +741,13 @@ class _Scanner:
         ):
             return False  # chunks without message indexes, or channels only in the data section: walk
         heads = self.verify_layout(mm, size, chunks)
-        data_crc: Future[int] | None = None
-        pool = None
-        crc_ok = True
-        if self.data_end is not None and self.data_end[1] and not self.sample:
-            if self.data_end[0] < _THREADED_BYTES:
-                crc_ok = _file_crc(mm, self.data_end[0]) == self.data_end[1]
-            else:
-                # The data-section CRC reads the whole file: on a thread of its own, alongside.
-                from concurrent.futures import ThreadPoolExecutor
-
-                pool = ThreadPoolExecutor(max_workers=1)
-                data_crc = pool.submit(_file_crc, mm, self.data_end[0])
-        try:
-            self.indexed_chunks(mm, chunks, heads, message_count)
-        finally:
-            if pool is not None:
-                pool.shutdown(wait=True)
-        if data_crc is not None and self.data_end is not None:
-            crc_ok = data_crc.result() == self.data_end[1]
+        # The data-section CRC (of every byte before DataEnd) in file order, behind the chunks read.
+        check_crc = self.data_end is not None and self.data_end[1] and not self.sample
+        passed = _Passed(mm, self.data_end[0] if check_crc and self.data_end is not None else None)
+        self.indexed_chunks(mm, chunks, heads, message_count, passed)
+        last = chunks[-1]
+        passed.to(max(last.start + last.length + last.message_index_length, passed.crc_end or 0), final=True)
+        crc_ok = not check_crc or self.data_end is None or passed.crc == self.data_end[1]
         if not crc_ok:
             self.problem(
                 "crc_mismatch",
@@ -768,7 +759,12 @@ class _Scanner:
         return True
 
     def indexed_chunks(
-        self, mm: Any, chunks: list[_ChunkIndex], heads: dict[int, _Chunk], message_count: int | None
+        self,
+        mm: Any,
+        chunks: list[_ChunkIndex],
+        heads: dict[int, _Chunk],
+        message_count: int | None,
+        passed: _Passed,
     ) -> None:
         # Entries per channel of each chunk from its MessageIndex headers; the entries themselves
         # are read chunk by chunk as each is checked (not all held at once).
@@ -801,7 +797,7 @@ class _Scanner:
         def check(item: tuple[int, _ChunkIndex]) -> _Checked:
             # On the worker thread that decompressed the chunk, while it is in that core's cache.
             k, ci = item
-            records, why = self.unpack(mm, heads[ci.start])
+            records, why = self.unpack(mm, heads[ci.start], keep_pages=True)
             if records is None:
                 return _Checked(None, why)
             ent = self.message_indexes(mm, ci)
@@ -818,6 +814,7 @@ class _Scanner:
         jobs = _prefetch(check, todo, weight=lambda item: item[1].uncompressed_size)
         try:
             for (k, ci), checked in zip(todo, jobs, strict=True):
+                passed.to(ci.start)
                 n_chunk = sum(sizes[k].values())
                 records = checked.records
                 if records is None:
@@ -1205,6 +1202,35 @@ def _file_crc(mm: Any, end: int, step: int = 64 << 20) -> int:
                 crc = crc32(piece, crc)
             _release(mm, a, b)
     return crc
+
+
+class _Passed:
+    """The bytes of a mapped file behind the chunks read, in file order: their CRC, then their pages dropped.
+
+    The worker threads leave each chunk's pages mapped; the calling thread
+    passes over them in order, in steps of at least ``_PASS_STEP`` bytes (so a
+    few dozen ``madvise`` calls for the hour, not two a chunk), computing the
+    data-section CRC over ``[0, crc_end)`` on the way (``crc_end=None``: no
+    CRC). The bytes are then read once, while mapped, instead of a second time
+    by a pass of their own.
+    """
+
+    def __init__(self, mm: Any, crc_end: int | None) -> None:
+        self.mm = mm
+        self.crc_end = crc_end
+        self.pos = 0
+        self.crc = 0
+
+    def to(self, end: int, final: bool = False) -> None:
+        """Pass over ``[pos, end)``, if that is a step or ``final``."""
+        if end - self.pos < _PASS_STEP and not (final and end > self.pos):
+            return
+        stop = min(end, self.crc_end) if self.crc_end is not None else self.pos
+        if stop > self.pos:
+            with memoryview(self.mm) as view, view[self.pos : stop] as piece:
+                self.crc = crc32(piece, self.crc)
+        _release(self.mm, self.pos, end)
+        self.pos = end
 
 
 def _release(mm: Any, start: int, end: int) -> None:
