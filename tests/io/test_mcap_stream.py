@@ -279,3 +279,130 @@ def test_decoder_refuses_more_messages_than_the_index_counts(tmp_path: Path, tot
     block = np.zeros((6, 10), np.uint8)  # any bytes: the count is refused before one is read
     assert not got.decoder.feed(block, np.zeros(6, np.int64))
     assert got.decoder.filled == 0
+
+
+def _raw_and_decoder(tmp_path: Path, n: int, frames: dict[str, Any]) -> tuple[Any, Any, Any]:
+    """The /w channel's raw messages (a byte matrix) and log times, and a fresh decoder for ``n`` of them."""
+    from pocli.io.mcap import _pipeline_channel
+    from pocli.io.pipeline import stream_channel
+
+    plan = [("/w", WRENCH, i) for i in range(n)] + [("/t", TWIST, 0)]
+    path = _write(tmp_path / "r.mcap", plan, chunk_size=1 << 20, frames=frames)
+    scanner = _Scanner(path, WANTED)
+    scanner.no_stream = set(range(1 << 16))
+    contents = scanner.run()
+    log_ns, raws, mats = contents.collected[1].topic_parts()
+    block = mats[0] if mats is not None else raws
+
+    def decoder() -> Any:
+        got = stream_channel(_pipeline_channel(contents, contents.channels[1]), WANTED, str(path), n)
+        assert got is not None
+        return got.decoder
+
+    return block, log_ns, decoder
+
+
+def test_prefilled_rows_in_any_order_then_committed_equal_feeding_in_order(tmp_path: Path) -> None:
+    block, log_ns, decoder = _raw_and_decoder(tmp_path, 90, {})
+    parts = [(0, 20), (20, 50), (50, 90)]
+    fed = decoder()
+    for a, b in parts:
+        assert fed.feed(block[a:b], log_ns[a:b])
+    dec = decoder()
+    assert dec.prefill(block[20:50], log_ns[20:50], 20) is None  # no layout before the first feed
+    assert dec.feed(block[0:20], log_ns[0:20])
+    # Worker threads decode later chunks at the rows the index gives them, in any order.
+    assert dec.prefill(block[50:90], log_ns[50:90], 50) is True
+    assert dec.prefill(block[20:50], log_ns[20:50], 20) is True
+    assert dec.filled == 20  # prefilled rows are not counted until committed
+    assert not dec.commit(block[50:90], 50)  # not the next row: nothing counted
+    assert dec.filled == 20
+    assert dec.commit(block[20:50], 20) and dec.commit(block[50:90], 50)
+    assert dec.filled == fed.filled == 90
+    ours, theirs = dec.finish(), fed.finish()
+    assert ours is not None and theirs is not None
+    np.testing.assert_array_equal(ours[0], theirs[0])
+    assert ours[1].keys() == theirs[1].keys()
+    for key in ours[1]:
+        assert ours[1][key].tobytes() == theirs[1][key].tobytes()
+    assert ours[2] == theirs[2]
+    assert dec.prefill(block[80:90], log_ns[80:90], 85) is None  # rows past the total: not tried
+
+
+def test_a_prefill_that_does_not_fit_the_layout_writes_nothing(tmp_path: Path) -> None:
+    # /w's frame_id changes after 30 messages to another length of the same padded size.
+    block, log_ns, decoder = _raw_and_decoder(tmp_path, 60, {"/w": lambda i: "a" if i < 30 else "bcd"})
+    assert isinstance(block, np.ndarray)  # one size: a byte matrix, the length prefixes differ
+    dec = decoder()
+    assert dec.feed(block[:10], log_ns[:10])
+    before = {k: v.copy() for k, v in dec.columns.items()}
+    assert dec.prefill(block[30:], log_ns[30:], 10) is False
+    assert dec.prefill(block[10:30], log_ns[10:30], 10) is True
+    assert all(v[30:].tobytes() == before[k][30:].tobytes() for k, v in dec.columns.items())
+    assert dec.filled == 10
+    assert not dec.feed(block[30:], log_ns[30:])
+
+
+def _count_decoder_calls(monkeypatch: pytest.MonkeyPatch) -> dict[str, int]:
+    from pocli.io.cdr import StreamDecoder
+
+    calls = {"feed": 0, "commit": 0}
+    for name in calls:
+        real = getattr(StreamDecoder, name)
+
+        def spy(self: Any, *args: Any, _real: Any = real, _name: str = name) -> Any:
+            calls[_name] += 1
+            return _real(self, *args)
+
+        monkeypatch.setattr(StreamDecoder, name, spy)
+    return calls
+
+
+def test_chunks_decoded_where_checked_are_counted_there(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from pocli.io import mcap
+
+    plan = [(topic, typ, i) for i in range(900) for topic, typ in (("/w", WRENCH), ("/t", TWIST), ("/p", POSE))]
+    path = _write(tmp_path / "r.mcap", plan, chunk_size=8192, frames={})
+    calls = _count_decoder_calls(monkeypatch)
+    contents = scan_mcap(path, WANTED)
+    assert set(contents.streamed) == {1, 2}
+    chunks = len(_chunk_indexes(path))
+    assert chunks > 10
+    # Each channel: every chunk counted once, by commit (decoded where it was checked) or by feed.
+    assert calls["feed"] + calls["commit"] >= 2 * chunks
+    if mcap._THREADED_BYTES > 1 << 40:  # on the calling thread: only each channel's first chunk is fed
+        assert calls["feed"] == 2
+    _check_equal(path)
+
+
+def _chunk_indexes(path: Path) -> list[Any]:
+    from mcap.reader import make_reader
+
+    with path.open("rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None
+    return sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+
+
+def test_after_a_chunk_left_out_the_later_chunks_are_fed_at_their_own_rows(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from pocli.io import mcap
+
+    plan = [(topic, typ, i) for i in range(900) for topic, typ in (("/w", WRENCH), ("/t", TWIST), ("/p", POSE))]
+    path = _write(tmp_path / "r.mcap", plan, chunk_size=8192, frames={})
+    ci = _chunk_indexes(path)[2]
+    data = bytearray(path.read_bytes())
+    data[ci.chunk_start_offset + ci.chunk_length - 5] ^= 0x40  # in the 3rd chunk's compressed records
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    calls = _count_decoder_calls(monkeypatch)
+    ours, streamed = _read(bad, stream=True)
+    assert streamed == {1, 2}
+    assert {i.code for i in ours.issues} & {"crc_mismatch", "corrupt_chunk"}
+    if mcap._THREADED_BYTES > 1 << 40:  # calling thread: the chunks after the lost one were decoded a row too far
+        assert calls["feed"] > 2
+    raw, _ = _read(bad, stream=False)
+    for name in WANTED:
+        assert ours[name].values.tobytes() == raw[name].values.tobytes()
+        np.testing.assert_array_equal(ours[name].t_ns, raw[name].t_ns)

@@ -315,8 +315,15 @@ def test_a_zstd_chunk_with_corrupt_bytes_never_gives_wrong_numbers(tmp_path: Pat
     np.testing.assert_array_equal(force.values, a["f"][keep])
 
 
+@pytest.mark.parametrize("step", [1, 1 << 62], ids=["a step a chunk", "one step"])
 @pytest.mark.parametrize("indexed", [True, False])
-def test_data_section_crc(tmp_path: Path, indexed: bool, crc_path: str) -> None:
+def test_data_section_crc(
+    tmp_path: Path, indexed: bool, crc_path: str, step: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from pocli.io import mcap
+
+    # The indexed read computes it behind the chunks read, in steps of _PASS_STEP bytes.
+    monkeypatch.setattr(mcap, "_PASS_STEP", step)
     clean, a = write_three(tmp_path / "clean.mcap", data_crcs=True)
     if not indexed:  # cut off the summary: the walk meets DataEnd and checks it
         data = clean.read_bytes()
@@ -646,3 +653,27 @@ def test_a_message_of_another_channel_inside_a_strided_run_is_seen(tmp_path: Pat
     force = rec["/wrench.wrench.force"]
     assert force.values.shape == (399, 3)  # the walk reads the re-labelled record as /decoy's
     np.testing.assert_array_equal(force.values, a["f"][np.isin(a["t"], force.t_ns)])
+
+
+@pytest.mark.parametrize("step", [1, 7, 4096, 1 << 30])
+@pytest.mark.parametrize("crc_end", [None, 0, 1, 5000, 20_000])
+def test_the_bytes_passed_behind_the_chunks_have_the_crc_of_the_bytes_before_data_end(
+    tmp_path: Path, step: int, crc_end: int | None, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import mmap
+
+    from pocli.io import mcap
+
+    data = np.random.default_rng(step).integers(0, 256, 20_000, dtype=np.uint8).tobytes()
+    path = tmp_path / "bytes"
+    path.write_bytes(data)
+    monkeypatch.setattr(mcap, "_PASS_STEP", step)
+    with path.open("rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+        passed = mcap._Passed(mm, crc_end)
+        for end in (0, 3, 3, 900, 12_000, 19_999):  # chunk starts, in file order
+            passed.to(end)
+            assert passed.pos <= end
+        passed.to(20_000, final=True)
+        assert passed.pos == 20_000
+        assert passed.crc == (zlib.crc32(data[:crc_end]) if crc_end is not None else 0)
+        assert bytes(mm[:]) == data  # dropped pages read back from the file
