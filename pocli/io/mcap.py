@@ -32,7 +32,9 @@ check into an error):
   length that fits; the indexed messages and the Schema/Channel records between
   them must tile each chunk, and the chunks and their indexes the data section
   (so no message is outside the index). All of it is checked with numpy over
-  the offsets. On any disagreement pocli reads the file by the linear walk
+  the offsets, each chunk's entries on the worker thread that decompressed it
+  (which also decodes its streamed channels), taken in file order by the
+  calling thread, which raises the first error where a one-thread read would. On any disagreement pocli reads the file by the linear walk
   instead and reports ``index_mismatch`` saying what disagreed. Statistics
   counts are compared, never used.
 
