@@ -353,7 +353,7 @@ def _same_layout(matrix: ByteMatrix, layout: Layout) -> bool:
         return False
     for offset, value in layout.lengths:
         got = matrix[:, offset : offset + 4].view("<u4" if layout.little_endian else ">u4")
-        if not np.all(got == value):
+        if not bool((got == value).all()):
             return False
     return True
 

@@ -34,9 +34,10 @@ check into an error):
   (so no message is outside the index). All of it is checked with numpy over
   the offsets, each chunk's entries on the worker thread that decompressed it
   (which also decodes its streamed channels), taken in file order by the
-  calling thread, which raises the first error where a one-thread read would. On any disagreement pocli reads the file by the linear walk
-  instead and reports ``index_mismatch`` saying what disagreed. Statistics
-  counts are compared, never used.
+  calling thread, which raises the first error where a one-thread read
+  would. On any disagreement pocli reads the file by the linear walk instead
+  and reports ``index_mismatch`` saying what disagreed. Statistics counts are
+  compared, never used.
 
 Message definitions come from the file's Schema records; typestores, topic
 merging and the Recording are :mod:`pocli.io.pipeline`, decoding
