@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -31,6 +31,7 @@ __all__ = [
     "Tolerances",
     "WindowFigures",
     "active_intervals",
+    "axis_energy",
     "energy",
     "energy_by_direction",
     "figures",
@@ -756,13 +757,65 @@ class Observation:
     """Block name -> ``D(n) = E(n) - (S(n) - S(0)) + E0`` for a block with a storage."""
     storage_notes: list[tuple[str, str, str, dict[str, object]]] = field(default_factory=list)
     """``(block, code, message, evidence)`` from computing the storages (findings)."""
-    axis_energy: dict[str, FloatArray] = field(default_factory=dict)
+    axis_energy: Mapping[str, FloatArray] = field(default_factory=dict)
+    """Port key -> the ``(n, d)`` per-axis E(n) of a multi-axis port, formed when first read (then kept)."""
     window_energy: dict[str, FloatArray] = field(default_factory=dict)
     """Block or link name -> its windowed/resetting PO ``E_W(n)`` (``[audit] window_s``/``reset``)."""
 
     def energy_in_out(self, key: str) -> tuple[FloatArray, FloatArray]:
         """``E_in(n)`` and ``E_out(n)`` of the port ``key`` (:func:`energy_by_direction` of its PO)."""
         return energy_by_direction(self.port_energy[key])
+
+
+def axis_energy(bp: BoundPort, clock: Clock, i: int, out: FloatArray | None = None) -> FloatArray:
+    """Axis ``i``'s share of a port's PO, ``E_i(n) = sign * sum_{k<=n} f_i(k) v_i(k) dt_k`` (in ``out`` if given).
+
+    The same floats as column ``i`` of :func:`energy` of the port's per-axis
+    power (each product, sign and running sum is taken element by element in
+    the same order).
+    """
+    out = np.multiply(bp.force[:, i], bp.velocity[:, i], out=out)
+    if bp.port.sign != 1.0:
+        out *= bp.port.sign
+    return energy(out, clock, overwrite=True)
+
+
+class _AxisEnergies(Mapping[str, FloatArray]):
+    """``Observation.axis_energy``: each port's ``(n, d)`` per-axis E(n), computed when first read, then kept.
+
+    The audit's figures need one axis at a time (:func:`axis_energy`), so the
+    ``(n, d)`` array (86 MB for an hour at 1 kHz with 3 axes) is formed only
+    for a reader that wants it (the HTML report): column-major, each axis's E
+    contiguous, the same floats as :func:`axis_energy` of each axis.
+    """
+
+    def __init__(self) -> None:
+        self._done: dict[str, FloatArray] = {}
+        self._todo: dict[str, tuple[BoundPort, Clock]] = {}
+        self._order: list[str] = []
+
+    def keep(self, key: str, e: FloatArray) -> None:
+        self._done[key] = e
+        self._order.append(key)
+
+    def defer(self, key: str, bp: BoundPort, clock: Clock) -> None:
+        self._todo[key] = (bp, clock)
+        self._order.append(key)
+
+    def __getitem__(self, key: str) -> FloatArray:
+        if key not in self._done:
+            bp, clock = self._todo.pop(key)  # KeyError for a key that is not a multi-axis port
+            pa = np.multiply(bp.force, bp.velocity, order="F")
+            if bp.port.sign != 1.0:
+                pa *= bp.port.sign
+            self._done[key] = energy(pa, clock, overwrite=True)
+        return self._done[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._order)
+
+    def __len__(self) -> int:
+        return len(self._order)
 
 
 def _same_signals(a: BoundPort, b: BoundPort) -> bool:
@@ -788,7 +841,8 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
     t_s = clock.t_s
     both = bound.network.observer == "both"
     port_e: dict[str, FloatArray] = {}
-    axis_e: dict[str, FloatArray] = {}
+    axis_e = _AxisEnergies()
+    scratch: FloatArray | None = None  # one axis's E at a time, then the residual's memory
     port_figs: list[Figures] = []
     flows: dict[str, float] = {}
     sets: dict[str, dict[str, FloatArray]] = {"velocity": {}, "position": {}}
@@ -820,20 +874,23 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
             }
         flows[key] = fig.flow_J
         if bp.dim > 1:
-            if bp.port.observer == "position" and ea_pos is not None:
-                ea = ea_pos
-            else:
-                # Column-major: each axis's E is contiguous (its figures need no copy), the same sums.
-                pa = np.multiply(bp.force, bp.velocity, order="F")
-                if bp.port.sign != 1.0:
-                    pa *= bp.port.sign
-                ea = energy(pa, clock, overwrite=True)
-            axis_e[key] = ea
             labels = bp.axes or tuple(str(i) for i in range(bp.dim))
-            fig.axes = [
-                figures(f"{key}[{labels[i]}]", "axis", np.ascontiguousarray(ea[:, i]), None, t_s, tol)
-                for i in range(bp.dim)
-            ]
+            if bp.port.observer == "position" and ea_pos is not None:
+                axis_e.keep(key, ea_pos)
+                fig.axes = [
+                    figures(f"{key}[{labels[i]}]", "axis", np.ascontiguousarray(ea_pos[:, i]), None, t_s, tol)
+                    for i in range(bp.dim)
+                ]
+            else:
+                # One axis at a time in one buffer (each axis's figures need only its own E): the (n, d)
+                # array of every axis is formed when Observation.axis_energy is read (_AxisEnergies).
+                axis_e.defer(key, bp, clock)
+                if scratch is None or scratch.shape != t_s.shape:
+                    scratch = np.empty_like(t_s)
+                fig.axes = [
+                    figures(f"{key}[{labels[i]}]", "axis", axis_energy(bp, clock, i, scratch), None, t_s, tol)
+                    for i in range(bp.dim)
+                ]
         port_figs.append(fig)
 
     def both_sets(name: str, kind: str, keys: list[str]) -> dict[str, Figures]:
@@ -946,7 +1003,12 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
     open_ports = [bp.port.key for bp in bound.ports if bp.port.key not in connected]
     terms = [*block_e.values(), *link_e.values()]
     # 0 + E as E + 0.0 (IEEE addition commutes; -0.0 becomes 0.0 either way): no pass writing zeros first.
-    total = np.add(terms[0], 0.0) if terms else np.zeros_like(t_s)
+    if not terms:
+        total = np.zeros_like(t_s)
+    elif scratch is not None and scratch.shape == terms[0].shape:
+        total = np.add(terms[0], 0.0, out=scratch)  # the axes' buffer, no longer needed: no fresh memory
+    else:
+        total = np.add(terms[0], 0.0)
     for e in terms[1:]:
         total += e
     for key in open_ports:
