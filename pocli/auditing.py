@@ -7,15 +7,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from pocli._jit import WARM_UP_BYTES
 from pocli._schema import SCHEMA_VERSION
 from pocli.errors import NetworkFileError, RecordingError, UsageError
 from pocli.findings import Finding, diagnose
 from pocli.network import Block, BoundNetwork, Network, NetworkOrigin, sidecars_for
 from pocli.observer import Figures, Observation, Tolerances, load_compiled, observe
-from pocli.recording import Recording, median
+from pocli.recording import Recording
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -75,7 +73,7 @@ class AuditResult:
 
     @property
     def sample_rate_hz(self) -> float:
-        step = float(median(np.diff(self.bound.t_ns))) * 1e-9 if self.samples > 1 else 0.0
+        step = self.bound.median_step_ns() * 1e-9  # the observer's dt_0, measured once
         return 1.0 / step if step > 0 else 0.0
 
     def block(self, name: str) -> Figures:

@@ -748,6 +748,7 @@ class BoundNetwork:
     issues: list[DataIssue]
     storage_signals: dict[str, FloatArray] = field(default_factory=dict)
     """Block name -> its ``storage = "S_J"`` signal on the clock (J)."""
+    _step_ns: np.float64 | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def t_s(self) -> FloatArray:
@@ -757,9 +758,21 @@ class BoundNetwork:
         """Per-sample steps ``dt_k = t_k - t_{k-1}`` with ``dt_0`` = the median step (DESIGN §2)."""
         d = np.empty(self.t_ns.shape[0], dtype=np.float64)
         np.subtract(self.t_ns[1:], self.t_ns[:-1], out=d[1:], casting="unsafe")
-        d[0] = median(d[1:])
+        d[0] = self._step_ns = median(d[1:])
         d *= 1e-9
         return d
+
+    def median_step_ns(self) -> float:
+        """The median of ``np.diff(t_ns)`` (ns; 0 with fewer than 2 samples), kept from :meth:`dt_s` if it ran.
+
+        The median of the steps as float64 is that of the int64 steps: the
+        conversion keeps their order, so the same middle values are averaged.
+        """
+        if self.t_ns.shape[0] < 2:
+            return 0.0
+        if self._step_ns is None:
+            self._step_ns = median(np.diff(self.t_ns))
+        return float(self._step_ns)
 
     def port(self, key: str) -> BoundPort:
         for bp in self.ports:

@@ -4,10 +4,15 @@
   (:func:`pocli.observer.axis_energy`), and ``Observation.axis_energy`` forms
   the ``(n, d)`` array only when read: both equal the column-major product,
   sign and running sum the observer took before;
-- the Tellegen residual written into that buffer equals ``E + 0.0 - E``.
+- the Tellegen residual written into that buffer equals ``E + 0.0 - E``;
+- the sample rate reads the median step the observer's ``dt_0`` measured
+  (:meth:`pocli.network.BoundNetwork.median_step_ns`): the median of the
+  float64 steps is that of the int64 steps.
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -17,7 +22,7 @@ from hypothesis import strategies as st
 import pocli
 from pocli.network import Network
 from pocli.observer import Clock, energy, figures
-from pocli.recording import Recording, Signal
+from pocli.recording import Recording, Signal, median
 
 
 def _run(n: int, seed: int, sign: str, clock: str, dim: int = 3) -> pocli.AuditResult:
@@ -87,3 +92,28 @@ def test_clock_of_the_run_is_the_one_the_axes_used() -> None:
     clock = Clock.from_bound(res.bound)
     np.testing.assert_array_equal(clock.dt_s, res.observation.clock.dt_s)
     assert res.observation.clock.gaps.size == 1
+
+
+_BOUND = _run(10, 0, "into", "uniform").bound
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    steps=st.lists(st.integers(-(2**62), 2**62) | st.integers(-3, 3) | st.just(1_000_000), min_size=0, max_size=40),
+    start=st.integers(-(2**62), 2**62),
+    first=st.booleans(),
+)
+def test_median_step_is_the_int_steps_median_whether_or_not_dt_s_ran(steps: list[int], start: int, first: bool) -> None:
+    bound = replace(_BOUND, t_ns=(start + np.cumsum(np.asarray(steps, dtype=np.int64))).astype(np.int64))
+    t = bound.t_ns
+    want = float(median(np.diff(t))) if t.size > 1 else 0.0
+    if first and t.size > 1:
+        assert bound.dt_s()[0] == want * 1e-9  # dt_0 is the median step
+    assert bound.median_step_ns() == want
+    assert replace(bound).median_step_ns() == want  # a copy measures its own clock
+
+
+def test_sample_rate_is_the_inverse_median_step() -> None:
+    res = _run(5000, 9, "into", "jitter")
+    step = float(median(np.diff(res.bound.t_ns))) * 1e-9
+    assert res.sample_rate_hz == 1.0 / step
