@@ -18,6 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pocli._jit import compiled, use_compiled, warm_up
+from pocli._threads import pair
 from pocli.network import BoundNetwork, BoundPort, Window
 from pocli.recording import median
 
@@ -818,6 +819,57 @@ class _AxisEnergies(Mapping[str, FloatArray]):
         return len(self._order)
 
 
+def _deferred_axes(bp: BoundPort) -> bool:
+    """Whether a port's axes are computed one at a time (:func:`axis_energy`): a multi-axis port of eq. (3)."""
+    return bp.dim > 1 and not (bp.port.observer == "position" and bp.position is not None)
+
+
+def _axis_name(bp: BoundPort, i: int) -> str:
+    labels = bp.axes or tuple(str(k) for k in range(bp.dim))
+    return f"{bp.port.key}[{labels[i]}]"
+
+
+class _AxisWork:
+    """The figures of the axes of ``ports``, each axis's E in a buffer of the thread that computes it.
+
+    :meth:`run` takes axes until none is left; called on two threads
+    (:func:`pocli._threads.pair`) the axes are shared out between them, and
+    each axis's figures are what one call alone gives (nothing is summed
+    across axes or threads). ``buffers`` are the threads' buffers, free once
+    every axis is done.
+    """
+
+    def __init__(self, ports: list[BoundPort], clock: Clock, tol: Tolerances) -> None:
+        self.jobs = [(bp, i) for bp in ports for i in range(bp.dim)]
+        self.buffers: list[FloatArray] = []
+        self._figs: list[Figures | None] = [None] * len(self.jobs)
+        self._clock = clock
+        self._tol = tol
+        self._next = 0
+        self._lock = threading.Lock()
+
+    def _take(self) -> int | None:
+        with self._lock:
+            k = self._next
+            self._next += 1
+        return k if k < len(self.jobs) else None
+
+    def run(self) -> None:
+        buf: FloatArray | None = None
+        t_s = self._clock.t_s
+        while (k := self._take()) is not None:
+            if buf is None:
+                buf = np.empty_like(t_s)
+                self.buffers.append(buf)
+            bp, i = self.jobs[k]
+            e = axis_energy(bp, self._clock, i, buf)
+            self._figs[k] = figures(_axis_name(bp, i), "axis", e, None, t_s, self._tol)
+
+    def figures_of(self, bp: BoundPort) -> list[Figures]:
+        """The figures of ``bp``'s axes, in axis order (once :meth:`run` has returned on every thread)."""
+        return [f for (b, _), f in zip(self.jobs, self._figs, strict=True) if b is bp and f is not None]
+
+
 def _same_signals(a: BoundPort, b: BoundPort) -> bool:
     return a.port.force == b.port.force and a.port.velocity == b.port.velocity
 
@@ -842,12 +894,13 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
     both = bound.network.observer == "both"
     port_e: dict[str, FloatArray] = {}
     axis_e = _AxisEnergies()
-    scratch: FloatArray | None = None  # one axis's E at a time, then the residual's memory
-    port_figs: list[Figures] = []
     flows: dict[str, float] = {}
     sets: dict[str, dict[str, FloatArray]] = {"velocity": {}, "position": {}}
     with_position: set[str] = set()
-    for bp in bound.ports:
+    # A multi-axis port's axes (but those of a position PO): one at a time, on a second thread for a long run.
+    axis_work = _AxisWork([bp for bp in bound.ports if _deferred_axes(bp)], clock, tol)
+
+    def one_port(bp: BoundPort) -> Figures:
         key = bp.port.key
         f = bp.force[:, 0] if bp.dim == 1 else bp.force
         v = bp.velocity[:, 0] if bp.dim == 1 else bp.velocity
@@ -873,25 +926,26 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
                 "position": replace(figures(key, "port", e_pos, None, t_s, tol), observer="position"),
             }
         flows[key] = fig.flow_J
-        if bp.dim > 1:
-            labels = bp.axes or tuple(str(i) for i in range(bp.dim))
-            if bp.port.observer == "position" and ea_pos is not None:
-                axis_e.keep(key, ea_pos)
-                fig.axes = [
-                    figures(f"{key}[{labels[i]}]", "axis", np.ascontiguousarray(ea_pos[:, i]), None, t_s, tol)
-                    for i in range(bp.dim)
-                ]
-            else:
-                # One axis at a time in one buffer (each axis's figures need only its own E): the (n, d)
-                # array of every axis is formed when Observation.axis_energy is read (_AxisEnergies).
-                axis_e.defer(key, bp, clock)
-                if scratch is None or scratch.shape != t_s.shape:
-                    scratch = np.empty_like(t_s)
-                fig.axes = [
-                    figures(f"{key}[{labels[i]}]", "axis", axis_energy(bp, clock, i, scratch), None, t_s, tol)
-                    for i in range(bp.dim)
-                ]
-        port_figs.append(fig)
+        if _deferred_axes(bp):
+            axis_e.defer(key, bp, clock)  # the (n, d) array is formed when Observation.axis_energy is read
+        elif bp.dim > 1 and ea_pos is not None:
+            axis_e.keep(key, ea_pos)
+            fig.axes = [
+                figures(_axis_name(bp, i), "axis", np.ascontiguousarray(ea_pos[:, i]), None, t_s, tol)
+                for i in range(bp.dim)
+            ]
+        return fig
+
+    def ports_then_axes() -> list[Figures]:
+        figs = [one_port(bp) for bp in bound.ports]
+        axis_work.run()  # what the other thread has not taken yet
+        return figs
+
+    _, port_figs = pair(t_s.shape[0] if axis_work.jobs else 0, axis_work.run, ports_then_axes)
+    for bp, fig in zip(bound.ports, port_figs, strict=True):
+        if _deferred_axes(bp):
+            fig.axes = axis_work.figures_of(bp)
+    scratch = axis_work.buffers[0] if axis_work.buffers else None  # free now: the residual's memory
 
     def both_sets(name: str, kind: str, keys: list[str]) -> dict[str, Figures]:
         """The figures of the sum over ``keys`` with each PO (``[audit] observer = "both"``)."""

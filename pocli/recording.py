@@ -22,6 +22,7 @@ __all__ = [
     "SignalSource",
     "TopicInfo",
     "clean_clock",
+    "clock_rows",
     "distinct_count",
     "median",
 ]
@@ -360,9 +361,15 @@ def clean_clock(t_ns: IntArray, name: str, t0_ns: int) -> tuple[npt.NDArray[np.i
     step: no copy of the clock and no conversion to seconds (only an issue's
     first rows are converted).
     """
+    rows, issues = clock_rows(t_ns, name, t0_ns)
+    return (np.arange(t_ns.shape[0]) if rows is None else rows), issues
+
+
+def clock_rows(t_ns: IntArray, name: str, t0_ns: int) -> tuple[npt.NDArray[np.intp] | None, list[DataIssue]]:
+    """:func:`clean_clock` with ``None`` for the rows when every row is kept in order (no index array)."""
     issues: list[DataIssue] = []
     n = t_ns.shape[0]
-    rows = np.arange(n)
+    rows: npt.NDArray[np.intp] | None = None
     if n < 2:
         return rows, issues
     steps = np.diff(t_ns)
@@ -388,7 +395,7 @@ def clean_clock(t_ns: IntArray, name: str, t0_ns: int) -> tuple[npt.NDArray[np.i
             steps = np.diff(ts_sorted)
         dup = np.flatnonzero(steps == 0) + 1
         if dup.size:
-            r, ts = _locations(rows[dup], t_ns, t0_ns)
+            r, ts = _locations(dup if rows is None else rows[dup], t_ns, t0_ns)
             issues.append(
                 DataIssue(
                     "timestamps_duplicate",
@@ -400,9 +407,9 @@ def clean_clock(t_ns: IntArray, name: str, t0_ns: int) -> tuple[npt.NDArray[np.i
                     ts,
                 )
             )
-            keep = np.ones(rows.shape[0], dtype=bool)
+            keep = np.ones(n, dtype=bool)
             keep[dup] = False
-            rows = rows[keep]
+            rows = np.flatnonzero(keep) if rows is None else rows[keep]
             ts_sorted = ts_sorted[keep]
             steps = np.diff(ts_sorted)
     if ts_sorted.shape[0] >= 2:
@@ -411,7 +418,7 @@ def clean_clock(t_ns: IntArray, name: str, t0_ns: int) -> tuple[npt.NDArray[np.i
         median_step = float(hi) if lo is not None and lo == hi else float(median(steps))
         if float(hi) > GAP_FACTOR * median_step:
             gaps = np.flatnonzero(steps > GAP_FACTOR * median_step) + 1
-            r, ts = _locations(rows[gaps], t_ns, t0_ns)
+            r, ts = _locations(gaps if rows is None else rows[gaps], t_ns, t0_ns)
             longest = float(hi) * 1e-9
             issues.append(
                 DataIssue(

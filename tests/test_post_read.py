@@ -7,12 +7,19 @@
 - the Tellegen residual written into that buffer equals ``E + 0.0 - E``;
 - the sample rate reads the median step the observer's ``dt_0`` measured
   (:meth:`pocli.network.BoundNetwork.median_step_ns`): the median of the
-  float64 steps is that of the int64 steps.
+  float64 steps is that of the int64 steps;
+- a clock in order keeps every row without an index array (``clock_rows``);
+- on two threads (a long run: the signals' cleaning, the axes' figures) the
+  recording and the audit are those of one thread.
 """
 
 from __future__ import annotations
 
+import json
+import threading
 from dataclasses import replace
+from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import pytest
@@ -20,9 +27,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import pocli
+from pocli import _threads
+from pocli.errors import RecordingError
+from pocli.io import ReadOptions
+from pocli.io.pipeline import Channel, RawMessages, build_recording
 from pocli.network import Network
 from pocli.observer import Clock, energy, figures
-from pocli.recording import Recording, Signal, median
+from pocli.recording import Recording, Signal, clean_clock, clock_rows, median
 
 
 def _run(n: int, seed: int, sign: str, clock: str, dim: int = 3) -> pocli.AuditResult:
@@ -117,3 +128,113 @@ def test_sample_rate_is_the_inverse_median_step() -> None:
     res = _run(5000, 9, "into", "jitter")
     step = float(median(np.diff(res.bound.t_ns))) * 1e-9
     assert res.sample_rate_hz == 1.0 / step
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    steps=st.lists(st.integers(-3_000, 40_000), min_size=0, max_size=60),
+    start=st.integers(-(2**40), 2**62),
+    t0_off=st.integers(-(2**30), 2**30),
+)
+def test_clock_rows_are_clean_clocks_rows_with_none_for_every_row_in_order(
+    steps: list[int], start: int, t0_off: int
+) -> None:
+    t = start + np.cumsum(np.asarray(steps, dtype=np.int64))
+    rows, issues = clock_rows(t, "x", start + t0_off)
+    want_rows, want_issues = clean_clock(t, "x", start + t0_off)
+    assert issues == want_issues
+    if rows is None:
+        np.testing.assert_array_equal(want_rows, np.arange(t.size))
+        assert not {i.code for i in issues} & {"timestamps_unsorted", "timestamps_duplicate"}
+    else:
+        np.testing.assert_array_equal(rows, want_rows)
+        assert rows.dtype == want_rows.dtype
+
+
+class _Counting(threading.Thread):
+    started: ClassVar[list[str]] = []
+
+    def start(self) -> None:
+        _Counting.started.append(self.name)
+        super().start()
+
+
+def _messy_topics() -> tuple[list[Channel], dict[int, RawMessages]]:
+    """Three wrench topics: one clean, one with rows out of order, repeated and a gap, one with a NaN."""
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    wrench = "geometry_msgs/msg/WrenchStamped"
+    text, _ = store.generate_msgdef(wrench, ros_version=2)
+    T = store.types
+    vec = T["geometry_msgs/msg/Vector3"]
+    chans, raws = [], {}
+    for cid, topic in enumerate(["/a", "/b", "/c"], start=1):
+        ticks = list(range(60))
+        if topic == "/b":
+            ticks[10], ticks[11] = ticks[11], ticks[10]
+            ticks[20] = ticks[19]
+            ticks[40:] = [t + 30 for t in ticks[40:]]
+        raw = RawMessages()
+        for k, tick in enumerate(ticks):
+            t = 1_700_000_000_000_000_000 + tick * 1_000_000 + (7 if topic == "/c" else 0)
+            fx = float("nan") if topic == "/c" and k == 5 else 0.5 * k
+            header = T["std_msgs/msg/Header"](T["builtin_interfaces/msg/Time"](t // 10**9, t % 10**9), "tool")
+            msg = T[wrench](header, T["geometry_msgs/msg/Wrench"](vec(fx, -fx, 1.0), vec(0.0, 0.0, float(k))))
+            raw.logs.append(t + 1000)
+            raw.raws.append(bytes(store.serialize_cdr(msg, wrench)))
+        chans.append(Channel(cid, topic, wrench, "cdr", text, "ros2msg", len(ticks)))
+        raws[cid] = raw
+    return chans, raws
+
+
+@pytest.mark.parametrize("wanted", [None, ("/a.wrench.force", "/b.wrench.torque.z", "/c.wrench.force")])
+def test_signals_cleaned_on_two_threads_equal_one_thread(monkeypatch: pytest.MonkeyPatch, wanted: object) -> None:
+    chans, raws = _messy_topics()
+    one = build_recording("x.mcap", chans, raws, ReadOptions(wanted=wanted))  # type: ignore[arg-type]
+    monkeypatch.setattr(_threads, "THREAD_MIN_SAMPLES", 2)
+    monkeypatch.setattr(threading, "Thread", _Counting)
+    _Counting.started.clear()
+    two = build_recording("x.mcap", chans, raws, ReadOptions(wanted=wanted))  # type: ignore[arg-type]
+    assert _Counting.started == ["pocli-pair"]
+    assert list(two.signals) == list(one.signals) and len(one.signals) >= 3
+    for name, sig in one.signals.items():
+        got = two.signals[name]
+        np.testing.assert_array_equal(got.t_ns, sig.t_ns)
+        np.testing.assert_array_equal(got.values, sig.values)
+        assert (got.unit, got.axes) == (sig.unit, sig.axes)
+    assert two.issues == one.issues
+    assert {i.code for i in one.issues} >= {"timestamps_unsorted", "timestamps_duplicate", "time_gap"}
+    assert "non_finite_values" in {i.code for i in one.issues}
+    assert two.signal_sources == one.signal_sources
+
+
+def test_an_error_on_the_second_thread_is_raised_on_the_first() -> None:
+    def boom() -> int:
+        raise RecordingError("the worker's error")
+
+    with pytest.raises(RecordingError, match="the worker's error"):
+        _threads.pair(_threads.THREAD_MIN_SAMPLES, boom, lambda: 1)
+    assert _threads.pair(0, lambda: 1, lambda: 2) == (1, 2)
+    assert not _threads.threaded(_threads.THREAD_MIN_SAMPLES - 1)
+
+
+@pytest.mark.parametrize(
+    ("log", "ports"),
+    [
+        ("excalibur-contact-nopc.mcap", None),
+        ("haptic-delay-pc.bag", None),
+        ("quickstart/haptic-device.mcap", ["dev=/haptic/wrench.wrench.force,/haptic/twist.twist.linear"]),
+        ("excalibur-delay-nopc-ros2", None),
+    ],
+)
+def test_an_audit_on_two_threads_is_the_audit_on_one(
+    monkeypatch: pytest.MonkeyPatch, log: str, ports: list[str] | None
+) -> None:
+    path = Path(__file__).parent.parent / "sample_logs" / log
+    one = json.dumps(pocli.audit_file(path, ports=ports).to_dict())
+    monkeypatch.setattr(_threads, "THREAD_MIN_SAMPLES", 2)
+    monkeypatch.setattr(threading, "Thread", _Counting)
+    _Counting.started.clear()
+    assert json.dumps(pocli.audit_file(path, ports=ports).to_dict()) == one
+    assert "pocli-pair" in _Counting.started

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from pocli._threads import pair
 from pocli.errors import RecordingError, UsageError
 from pocli.io import ReadOptions
 from pocli.io.cdr import (
@@ -45,7 +46,7 @@ from pocli.io.cdr import (
 )
 from pocli.io.msgdefs import normalize_msgtype, plain_typesdict
 from pocli.io.msgpath import parse_message_path, split_topic
-from pocli.recording import DataIssue, Recording, Signal, SignalSource, TopicInfo, clean_clock
+from pocli.recording import DataIssue, Recording, Signal, SignalSource, TopicInfo, clean_clock, clock_rows
 from pocli.recording import median as median_of
 from pocli.units import parse_unit
 
@@ -675,7 +676,7 @@ def _decode(
 ) -> tuple[dict[str, Signal], dict[str, SignalSource]]:
     wanted = options.wanted
     strict = wanted is not None
-    pending: list[tuple[Plan, FloatArray, tuple[str, ...], IntArray, str, str]] = []
+    pending: list[_Pending] = []
     for k in range(len(datas)):
         data = datas[k]
         if isinstance(datas, list):
@@ -712,47 +713,66 @@ def _decode(
         del decoded, data  # this topic's bytes are not needed while the next topic is decoded
     starts = [int(t.min()) for _, _, _, t, _, _ in pending if len(t)]
     t0 = min(starts) if starts else 0
+    def clean(part: list[_Pending]) -> list[tuple[Signal | None, list[DataIssue], SignalSource]]:
+        return [_signal_of(source, p, t0, options, strict) for p in part]
+
+    # Each signal's clock and values are checked on their own: two halves on two threads for a long run.
+    half = (len(pending) + 1) // 2
+    longest = max((p[3].shape[0] for p in pending), default=0) if len(pending) > 1 else 0
+    later, first = pair(longest, lambda: clean(pending[half:]), lambda: clean(pending[:half]))
     signals: dict[str, Signal] = {}
     sources: dict[str, SignalSource] = {}
-    for plan, values, axes, t_ns, clock, topic in pending:
-        name, unit = plan.name, plan.resolved.unit
-        if values.ndim == 2 and values.shape[1] == 0 and values.shape[0]:
-            msg = (
-                f"{source!r}: the array {name!r} is empty in every message (the recorder did not "
-                "fill it), so it gives no signal; use another field or topic"
-            )
-            if strict:
-                raise RecordingError(msg)
-            all_issues.append(DataIssue("empty_array", msg, name, int(values.shape[0])))
-            continue
-        rows, clock_issues = clean_clock(t_ns, name, t0)
-        all_issues.extend(clock_issues)
-        in_order = rows.shape[0] == t_ns.shape[0] and not clock_issues
-        vals = values if in_order else values[rows]
-        source_unit = ""
-        declared = options.units.get(name)
-        if declared:
-            u = parse_unit(declared, f"{source}: {name}")
-            if u.factor != 1.0:
-                vals = vals * u.factor
-            unit, source_unit = u.si, declared
-        bad = 0
-        if not np.isfinite(vals).all():  # one pass over all values; only then count the rows
-            bad = int(np.count_nonzero(~np.isfinite(vals).all(axis=-1) if vals.ndim > 1 else ~np.isfinite(vals)))
-        if bad:
-            all_issues.append(
-                DataIssue("non_finite_values", f"{bad} samples of {name!r} are NaN or infinite", name, bad)
-            )
-        signals[name] = Signal(
-            name,
-            np.ascontiguousarray(t_ns if in_order else t_ns[rows], dtype=np.int64),
-            np.ascontiguousarray(vals, dtype=np.float64),
-            unit,
-            source_unit,
-            axes,
-        )
-        sources[name] = SignalSource(topic, clock)
+    for sig, sig_issues, src in first + later:
+        all_issues.extend(sig_issues)
+        if sig is not None:
+            signals[sig.name] = sig
+            sources[sig.name] = src
     return signals, sources
+
+
+_Pending = tuple[Plan, FloatArray, tuple[str, ...], IntArray, str, str]
+
+
+def _signal_of(
+    source: str, pending: _Pending, t0: int, options: ReadOptions, strict: bool
+) -> tuple[Signal | None, list[DataIssue], SignalSource]:
+    """One decoded signal with its clock cleaned and values checked (``None`` for an empty array), its issues."""
+    plan, values, axes, t_ns, clock, topic = pending
+    issues: list[DataIssue] = []
+    name, unit = plan.name, plan.resolved.unit
+    if values.ndim == 2 and values.shape[1] == 0 and values.shape[0]:
+        msg = (
+            f"{source!r}: the array {name!r} is empty in every message (the recorder did not "
+            "fill it), so it gives no signal; use another field or topic"
+        )
+        if strict:
+            raise RecordingError(msg)
+        issues.append(DataIssue("empty_array", msg, name, int(values.shape[0])))
+        return None, issues, SignalSource(topic, clock)
+    rows, clock_issues = clock_rows(t_ns, name, t0)
+    issues.extend(clock_issues)
+    vals = values if rows is None else values[rows]
+    source_unit = ""
+    declared = options.units.get(name)
+    if declared:
+        u = parse_unit(declared, f"{source}: {name}")
+        if u.factor != 1.0:
+            vals = vals * u.factor
+        unit, source_unit = u.si, declared
+    bad = 0
+    if not np.isfinite(vals).all():  # one pass over all values; only then count the rows
+        bad = int(np.count_nonzero(~np.isfinite(vals).all(axis=-1) if vals.ndim > 1 else ~np.isfinite(vals)))
+    if bad:
+        issues.append(DataIssue("non_finite_values", f"{bad} samples of {name!r} are NaN or infinite", name, bad))
+    sig = Signal(
+        name,
+        np.ascontiguousarray(t_ns if rows is None else t_ns[rows], dtype=np.int64),
+        np.ascontiguousarray(vals, dtype=np.float64),
+        unit,
+        source_unit,
+        axes,
+    )
+    return sig, issues, SignalSource(topic, clock)
 
 
 def join_recordings(source: str, parts: Sequence[Recording], options: ReadOptions, fmt: str) -> Recording:
