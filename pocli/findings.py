@@ -8,12 +8,15 @@ never re-read a file.
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from pocli._threads import pair
 from pocli.network import BoundNetwork, BoundPort
 from pocli.observer import GAP_LIMIT_FACTOR, Figures, Observation, Tolerances, flow
 from pocli.recording import MAX_LOCATIONS, DataIssue, distinct_count, median
@@ -620,6 +623,12 @@ def _column_range(x: FloatArray) -> tuple[FloatArray, FloatArray]:
     return np.array([x[:, j].max() for j in cols]), np.array([x[:, j].min() for j in cols])
 
 
+def _range_rows(x: FloatArray, idx: npt.NDArray[np.intp]) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Max and min of each column of ``x`` (:func:`_column_range`) and its rows ``idx``."""
+    hi, lo = _column_range(x)
+    return hi, lo, x[idx]
+
+
 def _state(bound: BoundNetwork, obs: Observation, fig: Figures, idx: npt.NDArray[np.intp]) -> FloatArray | None:
     """The block's configuration and speed at the samples ``idx``: positions (or integrated velocities) and velocities.
 
@@ -630,16 +639,21 @@ def _state(bound: BoundNetwork, obs: Observation, fig: Figures, idx: npt.NDArray
     (an integrated velocity is summed in pieces: :func:`_integrated`).
     """
     dt = obs.clock.dt_s
-    parts: list[tuple[FloatArray, FloatArray, FloatArray]] = []
+    jobs: list[Callable[[], tuple[FloatArray, FloatArray, FloatArray]]] = []
     for key in fig.ports:
         bp = bound.port(key)
         if bp.position is not None:
             x = np.asarray(bp.position, dtype=np.float64).reshape(bp.position.shape[0], -1)
-            parts.append((*_column_range(x), x[idx]))
+            jobs.append(functools.partial(_range_rows, x, idx))
         else:
-            parts.append(_integrated(bp.velocity, dt, idx))
+            jobs.append(functools.partial(_integrated, bp.velocity, dt, idx))
         v = np.asarray(bp.velocity, dtype=np.float64).reshape(bp.velocity.shape[0], -1)
-        parts.append((*_column_range(v), v[idx]))
+        jobs.append(functools.partial(_range_rows, v, idx))
+    # Each coordinate's range and rows on their own: two halves on two threads for a long run.
+    half = (len(jobs) + 1) // 2
+    n = dt.shape[0] if len(jobs) > 1 else 0
+    later, first = pair(n, lambda: [j() for j in jobs[half:]], lambda: [j() for j in jobs[:half]])
+    parts = first + later
     picked: list[FloatArray] = []
     for hi, lo, rows in parts:
         if not (np.isfinite(hi).all() and np.isfinite(lo).all()):  # max and min carry any NaN or infinity

@@ -238,3 +238,22 @@ def test_an_audit_on_two_threads_is_the_audit_on_one(
     _Counting.started.clear()
     assert json.dumps(pocli.audit_file(path, ports=ports).to_dict()) == one
     assert "pocli-pair" in _Counting.started
+
+
+@pytest.mark.parametrize("log", ["haptic-delay-pc.bag", "excalibur-contact-nopc.csv", "wall-sine-nopc.csv"])
+def test_stored_energy_state_on_two_threads_is_the_state_on_one(monkeypatch: pytest.MonkeyPatch, log: str) -> None:
+    from pocli import findings
+
+    res = pocli.audit_file(Path(__file__).parent.parent / "sample_logs" / log)
+    n = res.observation.clock.t_s.shape[0]
+    idx = np.arange(0, n, 7)
+    one = [findings._state(res.bound, res.observation, fig, idx) for fig in res.observation.blocks]
+    monkeypatch.setattr(_threads, "THREAD_MIN_SAMPLES", 2)
+    monkeypatch.setattr(threading, "Thread", _Counting)
+    _Counting.started.clear()
+    two = [findings._state(res.bound, res.observation, fig, idx) for fig in res.observation.blocks]
+    assert _Counting.started and any(z is not None for z in one)
+    for a, b in zip(one, two, strict=True):
+        assert (a is None) == (b is None)
+        if a is not None:
+            np.testing.assert_array_equal(a, b)
