@@ -715,7 +715,10 @@ class Network:
         for bp in bports:
             _check_units(where, bp)
         storage_signals = {b: np.ascontiguousarray(aligned[name]) for b, name in stored.items()}
-        return BoundNetwork(self, np.ascontiguousarray(t), t0, clock_sig.name, bports, issues, storage_signals)
+        bound = BoundNetwork(self, np.ascontiguousarray(t), t0, clock_sig.name, bports, issues, storage_signals)
+        if not trimmed and clock_sig._step_ns is not None:  # the clock as a whole: its median step is known
+            bound._step_ns = clock_sig._step_ns
+        return bound
 
 
 @dataclass
@@ -748,7 +751,7 @@ class BoundNetwork:
     issues: list[DataIssue]
     storage_signals: dict[str, FloatArray] = field(default_factory=dict)
     """Block name -> its ``storage = "S_J"`` signal on the clock (J)."""
-    _step_ns: np.float64 | None = field(default=None, init=False, repr=False, compare=False)
+    _step_ns: float | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def t_s(self) -> FloatArray:
@@ -758,7 +761,7 @@ class BoundNetwork:
         """Per-sample steps ``dt_k = t_k - t_{k-1}`` with ``dt_0`` = the median step (DESIGN §2)."""
         d = np.empty(self.t_ns.shape[0], dtype=np.float64)
         np.subtract(self.t_ns[1:], self.t_ns[:-1], out=d[1:], casting="unsafe")
-        d[0] = self._step_ns = median(d[1:])
+        d[0] = self._step_ns = median(d[1:]) if self._step_ns is None else self._step_ns
         d *= 1e-9
         return d
 
@@ -771,7 +774,7 @@ class BoundNetwork:
         if self.t_ns.shape[0] < 2:
             return 0.0
         if self._step_ns is None:
-            self._step_ns = median(np.diff(self.t_ns))
+            self._step_ns = float(median(np.diff(self.t_ns)))
         return float(self._step_ns)
 
     def port(self, key: str) -> BoundPort:
@@ -1374,7 +1377,7 @@ def _near(name: str, options: Any) -> str:
 
 
 def _median_step(s: Signal) -> int:
-    return int(median(np.diff(s.t_ns))) if len(s) > 1 else 0
+    return int(s.median_step_ns())
 
 
 def _hold(s: Signal, t: npt.NDArray[np.int64]) -> tuple[FloatArray, int, float, float]:

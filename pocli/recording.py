@@ -113,6 +113,27 @@ class Signal:
     unit: str = ""
     source_unit: str = ""
     axes: tuple[str, ...] = ()
+    _step_ns: float | None = field(default=None, init=False, repr=False, compare=False)
+
+    def median_step_ns(self) -> float:
+        """The median of ``np.diff(t_ns)`` in ns (0 with fewer than 2 samples).
+
+        Kept from the reader's clock check (:func:`clock_rows`) when it made
+        the signal, so the clock is not differenced again.
+        """
+        if self.t_ns.shape[0] < 2:
+            return 0.0
+        step = self._step_ns
+        if step is None:
+            step = float(median(np.diff(self.t_ns)))
+            object.__setattr__(self, "_step_ns", step)
+        return step
+
+    def knows_step(self, step_ns: float | None) -> Signal:
+        """This signal, told the median step of its clock (what :meth:`median_step_ns` would compute)."""
+        if step_ns is not None and self.t_ns.shape[0] >= 2:
+            object.__setattr__(self, "_step_ns", float(step_ns))
+        return self
 
     def __post_init__(self) -> None:
         if self.t_ns.dtype != np.int64:
@@ -361,17 +382,25 @@ def clean_clock(t_ns: IntArray, name: str, t0_ns: int) -> tuple[npt.NDArray[np.i
     step: no copy of the clock and no conversion to seconds (only an issue's
     first rows are converted).
     """
-    rows, issues = clock_rows(t_ns, name, t0_ns)
+    rows, issues, _ = clock_rows(t_ns, name, t0_ns)
     return (np.arange(t_ns.shape[0]) if rows is None else rows), issues
 
 
-def clock_rows(t_ns: IntArray, name: str, t0_ns: int) -> tuple[npt.NDArray[np.intp] | None, list[DataIssue]]:
-    """:func:`clean_clock` with ``None`` for the rows when every row is kept in order (no index array)."""
+def clock_rows(
+    t_ns: IntArray, name: str, t0_ns: int
+) -> tuple[npt.NDArray[np.intp] | None, list[DataIssue], float | None]:
+    """:func:`clean_clock` with ``None`` for the rows when every row is kept in order (no index array).
+
+    The third item is the median step of the cleaned clock in ns (``None``
+    below 2 samples): ``median(np.diff(t_ns[rows]))``, for
+    :meth:`Signal.knows_step`.
+    """
     issues: list[DataIssue] = []
     n = t_ns.shape[0]
     rows: npt.NDArray[np.intp] | None = None
+    median_step: float | None = None
     if n < 2:
-        return rows, issues
+        return rows, issues, median_step
     steps = np.diff(t_ns)
     ts_sorted = t_ns
     lo = steps.min()
@@ -433,4 +462,4 @@ def clock_rows(t_ns: IntArray, name: str, t0_ns: int) -> tuple[npt.NDArray[np.in
                     ts,
                 )
             )
-    return rows, issues
+    return rows, issues, median_step

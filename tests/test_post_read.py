@@ -140,9 +140,16 @@ def test_clock_rows_are_clean_clocks_rows_with_none_for_every_row_in_order(
     steps: list[int], start: int, t0_off: int
 ) -> None:
     t = start + np.cumsum(np.asarray(steps, dtype=np.int64))
-    rows, issues = clock_rows(t, "x", start + t0_off)
+    rows, issues, step = clock_rows(t, "x", start + t0_off)
     want_rows, want_issues = clean_clock(t, "x", start + t0_off)
     assert issues == want_issues
+    kept = t[want_rows]
+    if kept.size > 1:
+        assert step == float(median(np.diff(kept)))  # the median step of the cleaned clock
+        sig = Signal("x", kept, np.zeros(kept.size))
+        assert sig.knows_step(step).median_step_ns() == Signal("x", kept, np.zeros(kept.size)).median_step_ns()
+    elif t.size < 2:
+        assert step is None
     if rows is None:
         np.testing.assert_array_equal(want_rows, np.arange(t.size))
         assert not {i.code for i in issues} & {"timestamps_unsorted", "timestamps_duplicate"}
@@ -257,3 +264,20 @@ def test_stored_energy_state_on_two_threads_is_the_state_on_one(monkeypatch: pyt
         assert (a is None) == (b is None)
         if a is not None:
             np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("clock", ["uniform", "jitter", "gap"])
+def test_the_bound_clock_takes_the_readers_median_step_only_for_the_whole_clock(clock: str) -> None:
+    res = _run(3000, 5, "into", clock)
+    t = res.bound.t_ns
+    want = float(median(np.diff(t)))
+    assert res.bound.median_step_ns() == want and res.observation.clock.dt_s[0] == want * 1e-9
+    rec = res.recording
+    f = rec.signals["f"].knows_step(12345.0)  # a step told to the signal is what bind takes for the whole clock
+    rec2 = Recording("t", {"f": f, "v": rec.signals["v"]})
+    net = res.network
+    bound = net.bind(rec2)
+    assert bound.clock == "f" and bound.median_step_ns() == 12345.0
+    short = Recording("t", {"f": Signal("f", t[100:], f.values[100:]).knows_step(999.0), "v": rec.signals["v"]})
+    trimmed = net.bind(short)  # the clock is the longest signal, v: not told, so measured
+    assert trimmed.median_step_ns() == float(median(np.diff(trimmed.t_ns)))

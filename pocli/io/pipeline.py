@@ -749,7 +749,7 @@ def _signal_of(
             raise RecordingError(msg)
         issues.append(DataIssue("empty_array", msg, name, int(values.shape[0])))
         return None, issues, SignalSource(topic, clock)
-    rows, clock_issues = clock_rows(t_ns, name, t0)
+    rows, clock_issues, step = clock_rows(t_ns, name, t0)
     issues.extend(clock_issues)
     vals = values if rows is None else values[rows]
     source_unit = ""
@@ -771,7 +771,7 @@ def _signal_of(
         unit,
         source_unit,
         axes,
-    )
+    ).knows_step(step)
     return sig, issues, SignalSource(topic, clock)
 
 
