@@ -755,7 +755,12 @@ class BoundNetwork:
 
     @property
     def t_s(self) -> FloatArray:
-        return np.asarray((self.t_ns - self.t0_ns) * 1e-9, dtype=np.float64)
+        """``(t_ns - t0_ns) * 1e-9``: seconds from ``t0_ns``, the int64 difference scaled in its own memory."""
+        rel = self.t_ns - self.t0_ns
+        if rel.dtype != np.int64:  # a clock given as another dtype: scaled into a new array, as before
+            return np.asarray(rel * 1e-9, dtype=np.float64)
+        # numpy defines a ufunc whose output overlaps its input as if it did not (each element cast, then scaled)
+        return np.multiply(rel, 1e-9, out=rel.view(np.float64))
 
     def dt_s(self) -> FloatArray:
         """Per-sample steps ``dt_k = t_k - t_{k-1}`` with ``dt_0`` = the median step (DESIGN §2)."""

@@ -102,7 +102,8 @@ class Clock:
     def from_bound(cls, bound: BoundNetwork, max_gap_s: float | None = None) -> Clock:
         """The clock of a bound network; ``max_gap_s`` defaults to its ``[audit] max_gap_s``."""
         limit = max_gap_s if max_gap_s is not None else bound.network.max_gap_s
-        return cls._split(bound.t_s, bound.dt_s(), limit)
+        t_s, dt = pair(bound.t_ns.shape[0], lambda: bound.t_s, bound.dt_s)  # two threads for a long run
+        return cls._split(t_s, dt, limit)
 
     @classmethod
     def from_seconds(cls, t_s: npt.ArrayLike, max_gap_s: float | None = None) -> Clock:
