@@ -281,3 +281,12 @@ def test_the_bound_clock_takes_the_readers_median_step_only_for_the_whole_clock(
     short = Recording("t", {"f": Signal("f", t[100:], f.values[100:]).knows_step(999.0), "v": rec.signals["v"]})
     trimmed = net.bind(short)  # the clock is the longest signal, v: not told, so measured
     assert trimmed.median_step_ns() == float(median(np.diff(trimmed.t_ns)))
+
+
+def test_a_short_run_starts_no_thread(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(threading, "Thread", _Counting)
+    _Counting.started.clear()
+    path = Path(__file__).parent.parent / "sample_logs" / "quickstart" / "haptic-device.mcap"
+    res = pocli.audit_file(path, ports=["dev=/haptic/wrench.wrench.force,/haptic/twist.twist.linear"])
+    assert res.samples < _threads.THREAD_MIN_SAMPLES and len(res.ports[0].axes) == 3
+    assert "pocli-pair" not in _Counting.started
