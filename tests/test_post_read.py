@@ -290,3 +290,28 @@ def test_a_short_run_starts_no_thread(monkeypatch: pytest.MonkeyPatch) -> None:
     res = pocli.audit_file(path, ports=["dev=/haptic/wrench.wrench.force,/haptic/twist.twist.linear"])
     assert res.samples < _threads.THREAD_MIN_SAMPLES and len(res.ports[0].axes) == 3
     assert "pocli-pair" not in _Counting.started
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    t=st.lists(st.integers(-(2**62), 2**62), min_size=0, max_size=50),
+    t0=st.integers(-(2**62), 2**62),
+)
+def test_seconds_scaled_in_place_are_the_scaled_difference(t: list[int], t0: int) -> None:
+    t_ns = np.asarray(t, dtype=np.int64)
+    bound = replace(_BOUND, t_ns=t_ns, t0_ns=t0)
+    got = bound.t_s
+    with np.errstate(over="ignore"):
+        want = np.asarray((t_ns - t0) * 1e-9, dtype=np.float64)
+    assert got.dtype == np.float64 and got.shape == t_ns.shape
+    np.testing.assert_array_equal(got.view(np.int64), want.view(np.int64))  # the same bits
+    np.testing.assert_array_equal(bound.t_ns, np.asarray(t, dtype=np.int64))  # the clock is left as it was
+
+
+@pytest.mark.parametrize("n", [8191, 8192, 100_003])
+def test_seconds_scaled_in_place_over_numpys_buffer_size(n: int) -> None:
+    rng = np.random.default_rng(n)
+    t_ns = rng.integers(-(2**62), 2**62, n, dtype=np.int64)
+    bound = replace(_BOUND, t_ns=t_ns, t0_ns=int(t_ns[0]) - 17)
+    want = np.asarray((t_ns - bound.t0_ns) * 1e-9, dtype=np.float64)
+    np.testing.assert_array_equal(bound.t_s.view(np.int64), want.view(np.int64))
