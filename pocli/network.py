@@ -715,7 +715,10 @@ class Network:
         for bp in bports:
             _check_units(where, bp)
         storage_signals = {b: np.ascontiguousarray(aligned[name]) for b, name in stored.items()}
-        return BoundNetwork(self, np.ascontiguousarray(t), t0, clock_sig.name, bports, issues, storage_signals)
+        bound = BoundNetwork(self, np.ascontiguousarray(t), t0, clock_sig.name, bports, issues, storage_signals)
+        if not trimmed and clock_sig._step_ns is not None:  # the clock as a whole: its median step is known
+            bound._step_ns = clock_sig._step_ns
+        return bound
 
 
 @dataclass
@@ -748,18 +751,36 @@ class BoundNetwork:
     issues: list[DataIssue]
     storage_signals: dict[str, FloatArray] = field(default_factory=dict)
     """Block name -> its ``storage = "S_J"`` signal on the clock (J)."""
+    _step_ns: float | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def t_s(self) -> FloatArray:
-        return np.asarray((self.t_ns - self.t0_ns) * 1e-9, dtype=np.float64)
+        """``(t_ns - t0_ns) * 1e-9``: seconds from ``t0_ns``, the int64 difference scaled in its own memory."""
+        rel = self.t_ns - self.t0_ns
+        if rel.dtype != np.int64:  # a clock given as another dtype: scaled into a new array, as before
+            return np.asarray(rel * 1e-9, dtype=np.float64)
+        # numpy defines a ufunc whose output overlaps its input as if it did not (each element cast, then scaled)
+        return np.multiply(rel, 1e-9, out=rel.view(np.float64))
 
     def dt_s(self) -> FloatArray:
         """Per-sample steps ``dt_k = t_k - t_{k-1}`` with ``dt_0`` = the median step (DESIGN §2)."""
         d = np.empty(self.t_ns.shape[0], dtype=np.float64)
         np.subtract(self.t_ns[1:], self.t_ns[:-1], out=d[1:], casting="unsafe")
-        d[0] = median(d[1:])
+        d[0] = self._step_ns = median(d[1:]) if self._step_ns is None else self._step_ns
         d *= 1e-9
         return d
+
+    def median_step_ns(self) -> float:
+        """The median of ``np.diff(t_ns)`` (ns; 0 with fewer than 2 samples), kept from :meth:`dt_s` if it ran.
+
+        The median of the steps as float64 is that of the int64 steps: the
+        conversion keeps their order, so the same middle values are averaged.
+        """
+        if self.t_ns.shape[0] < 2:
+            return 0.0
+        if self._step_ns is None:
+            self._step_ns = float(median(np.diff(self.t_ns)))
+        return float(self._step_ns)
 
     def port(self, key: str) -> BoundPort:
         for bp in self.ports:
@@ -1361,7 +1382,7 @@ def _near(name: str, options: Any) -> str:
 
 
 def _median_step(s: Signal) -> int:
-    return int(median(np.diff(s.t_ns))) if len(s) > 1 else 0
+    return int(s.median_step_ns())
 
 
 def _hold(s: Signal, t: npt.NDArray[np.int64]) -> tuple[FloatArray, int, float, float]:

@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import math
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
 
 from pocli._jit import compiled, use_compiled, warm_up
+from pocli._threads import pair
 from pocli.network import BoundNetwork, BoundPort, Window
 from pocli.recording import median
 
@@ -31,6 +32,7 @@ __all__ = [
     "Tolerances",
     "WindowFigures",
     "active_intervals",
+    "axis_energy",
     "energy",
     "energy_by_direction",
     "figures",
@@ -100,7 +102,8 @@ class Clock:
     def from_bound(cls, bound: BoundNetwork, max_gap_s: float | None = None) -> Clock:
         """The clock of a bound network; ``max_gap_s`` defaults to its ``[audit] max_gap_s``."""
         limit = max_gap_s if max_gap_s is not None else bound.network.max_gap_s
-        return cls._split(bound.t_s, bound.dt_s(), limit)
+        t_s, dt = pair(bound.t_ns.shape[0], lambda: bound.t_s, bound.dt_s)  # two threads for a long run
+        return cls._split(t_s, dt, limit)
 
     @classmethod
     def from_seconds(cls, t_s: npt.ArrayLike, max_gap_s: float | None = None) -> Clock:
@@ -756,13 +759,116 @@ class Observation:
     """Block name -> ``D(n) = E(n) - (S(n) - S(0)) + E0`` for a block with a storage."""
     storage_notes: list[tuple[str, str, str, dict[str, object]]] = field(default_factory=list)
     """``(block, code, message, evidence)`` from computing the storages (findings)."""
-    axis_energy: dict[str, FloatArray] = field(default_factory=dict)
+    axis_energy: Mapping[str, FloatArray] = field(default_factory=dict)
+    """Port key -> the ``(n, d)`` per-axis E(n) of a multi-axis port, formed when first read (then kept)."""
     window_energy: dict[str, FloatArray] = field(default_factory=dict)
     """Block or link name -> its windowed/resetting PO ``E_W(n)`` (``[audit] window_s``/``reset``)."""
 
     def energy_in_out(self, key: str) -> tuple[FloatArray, FloatArray]:
         """``E_in(n)`` and ``E_out(n)`` of the port ``key`` (:func:`energy_by_direction` of its PO)."""
         return energy_by_direction(self.port_energy[key])
+
+
+def axis_energy(bp: BoundPort, clock: Clock, i: int, out: FloatArray | None = None) -> FloatArray:
+    """Axis ``i``'s share of a port's PO, ``E_i(n) = sign * sum_{k<=n} f_i(k) v_i(k) dt_k`` (in ``out`` if given).
+
+    The same floats as column ``i`` of :func:`energy` of the port's per-axis
+    power (each product, sign and running sum is taken element by element in
+    the same order).
+    """
+    out = np.multiply(bp.force[:, i], bp.velocity[:, i], out=out)
+    if bp.port.sign != 1.0:
+        out *= bp.port.sign
+    return energy(out, clock, overwrite=True)
+
+
+class _AxisEnergies(Mapping[str, FloatArray]):
+    """``Observation.axis_energy``: each port's ``(n, d)`` per-axis E(n), computed when first read, then kept.
+
+    The audit's figures need one axis at a time (:func:`axis_energy`), so the
+    ``(n, d)`` array (86 MB for an hour at 1 kHz with 3 axes) is formed only
+    for a reader that wants it (the HTML report): column-major, each axis's E
+    contiguous, the same floats as :func:`axis_energy` of each axis.
+    """
+
+    def __init__(self) -> None:
+        self._done: dict[str, FloatArray] = {}
+        self._todo: dict[str, tuple[BoundPort, Clock]] = {}
+        self._order: list[str] = []
+
+    def keep(self, key: str, e: FloatArray) -> None:
+        self._done[key] = e
+        self._order.append(key)
+
+    def defer(self, key: str, bp: BoundPort, clock: Clock) -> None:
+        self._todo[key] = (bp, clock)
+        self._order.append(key)
+
+    def __getitem__(self, key: str) -> FloatArray:
+        if key not in self._done:
+            bp, clock = self._todo.pop(key)  # KeyError for a key that is not a multi-axis port
+            pa = np.multiply(bp.force, bp.velocity, order="F")
+            if bp.port.sign != 1.0:
+                pa *= bp.port.sign
+            self._done[key] = energy(pa, clock, overwrite=True)
+        return self._done[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._order)
+
+    def __len__(self) -> int:
+        return len(self._order)
+
+
+def _deferred_axes(bp: BoundPort) -> bool:
+    """Whether a port's axes are computed one at a time (:func:`axis_energy`): a multi-axis port of eq. (3)."""
+    return bp.dim > 1 and not (bp.port.observer == "position" and bp.position is not None)
+
+
+def _axis_name(bp: BoundPort, i: int) -> str:
+    labels = bp.axes or tuple(str(k) for k in range(bp.dim))
+    return f"{bp.port.key}[{labels[i]}]"
+
+
+class _AxisWork:
+    """The figures of the axes of ``ports``, each axis's E in a buffer of the thread that computes it.
+
+    :meth:`run` takes axes until none is left; called on two threads
+    (:func:`pocli._threads.pair`) the axes are shared out between them, and
+    each axis's figures are what one call alone gives (nothing is summed
+    across axes or threads). ``buffers`` are the threads' buffers, free once
+    every axis is done.
+    """
+
+    def __init__(self, ports: list[BoundPort], clock: Clock, tol: Tolerances) -> None:
+        self.jobs = [(bp, i) for bp in ports for i in range(bp.dim)]
+        self.buffers: list[FloatArray] = []
+        self._figs: list[Figures | None] = [None] * len(self.jobs)
+        self._clock = clock
+        self._tol = tol
+        self._next = 0
+        self._lock = threading.Lock()
+
+    def _take(self) -> int | None:
+        with self._lock:
+            k = self._next
+            self._next += 1
+        return k if k < len(self.jobs) else None
+
+    def run(self) -> None:
+        buf: FloatArray | None = None
+        t_s = self._clock.t_s
+        while (k := self._take()) is not None:
+            if buf is None:
+                buf = np.empty_like(t_s)
+                self.buffers.append(buf)
+            bp, i = self.jobs[k]
+            e = axis_energy(bp, self._clock, i, buf)
+            self._figs[k] = figures(_axis_name(bp, i), "axis", e, None, t_s, self._tol)
+
+    def figures_of(self, bp: BoundPort) -> list[Figures]:
+        """The figures of ``bp``'s axes, in axis order (once :meth:`run` has returned on every thread)."""
+        return [f for (b, _), f in zip(self.jobs, self._figs, strict=True) if b is bp and f is not None]
 
 
 def _same_signals(a: BoundPort, b: BoundPort) -> bool:
@@ -788,12 +894,14 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
     t_s = clock.t_s
     both = bound.network.observer == "both"
     port_e: dict[str, FloatArray] = {}
-    axis_e: dict[str, FloatArray] = {}
-    port_figs: list[Figures] = []
+    axis_e = _AxisEnergies()
     flows: dict[str, float] = {}
     sets: dict[str, dict[str, FloatArray]] = {"velocity": {}, "position": {}}
     with_position: set[str] = set()
-    for bp in bound.ports:
+    # A multi-axis port's axes (but those of a position PO): one at a time, on a second thread for a long run.
+    axis_work = _AxisWork([bp for bp in bound.ports if _deferred_axes(bp)], clock, tol)
+
+    def one_port(bp: BoundPort) -> Figures:
         key = bp.port.key
         f = bp.force[:, 0] if bp.dim == 1 else bp.force
         v = bp.velocity[:, 0] if bp.dim == 1 else bp.velocity
@@ -819,22 +927,26 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
                 "position": replace(figures(key, "port", e_pos, None, t_s, tol), observer="position"),
             }
         flows[key] = fig.flow_J
-        if bp.dim > 1:
-            if bp.port.observer == "position" and ea_pos is not None:
-                ea = ea_pos
-            else:
-                # Column-major: each axis's E is contiguous (its figures need no copy), the same sums.
-                pa = np.multiply(bp.force, bp.velocity, order="F")
-                if bp.port.sign != 1.0:
-                    pa *= bp.port.sign
-                ea = energy(pa, clock, overwrite=True)
-            axis_e[key] = ea
-            labels = bp.axes or tuple(str(i) for i in range(bp.dim))
+        if _deferred_axes(bp):
+            axis_e.defer(key, bp, clock)  # the (n, d) array is formed when Observation.axis_energy is read
+        elif bp.dim > 1 and ea_pos is not None:
+            axis_e.keep(key, ea_pos)
             fig.axes = [
-                figures(f"{key}[{labels[i]}]", "axis", np.ascontiguousarray(ea[:, i]), None, t_s, tol)
+                figures(_axis_name(bp, i), "axis", np.ascontiguousarray(ea_pos[:, i]), None, t_s, tol)
                 for i in range(bp.dim)
             ]
-        port_figs.append(fig)
+        return fig
+
+    def ports_then_axes() -> list[Figures]:
+        figs = [one_port(bp) for bp in bound.ports]
+        axis_work.run()  # what the other thread has not taken yet
+        return figs
+
+    _, port_figs = pair(t_s.shape[0] if axis_work.jobs else 0, axis_work.run, ports_then_axes)
+    for bp, fig in zip(bound.ports, port_figs, strict=True):
+        if _deferred_axes(bp):
+            fig.axes = axis_work.figures_of(bp)
+    scratch = axis_work.buffers[0] if axis_work.buffers else None  # free now: the residual's memory
 
     def both_sets(name: str, kind: str, keys: list[str]) -> dict[str, Figures]:
         """The figures of the sum over ``keys`` with each PO (``[audit] observer = "both"``)."""
@@ -946,7 +1058,12 @@ def observe(bound: BoundNetwork, tol: Tolerances | None = None) -> Observation:
     open_ports = [bp.port.key for bp in bound.ports if bp.port.key not in connected]
     terms = [*block_e.values(), *link_e.values()]
     # 0 + E as E + 0.0 (IEEE addition commutes; -0.0 becomes 0.0 either way): no pass writing zeros first.
-    total = np.add(terms[0], 0.0) if terms else np.zeros_like(t_s)
+    if not terms:
+        total = np.zeros_like(t_s)
+    elif scratch is not None and scratch.shape == terms[0].shape:
+        total = np.add(terms[0], 0.0, out=scratch)  # the axes' buffer, no longer needed: no fresh memory
+    else:
+        total = np.add(terms[0], 0.0)
     for e in terms[1:]:
         total += e
     for key in open_ports:

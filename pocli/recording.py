@@ -22,6 +22,7 @@ __all__ = [
     "SignalSource",
     "TopicInfo",
     "clean_clock",
+    "clock_rows",
     "distinct_count",
     "median",
 ]
@@ -112,6 +113,27 @@ class Signal:
     unit: str = ""
     source_unit: str = ""
     axes: tuple[str, ...] = ()
+    _step_ns: float | None = field(default=None, init=False, repr=False, compare=False)
+
+    def median_step_ns(self) -> float:
+        """The median of ``np.diff(t_ns)`` in ns (0 with fewer than 2 samples).
+
+        Kept from the reader's clock check (:func:`clock_rows`) when it made
+        the signal, so the clock is not differenced again.
+        """
+        if self.t_ns.shape[0] < 2:
+            return 0.0
+        step = self._step_ns
+        if step is None:
+            step = float(median(np.diff(self.t_ns)))
+            object.__setattr__(self, "_step_ns", step)
+        return step
+
+    def knows_step(self, step_ns: float | None) -> Signal:
+        """This signal, told the median step of its clock (what :meth:`median_step_ns` would compute)."""
+        if step_ns is not None and self.t_ns.shape[0] >= 2:
+            object.__setattr__(self, "_step_ns", float(step_ns))
+        return self
 
     def __post_init__(self) -> None:
         if self.t_ns.dtype != np.int64:
@@ -360,11 +382,25 @@ def clean_clock(t_ns: IntArray, name: str, t0_ns: int) -> tuple[npt.NDArray[np.i
     step: no copy of the clock and no conversion to seconds (only an issue's
     first rows are converted).
     """
+    rows, issues, _ = clock_rows(t_ns, name, t0_ns)
+    return (np.arange(t_ns.shape[0]) if rows is None else rows), issues
+
+
+def clock_rows(
+    t_ns: IntArray, name: str, t0_ns: int
+) -> tuple[npt.NDArray[np.intp] | None, list[DataIssue], float | None]:
+    """:func:`clean_clock` with ``None`` for the rows when every row is kept in order (no index array).
+
+    The third item is the median step of the cleaned clock in ns (``None``
+    below 2 samples): ``median(np.diff(t_ns[rows]))``, for
+    :meth:`Signal.knows_step`.
+    """
     issues: list[DataIssue] = []
     n = t_ns.shape[0]
-    rows = np.arange(n)
+    rows: npt.NDArray[np.intp] | None = None
+    median_step: float | None = None
     if n < 2:
-        return rows, issues
+        return rows, issues, median_step
     steps = np.diff(t_ns)
     ts_sorted = t_ns
     lo = steps.min()
@@ -388,7 +424,7 @@ def clean_clock(t_ns: IntArray, name: str, t0_ns: int) -> tuple[npt.NDArray[np.i
             steps = np.diff(ts_sorted)
         dup = np.flatnonzero(steps == 0) + 1
         if dup.size:
-            r, ts = _locations(rows[dup], t_ns, t0_ns)
+            r, ts = _locations(dup if rows is None else rows[dup], t_ns, t0_ns)
             issues.append(
                 DataIssue(
                     "timestamps_duplicate",
@@ -400,9 +436,9 @@ def clean_clock(t_ns: IntArray, name: str, t0_ns: int) -> tuple[npt.NDArray[np.i
                     ts,
                 )
             )
-            keep = np.ones(rows.shape[0], dtype=bool)
+            keep = np.ones(n, dtype=bool)
             keep[dup] = False
-            rows = rows[keep]
+            rows = np.flatnonzero(keep) if rows is None else rows[keep]
             ts_sorted = ts_sorted[keep]
             steps = np.diff(ts_sorted)
     if ts_sorted.shape[0] >= 2:
@@ -411,7 +447,7 @@ def clean_clock(t_ns: IntArray, name: str, t0_ns: int) -> tuple[npt.NDArray[np.i
         median_step = float(hi) if lo is not None and lo == hi else float(median(steps))
         if float(hi) > GAP_FACTOR * median_step:
             gaps = np.flatnonzero(steps > GAP_FACTOR * median_step) + 1
-            r, ts = _locations(rows[gaps], t_ns, t0_ns)
+            r, ts = _locations(gaps if rows is None else rows[gaps], t_ns, t0_ns)
             longest = float(hi) * 1e-9
             issues.append(
                 DataIssue(
@@ -426,4 +462,4 @@ def clean_clock(t_ns: IntArray, name: str, t0_ns: int) -> tuple[npt.NDArray[np.i
                     ts,
                 )
             )
-    return rows, issues
+    return rows, issues, median_step
