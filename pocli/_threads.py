@@ -31,12 +31,14 @@ def threaded(n: int) -> bool:
 def pair(n: int, first: Callable[[], A], second: Callable[[], B]) -> tuple[A, B]:
     """``(first(), second())``: ``first`` on a second thread while this one runs ``second``, for a long run.
 
-    Below ``THREAD_MIN_SAMPLES`` samples both run here, ``first`` first. An
-    exception of ``first`` is raised here once both are done (``second``'s
-    own propagates at once, after ``first`` has finished).
+    Below ``THREAD_MIN_SAMPLES`` samples both run here, ``second`` first, so
+    that the error raised is the same either way: ``second``'s propagates (at
+    once here; after ``first`` has finished when threaded), and an exception of
+    ``first`` is raised only when ``second`` succeeds.
     """
     if not threaded(n):
-        return first(), second()
+        got = second()  # this thread's piece first, as when threaded: its error is the one raised
+        return first(), got
     out: list[A] = []
     error: list[BaseException] = []
 

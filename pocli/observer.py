@@ -806,12 +806,17 @@ class _AxisEnergies(Mapping[str, FloatArray]):
 
     def __getitem__(self, key: str) -> FloatArray:
         if key not in self._done:
-            bp, clock = self._todo.pop(key)  # KeyError for a key that is not a multi-axis port
+            bp, clock = self._todo[key]  # KeyError for a key that is not a multi-axis port
             pa = np.multiply(bp.force, bp.velocity, order="F")
             if bp.port.sign != 1.0:
                 pa *= bp.port.sign
             self._done[key] = energy(pa, clock, overwrite=True)
+            del self._todo[key]  # only once formed: a failure leaves the key to be formed again
         return self._done[key]
+
+    def __contains__(self, key: object) -> bool:
+        # Mapping's own would form the array to answer.
+        return key in self._done or key in self._todo
 
     def __iter__(self) -> Iterator[str]:
         return iter(self._order)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import threading
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import ClassVar
@@ -96,6 +97,29 @@ def test_axis_energy_of_an_unknown_port_is_a_key_error() -> None:
     with pytest.raises(KeyError, match="nope"):
         obs.axis_energy["nope"]
     assert "nope" not in obs.axis_energy and list(obs.axis_energy) == list(obs.port_energy)
+
+
+def test_asking_whether_a_port_has_axis_energy_forms_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
+    # `in` answers from the keys; a failure while forming leaves the port to be formed again.
+    from pocli import observer
+
+    res = _run(50, 1, "into", "uniform")
+    obs = res.observation
+    key = res.bound.ports[0].port.key
+    formed: list[int] = []
+    real = observer.energy
+    monkeypatch.setattr(observer, "energy", lambda *a, **k: formed.append(1) or real(*a, **k))
+    assert key in obs.axis_energy and formed == []
+
+    def boom(*a: object, **k: object) -> None:
+        raise MemoryError
+
+    monkeypatch.setattr(observer, "energy", boom)
+    with pytest.raises(MemoryError):
+        obs.axis_energy[key]
+    monkeypatch.setattr(observer, "energy", real)
+    assert key in obs.axis_energy
+    np.testing.assert_array_equal(obs.axis_energy[key], _reference_axes(res))
 
 
 def test_clock_of_the_run_is_the_one_the_axes_used() -> None:
@@ -224,6 +248,26 @@ def test_an_error_on_the_second_thread_is_raised_on_the_first() -> None:
         _threads.pair(_threads.THREAD_MIN_SAMPLES, boom, lambda: 1)
     assert _threads.pair(0, lambda: 1, lambda: 2) == (1, 2)
     assert not _threads.threaded(_threads.THREAD_MIN_SAMPLES - 1)
+
+
+@pytest.mark.parametrize("n", [0, _threads.THREAD_MIN_SAMPLES])
+def test_two_errors_raise_the_calling_threads_on_one_thread_and_two(n: int) -> None:
+    # The callers give the calling thread the earlier piece: its error is the one a user sees, threaded or not.
+    ran: list[str] = []
+
+    def piece(name: str) -> Callable[[], int]:
+        def fail() -> int:
+            ran.append(name)
+            raise RecordingError(f"{name} failed")
+
+        return fail
+
+    with pytest.raises(RecordingError, match="earlier failed"):
+        _threads.pair(n, piece("later"), piece("earlier"))
+    if not _threads.threaded(n):
+        assert ran == ["earlier"]
+    with pytest.raises(RecordingError, match="later failed"):
+        _threads.pair(n, piece("later"), lambda: 2)
 
 
 @pytest.mark.parametrize(

@@ -114,6 +114,8 @@ _AHEAD = 4
 _AHEAD_BYTES = 256 << 20
 # The file bytes behind the chunks read are checked (CRC) and their pages dropped in steps of this.
 _PASS_STEP = 8 << 20
+# ... and at most this much at once (a stretch of chunks not read, e.g. a camera topic's, included).
+_CRC_PIECE = 64 << 20
 # Less than this to decompress and check is read on the calling thread (no pool to start, no
 # concurrent.futures to import: a small file's start-up).
 _THREADED_BYTES = 8 << 20
@@ -1228,12 +1230,14 @@ class _Passed:
         """Pass over ``[pos, end)``, if that is a step or ``final``."""
         if end - self.pos < _PASS_STEP and not (final and end > self.pos):
             return
-        stop = min(end, self.crc_end) if self.crc_end is not None else self.pos
-        if stop > self.pos:
-            with memoryview(self.mm) as view, view[self.pos : stop] as piece:
-                self.crc = crc32(piece, self.crc)
-        _release(self.mm, self.pos, end)
-        self.pos = end
+        while self.pos < end:  # in pieces: a long stretch of chunks not read is never mapped all at once
+            nxt = min(end, self.pos + _CRC_PIECE)
+            stop = min(nxt, self.crc_end) if self.crc_end is not None else self.pos
+            if stop > self.pos:
+                with memoryview(self.mm) as view, view[self.pos : stop] as piece:
+                    self.crc = crc32(piece, self.crc)
+            _release(self.mm, self.pos, nxt)
+            self.pos = nxt
 
 
 def _release(mm: Any, start: int, end: int) -> None:

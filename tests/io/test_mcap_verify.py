@@ -7,6 +7,7 @@ then damaged the way a disk, a network copy or a hostile producer would.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import struct
@@ -677,3 +678,28 @@ def test_the_bytes_passed_behind_the_chunks_have_the_crc_of_the_bytes_before_dat
         assert passed.pos == 20_000
         assert passed.crc == (zlib.crc32(data[:crc_end]) if crc_end is not None else 0)
         assert bytes(mm[:]) == data  # dropped pages read back from the file
+
+
+@pytest.mark.parametrize("crc_end", [None, 10_000, 20_000])
+def test_a_long_stretch_passed_is_checked_and_dropped_in_pieces(
+    tmp_path: Path, crc_end: int | None, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Chunks not read (another topic's) between two read ones: never mapped all at once, and the same CRC.
+    import mmap
+
+    from pocli.io import mcap
+
+    data = np.random.default_rng(5).integers(0, 256, 20_000, dtype=np.uint8).tobytes()
+    path = tmp_path / "bytes"
+    path.write_bytes(data)
+    monkeypatch.setattr(mcap, "_CRC_PIECE", 4096)
+    dropped: list[tuple[int, int]] = []
+    real = mcap._release
+    monkeypatch.setattr(mcap, "_release", lambda mm, a, b: (dropped.append((a, b)), real(mm, a, b))[1])
+    with path.open("rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+        passed = mcap._Passed(mm, crc_end)
+        passed.to(20_000, final=True)
+        assert passed.crc == (zlib.crc32(data[:crc_end]) if crc_end is not None else 0)
+    assert dropped[0][0] == 0 and dropped[-1][1] == 20_000
+    assert all(b - a <= 4096 for a, b in dropped)
+    assert all(b == c for (_, b), (c, _) in itertools.pairwise(dropped))  # they tile the stretch
