@@ -13,6 +13,10 @@ from pocli.network import Network
 N = 64
 finite = st.floats(-50.0, 50.0, allow_nan=False, allow_infinity=False)
 nonneg = st.floats(0.0, 5.0, allow_nan=False, allow_infinity=False)
+# A lossless power the storage signal can hold: s0 + 1e-3 * p must differ from s0 (|s0| <= 50), else the
+# recorded storage does not move and the block did hand out that energy as far as the log shows (found by
+# hypothesis: p = -1.2e-38 for 63 samples, S stays 1.0, D = -7.4e-40 J, verdict marginal).
+storable = st.floats(-50.0, 50.0, allow_nan=False, allow_infinity=False).filter(lambda x: x == 0.0 or abs(x) >= 1e-6)
 
 
 def _audit(p_total: np.ndarray, s: np.ndarray, extra: dict | None = None) -> pocli.AuditResult:
@@ -33,7 +37,7 @@ def _audit(p_total: np.ndarray, s: np.ndarray, extra: dict | None = None) -> poc
 
 
 @settings(max_examples=60, deadline=None)
-@given(arrays(np.float64, N, elements=finite), arrays(np.float64, N, elements=nonneg), finite)
+@given(arrays(np.float64, N, elements=storable), arrays(np.float64, N, elements=nonneg), finite)
 def test_a_lossless_part_cancels_and_d_is_the_dissipation(p_c: np.ndarray, p_d: np.ndarray, s0: float) -> None:
     dt = 1e-3
     p_c[0] = 0.0
