@@ -19,7 +19,7 @@ from typing import Any, TypeVar
 
 F = TypeVar("F", bound=Callable[..., Any])
 
-__all__ = ["JIT_MIN_SAMPLES", "WARM_UP_BYTES", "compiled", "njit_cached", "use_compiled", "warm_up"]
+__all__ = ["JIT_MIN_SAMPLES", "WARM_UP_BYTES", "compiled", "inline_into", "njit_cached", "use_compiled", "warm_up"]
 
 # Samples from which a compiled kernel pays for ``import numba`` and loading it from numba's cache
 # (0.3-0.4 s in a fresh process), measured by benchmarks/bench_coldstart.py --crossover (docs/controller.md):
@@ -38,7 +38,18 @@ JIT_MIN_SAMPLES: dict[str, int] = {"pc": 100_000, "observer": 4_000_000, "observ
 WARM_UP_BYTES = 256 << 20
 
 _CACHE: dict[Callable[..., Any], Callable[..., Any]] = {}
+_INLINE: dict[Callable[..., Any], tuple[Callable[..., Any], ...]] = {}
 _LOCK = threading.Lock()
+
+
+def inline_into(fn: Callable[..., Any], *helpers: Callable[..., Any]) -> None:
+    """Declare that ``fn`` calls ``helpers`` (plain Python functions, by their global names).
+
+    :func:`compiled` registers them with ``numba.extending.register_jitable(inline="always")``
+    before compiling ``fn``, so the compiled loop has their bodies inlined (numba IR inlining);
+    the plain-Python ``fn`` calls them as they are. No numba import here.
+    """
+    _INLINE[fn] = helpers
 
 
 def njit_cached(fn: F, **options: Any) -> F:
@@ -81,6 +92,11 @@ def compiled(fn: F) -> F:
             except ImportError:
                 pass
             else:
+                if _INLINE.get(fn):
+                    from numba.extending import register_jitable
+
+                    for helper in _INLINE[fn]:
+                        register_jitable(inline="always")(helper)
                 out = njit_cached(fn)
         _CACHE[fn] = out
         return out  # type: ignore[return-value]

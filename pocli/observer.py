@@ -17,7 +17,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import numpy.typing as npt
 
-from pocli._jit import compiled, use_compiled, warm_up
+from pocli._jit import compiled, inline_into, use_compiled, warm_up
 from pocli.network import BoundNetwork, BoundPort, Window
 from pocli.recording import median
 
@@ -617,6 +617,34 @@ def with_storage(
     return fig, d
 
 
+def _scan_step(
+    x: float, i: int, e_min: float, i_min: int, run_max: float, run_i: int, best: float, b_start: int, b_end: int
+) -> tuple[float, int, float, int, float, int, int]:
+    """One sample ``x = E(i)`` of :func:`_scan`'s minimum and largest-fall recursion (numba-compilable, inlined).
+
+    The state ``(e_min, i_min, run_max, run_i, best, b_start, b_end)``: the
+    minimum so far and its index, the running maximum and its index, and the
+    largest fall ``max(run_max, 0) - x`` so far with its start (-1: before the
+    first sample, where E = 0) and end. Its body is the one :func:`_scan` had inline
+    (branches, which a compiled loop predicts well: a new minimum, maximum or
+    fall is rare), so both callers (:func:`_scan`,
+    :func:`pocli.replay._figures_loop`) give the numbers they gave before.
+    """
+    if x < e_min:
+        e_min = x
+        i_min = i
+    if x > run_max:
+        run_max = x
+        run_i = i
+    peak = run_max if run_max > 0.0 else 0.0
+    drop = peak - x
+    if drop > best:
+        best = drop
+        b_end = i
+        b_start = run_i if run_max >= 0.0 else -1
+    return e_min, i_min, run_max, run_i, best, b_start, b_end
+
+
 def _scan(e: FloatArray, out: FloatArray) -> None:
     """One pass over E: ``out = [i_min, e_min, generated, start, end, flow]`` (numba-compilable).
 
@@ -638,24 +666,18 @@ def _scan(e: FloatArray, out: FloatArray) -> None:
         if i > 0:
             total += abs(x - prev)
             prev = x
-        if x < e_min:
-            e_min = x
-            i_min = i
-        if x > run_max:
-            run_max = x
-            run_i = i
-        peak = run_max if run_max > 0.0 else 0.0
-        d = peak - x
-        if d > best:
-            best = d
-            b_end = i
-            b_start = run_i if run_max >= 0.0 else -1
+        e_min, i_min, run_max, run_i, best, b_start, b_end = _scan_step(
+            x, i, e_min, i_min, run_max, run_i, best, b_start, b_end
+        )
     out[0] = i_min
     out[1] = e_min
     out[2] = best
     out[3] = b_start
     out[4] = b_end
     out[5] = total
+
+
+inline_into(_scan, _scan_step)
 
 
 def scan(e: FloatArray, *, jit: bool = True) -> tuple[int, float, float, int, int, float]:

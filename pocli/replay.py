@@ -41,7 +41,18 @@ from pocli.controller import (
     run_two_port,
 )
 from pocli.errors import UsageError
-from pocli.observer import Figures, Interval, Tolerances, active_intervals, energy, figures, flow, port_power, verdict
+from pocli.observer import (
+    Figures,
+    Interval,
+    Tolerances,
+    _scan_step,
+    active_intervals,
+    energy,
+    figures,
+    flow,
+    port_power,
+    verdict,
+)
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -517,6 +528,7 @@ def _compiled_passes() -> tuple[Callable[..., Any], ...] | None:
     register_jitable(inline="always")(_push)
     register_jitable(inline="always")(_push_leaves)
     register_jitable(inline="always")(_port_outputs)
+    register_jitable(inline="always")(_scan_step)
     register_jitable(inline="always")(_figures_loop)
     only = njit_cached(_figures_only, error_model="numpy")  # the PC kernel's division model (every one guarded)
     fns = (first, compiled(_flow_pass), only, compiled(_pairwise_plan))
@@ -859,22 +871,13 @@ def _figures_loop(
                 # -0.0 powers: while the peak is -inf or a zero, every live step's power is computed here
                 neg0 += live and p == 0.0 and math.copysign(1.0, p) < 0.0
             n_live += live
-            # the controlled PO's margin (E + d) - Eth: pocli.observer._scan on it (finite: e_min = inf is e[0])
+            # the controlled PO's margin (E + d) - Eth: pocli.observer._scan's step on it (finite: e_min = inf is e[0])
             mg = c - (-qn if has_thr else 0.0)
             if write_margin:
                 margin[i] = mg
-            lower = mg < e_min
-            e_min = mg if lower else e_min
-            i_min = i if lower else i_min
-            higher = mg > run_max
-            run_max = mg if higher else run_max
-            run_i = i if higher else run_i
-            peak = run_max if run_max > 0.0 else 0.0
-            drop = peak - mg
-            more = drop > best
-            best = drop if more else best
-            b_end = i if more else b_end
-            b_start = (run_i if run_max >= 0.0 else -1) if more else b_start
+            e_min, i_min, run_max, run_i, best, b_start, b_end = _scan_step(
+                mg, i, e_min, i_min, run_max, run_i, best, b_start, b_end
+            )
             # the flow of E + d: |c(i) - c(i-1)| into the pairwise sum of n - 1 numbers
             if i == 0:
                 c0 = c
