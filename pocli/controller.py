@@ -849,6 +849,39 @@ class PCTrace:
 _TINY = 1.0e-290  # |v|^2 dt (or |f2|^2 dt) at or below it counts as the deadband
 
 
+def _pick(cond: bool, a: float, b: float) -> float:
+    """``a if cond else b`` on floats, compiled as one ``select`` instruction (:func:`_register_pick`).
+
+    numba compiles a conditional expression as a branch, and LLVM merges the
+    hybrid's several choices on one condition (series or parallel element)
+    into one branch, which the CPU mispredicts wherever the element switches
+    (about every third sample on a noisy port): the select has no branch.
+    """
+    return a if cond else b
+
+
+def _register_pick() -> None:
+    """Compile :func:`_pick` as LLVM's ``select`` (an intrinsic), so that it never becomes a branch."""
+    from numba import types
+    from numba.extending import intrinsic, overload
+
+    @intrinsic
+    def select(typingctx: Any, cond: Any, a: Any, b: Any) -> Any:
+        sig = types.float64(types.boolean, types.float64, types.float64)
+
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            return builder.select(args[0], args[1], args[2])
+
+        return sig, codegen
+
+    @overload(_pick, inline="always")
+    def impl(cond: Any, a: Any, b: Any) -> Any:
+        def pick(cond: Any, a: Any, b: Any) -> float:
+            return select(bool(cond), float(a), float(b))  # type: ignore[call-arg]  # typed by numba: (cond, a, b)
+
+        return pick
+
+
 def _reduce(f2: FloatArray, v: FloatArray, k: int, d: int) -> tuple[float, float, float, float, float]:
     """Sample k of a ``(n, d)`` port: ``f2·v``, ``|v|^2``, ``|f2|^2``, ``max|v_j|``, ``max|f2_j|``."""
     if d == 1:
@@ -904,13 +937,13 @@ def _damper(
     """
     v_min2, f_min2, a_max, g_max, f_max, v_max = lims
     # First what depends only on this sample's v and f2 ...
-    mag2 = vsq if use_series else fsq
-    dead2 = v_min2 if use_series else f_min2
+    mag2 = _pick(use_series, vsq, fsq)
+    dead2 = _pick(use_series, v_min2, f_min2)
     den = mag2 * h
-    cap = a_max if use_series else g_max
+    cap = _pick(use_series, a_max, g_max)
     if has_lim:
-        mag = (vabs if use_series else fabs) if lim_axis else math.sqrt(mag2)
-        lim = f_max if use_series else v_max
+        mag = _pick(use_series, vabs, fabs) if lim_axis else math.sqrt(mag2)
+        lim = _pick(use_series, f_max, v_max)
         cap = min(cap, lim / (mag if mag > 0.0 else 1.0))
     # Outside the deadband, and a damper that cannot overflow.
     live = (mag2 > dead2) & (den > _TINY)
@@ -1275,6 +1308,7 @@ def _compiled_kernel() -> Callable[..., int] | None:
 
     # The kernel calls the helpers by their global names: registered, numba
     # compiles each call as the helper's body inlined (numba IR inlining).
+    _register_pick()
     for helper in _HELPERS:
         register_jitable(inline="always")(helper)
     # error_model="numpy": every division is guarded, so skip numba's checks.

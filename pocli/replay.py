@@ -806,6 +806,7 @@ def _figures_loop(
     fvp = 0
     fj = 0
     fk = 0
+    f_len = flens[0] if flens.shape[0] else 0  # the length of the flow's current leaf
     c = 0.0
     q = 0.0
     time = 0.0
@@ -837,12 +838,13 @@ def _figures_loop(
         sat0 = n_sat
         for k in range(m):
             i = lo + k
+            u = np.uint64(i)  # an unsigned index: numba's loads then skip the negative-index wraparound
             # the PC: _lean_loop's step, one axis (_reduce's d == 1 case)
-            h = dt[i]
+            h = dt[u]
             time += h
             hmin = min(hmin, h)
-            fi = f2[i]
-            vi = v[i]
+            fi = f2[u]
+            vi = v[u]
             p_in = fi * vi
             cp, qn, dd, gain, flag = _lean_step(c, q, p_in, vi * vi, fi * fi, abs(vi), abs(fi), h, pars, caus, has_lim)
             c = cp + dd
@@ -864,7 +866,13 @@ def _figures_loop(
             # until the first live step.)
             bound = _ALMOST * power * h
             if write_pw or (live and (dd > bound or bound < 1e-290)):
-                p = dd / h  # the caller falls back to the trace if a figure is not finite: p is no NaN
+                # the caller falls back to the trace if a figure is not finite: p is no NaN. A zero d is its own
+                # power (d / h with h > 0 at a live step; a step that is not live does not count): no division
+                # at the samples where the PC is idle, where the peak is still a zero (a PC that never acts).
+                if dd != 0.0:
+                    p = dd / h
+                else:
+                    p = dd
                 if write_pw:
                     pw[n_live] = p  # overwritten by the next live step unless this one is live
                 power = p if live and p > power else power
@@ -874,7 +882,7 @@ def _figures_loop(
             # the controlled PO's margin (E + d) - Eth: pocli.observer._scan's step on it (finite: e_min = inf is e[0])
             mg = c - (-qn if has_thr else 0.0)
             if write_margin:
-                margin[i] = mg
+                margin[u] = mg
             e_min, i_min, run_max, run_i, best, b_start, b_end = _scan_step(
                 mg, i, e_min, i_min, run_max, run_i, best, b_start, b_end
             )
@@ -882,12 +890,13 @@ def _figures_loop(
             if i == 0:
                 c0 = c
             else:
-                t_f[fk] = abs(c - prev)
+                t_f[np.uint64(fk)] = abs(c - prev)
                 fk += 1
-                if fk == flens[fj]:
+                if fk == f_len:
                     fvp = _push(v_f, fvp, _leaf_sum(t_f, fk), fmerges[fj])
                     fj += 1
                     fk = 0
+                    f_len = flens[fj] if fj < flens.shape[0] else 0
             prev = c
         vp = _push_leaves(v_sq, v_s, v_d, vp, t_sq, t_s, t_d, m, merges[j], True, n_sat > sat0)
         lo += m
