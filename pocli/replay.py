@@ -36,6 +36,7 @@ from pocli.controller import (
     _huge_empty,
     _lean_step,
     _params,
+    _pick,
     check_two_port_variant,
     run,
     run_two_port,
@@ -649,12 +650,12 @@ def _port_outputs(
     x = 0.0
     y = 0.0
     if series:
-        a = gain if mode == 1 else 0.0
+        a = _pick(mode == 1, gain, 0.0)
         x = a * v
         x = max(x, -f_max)
         x = min(x, f_max)
     if para:
-        g = gain if mode == 2 else 0.0
+        g = _pick(mode == 2, gain, 0.0)
         y = min(abs(g * f2), v_max)
     return x, y
 
@@ -853,7 +854,7 @@ def _figures_loop(
             mode = flag & 3
             n_acting += mode != 0
             n_sat += flag >= 4
-            t_s[k] = h if flag >= 4 else 0.0
+            t_s[k] = _pick(flag >= 4, h, 0.0)
             x, y = _port_outputs(gain, mode, vi, fi, f_max, v_max, series, para)
             t_sq[k] = x * x
             peak_f = max(peak_f, abs(x))
