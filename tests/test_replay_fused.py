@@ -389,3 +389,45 @@ def test_a_figures_only_variant_runs_its_trace_when_read(write_run: WriteRun) ->
     assert series["pc_force_N"] == ref.fpc.tolist()
     with pytest.raises(AttributeError, match="no attribute 'nothing'"):
         vr.nothing  # noqa: B018
+
+
+@pytest.mark.parametrize("spec", ["series:beta=35,f_max=2", "parallel", "hybrid:beta=35,f_max=20,v_max=0.05"])
+def test_the_figures_pass_scans_its_margin_as_the_observer_does(spec: str) -> None:
+    """replay._figures_loop and observer._scan share _scan_step: the same minimum and largest fall of the margin."""
+    from pocli.observer import _scan
+
+    cols = _cols(3000, False, seed=11)
+    f2, v, dt = cols["fx"], cols["vx"], np.full(3000, 1e-3)
+    ipar, fpar = _params(PCVariant.from_spec(spec))
+    margin, res, out = np.zeros(3000), np.empty(22), np.empty(6)
+    _figures_only(f2, v, dt, ipar, fpar, _Scratch().plans(3000), False, margin, np.empty(0), res)
+    _scan(margin, out)
+    assert (out[0], out[1], out[2], out[3], out[4]) == (res[11], res[10], res[12], res[13], res[14])
+    assert res[12] > 0.0  # the margin falls somewhere (the test can fail on the fall's ends)
+
+
+def test_inline_into_lets_compiled_inline_a_plain_helper() -> None:
+    pytest.importorskip("numba")
+    from pocli._jit import compiled, inline_into
+
+    inline_into(_sum_twice, _twice)
+    fn = compiled(_sum_twice)
+    a = np.array([1.0, -2.5, 4.0])
+    assert fn is not _sum_twice and fn(a) == _sum_twice(a) == 5.0
+
+
+def _twice(x: float) -> float:
+    return 2.0 * x
+
+
+def _sum_twice(a: np.ndarray) -> float:
+    s = 0.0
+    for x in a:
+        s += _twice(x)
+    return s
+
+
+def test_pick_is_a_conditional_expression() -> None:
+    from pocli.controller import _pick
+
+    assert _pick(True, 1.5, -0.0) == 1.5 and math.copysign(1.0, _pick(False, 1.5, -0.0)) == -1.0
