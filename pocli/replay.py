@@ -36,12 +36,24 @@ from pocli.controller import (
     _huge_empty,
     _lean_step,
     _params,
+    _pick,
     check_two_port_variant,
     run,
     run_two_port,
 )
 from pocli.errors import UsageError
-from pocli.observer import Figures, Interval, Tolerances, active_intervals, energy, figures, flow, port_power, verdict
+from pocli.observer import (
+    Figures,
+    Interval,
+    Tolerances,
+    _scan_step,
+    active_intervals,
+    energy,
+    figures,
+    flow,
+    port_power,
+    verdict,
+)
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -517,6 +529,7 @@ def _compiled_passes() -> tuple[Callable[..., Any], ...] | None:
     register_jitable(inline="always")(_push)
     register_jitable(inline="always")(_push_leaves)
     register_jitable(inline="always")(_port_outputs)
+    register_jitable(inline="always")(_scan_step)
     register_jitable(inline="always")(_figures_loop)
     only = njit_cached(_figures_only, error_model="numpy")  # the PC kernel's division model (every one guarded)
     fns = (first, compiled(_flow_pass), only, compiled(_pairwise_plan))
@@ -637,12 +650,12 @@ def _port_outputs(
     x = 0.0
     y = 0.0
     if series:
-        a = gain if mode == 1 else 0.0
+        a = _pick(mode == 1, gain, 0.0)
         x = a * v
         x = max(x, -f_max)
         x = min(x, f_max)
     if para:
-        g = gain if mode == 2 else 0.0
+        g = _pick(mode == 2, gain, 0.0)
         y = min(abs(g * f2), v_max)
     return x, y
 
@@ -794,6 +807,7 @@ def _figures_loop(
     fvp = 0
     fj = 0
     fk = 0
+    f_len = flens[0] if flens.shape[0] else 0  # the length of the flow's current leaf
     c = 0.0
     q = 0.0
     time = 0.0
@@ -825,12 +839,13 @@ def _figures_loop(
         sat0 = n_sat
         for k in range(m):
             i = lo + k
+            u = np.uint64(i)  # an unsigned index: numba's loads then skip the negative-index wraparound
             # the PC: _lean_loop's step, one axis (_reduce's d == 1 case)
-            h = dt[i]
+            h = dt[u]
             time += h
             hmin = min(hmin, h)
-            fi = f2[i]
-            vi = v[i]
+            fi = f2[u]
+            vi = v[u]
             p_in = fi * vi
             cp, qn, dd, gain, flag = _lean_step(c, q, p_in, vi * vi, fi * fi, abs(vi), abs(fi), h, pars, caus, has_lim)
             c = cp + dd
@@ -839,7 +854,7 @@ def _figures_loop(
             mode = flag & 3
             n_acting += mode != 0
             n_sat += flag >= 4
-            t_s[k] = h if flag >= 4 else 0.0
+            t_s[k] = _pick(flag >= 4, h, 0.0)
             x, y = _port_outputs(gain, mode, vi, fi, f_max, v_max, series, para)
             t_sq[k] = x * x
             peak_f = max(peak_f, abs(x))
@@ -852,39 +867,37 @@ def _figures_loop(
             # until the first live step.)
             bound = _ALMOST * power * h
             if write_pw or (live and (dd > bound or bound < 1e-290)):
-                p = dd / h  # the caller falls back to the trace if a figure is not finite: p is no NaN
+                # the caller falls back to the trace if a figure is not finite: p is no NaN. A zero d is its own
+                # power (d / h with h > 0 at a live step; a step that is not live does not count): no division
+                # at the samples where the PC is idle, where the peak is still a zero (a PC that never acts).
+                if dd != 0.0:
+                    p = dd / h
+                else:
+                    p = dd
                 if write_pw:
                     pw[n_live] = p  # overwritten by the next live step unless this one is live
                 power = p if live and p > power else power
                 # -0.0 powers: while the peak is -inf or a zero, every live step's power is computed here
                 neg0 += live and p == 0.0 and math.copysign(1.0, p) < 0.0
             n_live += live
-            # the controlled PO's margin (E + d) - Eth: pocli.observer._scan on it (finite: e_min = inf is e[0])
+            # the controlled PO's margin (E + d) - Eth: pocli.observer._scan's step on it (finite: e_min = inf is e[0])
             mg = c - (-qn if has_thr else 0.0)
             if write_margin:
-                margin[i] = mg
-            lower = mg < e_min
-            e_min = mg if lower else e_min
-            i_min = i if lower else i_min
-            higher = mg > run_max
-            run_max = mg if higher else run_max
-            run_i = i if higher else run_i
-            peak = run_max if run_max > 0.0 else 0.0
-            drop = peak - mg
-            more = drop > best
-            best = drop if more else best
-            b_end = i if more else b_end
-            b_start = (run_i if run_max >= 0.0 else -1) if more else b_start
+                margin[u] = mg
+            e_min, i_min, run_max, run_i, best, b_start, b_end = _scan_step(
+                mg, i, e_min, i_min, run_max, run_i, best, b_start, b_end
+            )
             # the flow of E + d: |c(i) - c(i-1)| into the pairwise sum of n - 1 numbers
             if i == 0:
                 c0 = c
             else:
-                t_f[fk] = abs(c - prev)
+                t_f[np.uint64(fk)] = abs(c - prev)
                 fk += 1
-                if fk == flens[fj]:
+                if fk == f_len:
                     fvp = _push(v_f, fvp, _leaf_sum(t_f, fk), fmerges[fj])
                     fj += 1
                     fk = 0
+                    f_len = flens[fj] if fj < flens.shape[0] else 0
             prev = c
         vp = _push_leaves(v_sq, v_s, v_d, vp, t_sq, t_s, t_d, m, merges[j], True, n_sat > sat0)
         lo += m
