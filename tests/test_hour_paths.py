@@ -255,6 +255,15 @@ def test_residual_start_is_zeros_plus_e(e: np.ndarray) -> None:
     assert np.add(e, 0.0).tobytes() == want.tobytes()
 
 
+def _python(code: str, env: dict[str, str]) -> str:
+    """The standard output of ``python -c code`` in a fresh process (which must succeed)."""
+    import subprocess
+
+    out = subprocess.run([sys.executable, "-c", code], check=False, capture_output=True, text=True, env=env)
+    assert out.returncode == 0, out.stderr
+    return out.stdout
+
+
 _FAULTS = """
 import resource, sys
 import numpy as np
@@ -274,22 +283,11 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
 def test_tuned_malloc_reuses_freed_memory_without_page_faults() -> None:
     # A freed 20 MB array's pages are reused by the next one instead of unmapped and faulted in again.
     import os
-    import subprocess
 
     root = str(Path(__file__).resolve().parents[1])
     # Not the user's settings, nor those a library set in this process (distributed sets MALLOC_TRIM_THRESHOLD_).
     env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
-    faults = {}
-    for tune in (False, True):
-        out = subprocess.run(
-            [sys.executable, "-c", _FAULTS.format(root=root, tune=tune)],
-            check=False,
-            capture_output=True,
-            text=True,
-            env=env,
-        )
-        assert out.returncode == 0, out.stderr
-        faults[tune] = int(out.stdout)
+    faults = {tune: int(_python(_FAULTS.format(root=root, tune=tune), env)) for tune in (False, True)}
     assert faults[True] < 100 < faults[False]
 
 
@@ -324,21 +322,12 @@ print(int(_set_madvise_hugepage(False)))  # numpy's advice as small_pages left i
 
 def _pages(env_set: str | None, measure: bool = False) -> list[int]:
     import os
-    import subprocess
 
     root = str(Path(__file__).resolve().parents[1])
     env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
     if env_set is not None:
         env["NUMPY_MADVISE_HUGEPAGE"] = env_set
-    out = subprocess.run(
-        [sys.executable, "-c", _PAGES.format(root=root, measure=measure)],
-        check=False,
-        capture_output=True,
-        text=True,
-        env=env,
-    )
-    assert out.returncode == 0, out.stderr
-    return [int(x) for x in out.stdout.split()]
+    return [int(x) for x in _python(_PAGES.format(root=root, measure=measure), env).split()]
 
 
 def _thp() -> str:
