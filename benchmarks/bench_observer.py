@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -25,6 +26,8 @@ from pathlib import Path
 import numpy as np
 
 CACHE = Path(__file__).parent / ".cache"
+# This checkout's pocli when no other is on the path (PYTHONPATH=TREE measures TREE, as bench_emit_mcap.py does).
+sys.path.append(str(Path(__file__).resolve().parents[1]))
 
 
 def best_of(fn: Callable[[], object], repeat: int) -> float:
@@ -169,7 +172,12 @@ def bench_audit(hours: float, repeat: int) -> dict[str, float]:
     path = make_csv(hours)
     base = best_of(lambda: pd.read_csv(path, engine="pyarrow"), repeat)
     ours = best_of(lambda: pocli.audit_file(path), repeat)
-    child = subprocess.run([sys.executable, "-c", _CHILD, str(path)], capture_output=True, text=True, check=True)
+    # The child imports the pocli this process imported (PYTHONPATH's, else this checkout's).
+    tree = str(Path(pocli.__file__).resolve().parents[1])
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, (tree, os.environ.get("PYTHONPATH"))))}
+    child = subprocess.run(
+        [sys.executable, "-c", _CHILD, str(path)], capture_output=True, text=True, check=True, env=env
+    )
     mem = json.loads(child.stdout)
     growth = mem["numpy_peak"] + mem["arrow_peak"]
     return {
