@@ -10,10 +10,10 @@ it computes alone: which thread runs it changes no number. A run shorter than
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import TypeVar
 
-__all__ = ["THREAD_MIN_SAMPLES", "pair", "threaded"]
+__all__ = ["THREAD_MIN_SAMPLES", "halves", "pair", "threaded"]
 
 A = TypeVar("A")
 B = TypeVar("B")
@@ -57,3 +57,17 @@ def pair(n: int, first: Callable[[], A], second: Callable[[], B]) -> tuple[A, B]
     if error:
         raise error[0]
     return out[0], got
+
+
+def halves(n: int, items: Sequence[A], fn: Callable[[A], B]) -> list[B]:
+    """``[fn(x) for x in items]``, the second half on a second thread for a long run (:func:`pair`).
+
+    The calling thread takes the first half, so the error raised is the one a
+    loop over ``items`` in order would raise first (within that half). One
+    item, or a short run, stays on this thread.
+    """
+    if len(items) < 2:
+        return [fn(x) for x in items]
+    half = (len(items) + 1) // 2
+    later, first = pair(n, lambda: [fn(x) for x in items[half:]], lambda: [fn(x) for x in items[:half]])
+    return first + later

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from pocli._threads import pair
+from pocli._threads import halves
 from pocli.network import BoundNetwork, BoundPort
 from pocli.observer import GAP_LIMIT_FACTOR, Figures, Observation, Tolerances, flow
 from pocli.recording import MAX_LOCATIONS, DataIssue, distinct_count, median
@@ -650,10 +650,7 @@ def _state(bound: BoundNetwork, obs: Observation, fig: Figures, idx: npt.NDArray
         v = np.asarray(bp.velocity, dtype=np.float64).reshape(bp.velocity.shape[0], -1)
         jobs.append(functools.partial(_range_rows, v, idx))
     # Each coordinate's range and rows on their own: two halves on two threads for a long run.
-    half = (len(jobs) + 1) // 2
-    n = dt.shape[0] if len(jobs) > 1 else 0
-    later, first = pair(n, lambda: [j() for j in jobs[half:]], lambda: [j() for j in jobs[:half]])
-    parts = first + later
+    parts = halves(dt.shape[0], jobs, lambda job: job())
     picked: list[FloatArray] = []
     for hi, lo, rows in parts:
         if not (np.isfinite(hi).all() and np.isfinite(lo).all()):  # max and min carry any NaN or infinity

@@ -829,10 +829,10 @@ class _AxisEnergies(Mapping[str, FloatArray]):
     def __getitem__(self, key: str) -> FloatArray:
         if key not in self._done:
             bp, clock = self._todo[key]  # KeyError for a key that is not a multi-axis port
-            pa = np.multiply(bp.force, bp.velocity, order="F")
-            if bp.port.sign != 1.0:
-                pa *= bp.port.sign
-            self._done[key] = energy(pa, clock, overwrite=True)
+            ea = np.empty(bp.force.shape, dtype=np.float64, order="F")
+            for i in range(bp.dim):
+                axis_energy(bp, clock, i, ea[:, i])
+            self._done[key] = ea
             del self._todo[key]  # only once formed: a failure leaves the key to be formed again
         return self._done[key]
 

@@ -251,6 +251,22 @@ def test_an_error_on_the_second_thread_is_raised_on_the_first() -> None:
 
 
 @pytest.mark.parametrize("n", [0, _threads.THREAD_MIN_SAMPLES])
+@pytest.mark.parametrize("count", [0, 1, 2, 5])
+def test_halves_gives_the_loops_results_and_its_first_error(n: int, count: int) -> None:
+    items = list(range(count))
+    assert _threads.halves(n, items, lambda x: 10 * x) == [10 * x for x in items]
+
+    def fail_from_one(x: int) -> int:
+        if x >= 1:
+            raise RecordingError(f"item {x} failed")
+        return x
+
+    if count >= 2:  # items 1.. fail: item 1 (the first half's when count is 5, the only failing item when 2) is raised
+        with pytest.raises(RecordingError, match="item 1 failed"):
+            _threads.halves(n, items, fail_from_one)
+
+
+@pytest.mark.parametrize("n", [0, _threads.THREAD_MIN_SAMPLES])
 def test_two_errors_raise_the_calling_threads_on_one_thread_and_two(n: int) -> None:
     # The callers give the calling thread the earlier piece: its error is the one a user sees, threaded or not.
     ran: list[str] = []

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from pocli._threads import pair
+from pocli._threads import halves
 from pocli.errors import RecordingError, UsageError
 from pocli.io import ReadOptions
 from pocli.io.cdr import (
@@ -713,16 +713,12 @@ def _decode(
         del decoded, data  # this topic's bytes are not needed while the next topic is decoded
     starts = [int(t.min()) for _, _, _, t, _, _ in pending if len(t)]
     t0 = min(starts) if starts else 0
-    def clean(part: list[_Pending]) -> list[tuple[Signal | None, list[DataIssue], SignalSource]]:
-        return [_signal_of(source, p, t0, options, strict) for p in part]
-
     # Each signal's clock and values are checked on their own: two halves on two threads for a long run.
-    half = (len(pending) + 1) // 2
-    longest = max((p[3].shape[0] for p in pending), default=0) if len(pending) > 1 else 0
-    later, first = pair(longest, lambda: clean(pending[half:]), lambda: clean(pending[:half]))
+    longest = max((p[3].shape[0] for p in pending), default=0)
+    checked = halves(longest, pending, lambda p: _signal_of(source, p, t0, options, strict))
     signals: dict[str, Signal] = {}
     sources: dict[str, SignalSource] = {}
-    for sig, sig_issues, src in first + later:
+    for sig, sig_issues, src in checked:
         all_issues.extend(sig_issues)
         if sig is not None:
             signals[sig.name] = sig
